@@ -1,0 +1,227 @@
+#include "core/initial/astar.h"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <functional>
+
+#include "absl/strings/str_cat.h"
+#include "core/initial/plan_error.h"
+
+namespace blindspot::initial {
+namespace {
+
+using map::Index3;
+
+// The 26 neighbour offsets and their lengths in cells.
+struct Neighbour {
+  Index3 offset;
+  float length;
+};
+
+const std::array<Neighbour, 26>& Neighbours() {
+  static const std::array<Neighbour, 26> kNeighbours = [] {
+    std::array<Neighbour, 26> n{};
+    int k = 0;
+    for (int dz = -1; dz <= 1; ++dz) {
+      for (int dy = -1; dy <= 1; ++dy) {
+        for (int dx = -1; dx <= 1; ++dx) {
+          if (dx == 0 && dy == 0 && dz == 0) continue;
+          n[k].offset = Index3(dx, dy, dz);
+          n[k].length =
+              static_cast<float>(std::sqrt(dx * dx + dy * dy + dz * dz));
+          ++k;
+        }
+      }
+    }
+    return n;
+  }();
+  return kNeighbours;
+}
+
+// Octile distance in 3D, in cells: the length of the shortest
+// 26-connected path in an empty grid.
+float Octile(const Index3& a, const Index3& b) {
+  std::array<int, 3> d = {std::abs(a.x() - b.x()), std::abs(a.y() - b.y()),
+                          std::abs(a.z() - b.z())};
+  std::sort(d.begin(), d.end());  // d[0] <= d[1] <= d[2]
+  constexpr float kSqrt2 = 1.41421356f;
+  constexpr float kSqrt3 = 1.73205081f;
+  return kSqrt3 * d[0] + kSqrt2 * (d[1] - d[0]) + (d[2] - d[1]);
+}
+
+using HeapEntry = std::pair<float, int32_t>;
+struct HeapGreater {
+  bool operator()(const HeapEntry& a, const HeapEntry& b) const {
+    return a.first > b.first;
+  }
+};
+
+}  // namespace
+
+bool AstarSearch::Passable(const map::OccupancyMap& map,
+                           const Index3& cell) const {
+  const map::LocalWindow& window = map.window();
+  if (!window.Contains(cell) || !map.InBounds(cell)) return false;
+  if (config_.unknown_is_occupied &&
+      window.StateAt(cell) == map::CellState::kUnknown) {
+    return false;
+  }
+  if (window.ContainsWithMargin(cell, window.inflation_cells())) {
+    return !window.InflatedAt(cell);
+  }
+  return !map.IsInflatedOccupied(cell);
+}
+
+absl::StatusOr<AstarResult> AstarSearch::Search(
+    const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
+    const Eigen::Vector3d& goal_world, bool allow_partial) {
+  const map::LocalWindow& window = map.window();
+  const Index3 start = map.IndexOf(start_world);
+  const Index3 goal = map.IndexOf(goal_world);
+  if (!window.Contains(start) || !map.InBounds(start)) {
+    return MakePlanError(PlanError::kStartOutsideMap,
+                         absl::StrCat("start (", start_world.x(), ", ",
+                                      start_world.y(), ", ", start_world.z(),
+                                      ") is outside the local window or map "
+                                      "bounds"));
+  }
+  if (map.State(start) == map::CellState::kOccupied) {
+    return MakePlanError(
+        PlanError::kStartInObstacle,
+        absl::StrCat("start (", start_world.x(), ", ", start_world.y(), ", ",
+                     start_world.z(), ") lies in an occupied cell"));
+  }
+  if (!allow_partial && !Passable(map, goal)) {
+    return MakePlanError(PlanError::kNoPath,
+                         "goal cell is not passable (occupied after inflation,"
+                         " outside the window or bounds, or unknown in "
+                         "conservative mode)");
+  }
+
+  // Search volume: box around start and goal grown by the margin, in cells,
+  // intersected with the window.
+  const int margin =
+      static_cast<int>(std::ceil(config_.search_margin_m / map.resolution()));
+  Index3 lo = start.cwiseMin(goal) - Index3::Constant(margin);
+  Index3 hi = start.cwiseMax(goal) + Index3::Constant(margin);
+  lo = lo.cwiseMax(window.origin());
+  hi = hi.cwiseMin(window.origin() + window.size() - Index3::Ones());
+
+  // Cells only inflated (not raw occupied) are passable near the start so a
+  // vehicle brushing a wall can leave it.
+  const int escape_cells = window.inflation_cells() + 1;
+  auto passable = [&](const Index3& c) {
+    if (Passable(map, c)) return true;
+    if ((c - start).cwiseAbs().maxCoeff() > escape_cells) return false;
+    if (config_.unknown_is_occupied &&
+        window.StateAt(c) == map::CellState::kUnknown) {
+      return false;
+    }
+    return map.InBounds(c) && map.State(c) != map::CellState::kOccupied;
+  };
+
+  if (nodes_.size() != static_cast<size_t>(window.num_cells())) {
+    nodes_.assign(window.num_cells(), Node{});
+    generation_ = 0;
+  }
+  if (++generation_ == 0) {  // wrapped: clear the stamps once
+    for (Node& n : nodes_) n.stamp = 0;
+    generation_ = 1;
+  }
+  open_.clear();
+
+  const float w = static_cast<float>(config_.heuristic_weight);
+  const int32_t start_slot = static_cast<int32_t>(window.Slot(start));
+  const int32_t goal_slot = static_cast<int32_t>(window.Slot(goal));
+  Node& s = nodes_[start_slot];
+  s = Node{0.0f, -1, generation_, false, start};
+  open_.push_back({w * Octile(start, goal), start_slot});
+
+  int expansions = 0;
+  bool found = false;
+  int32_t nearest_slot = start_slot;  // expanded cell nearest to the goal
+  float nearest_h = Octile(start, goal);
+  while (!open_.empty()) {
+    std::pop_heap(open_.begin(), open_.end(), HeapGreater{});
+    const int32_t slot = open_.back().second;
+    open_.pop_back();
+    Node& node = nodes_[slot];
+    if (node.closed) continue;  // stale heap entry
+    node.closed = true;
+    if (slot == goal_slot) {
+      found = true;
+      break;
+    }
+    if (const float h = Octile(node.cell, goal); h < nearest_h) {
+      nearest_h = h;
+      nearest_slot = slot;
+    }
+    if (++expansions > config_.max_expansions) {
+      if (allow_partial) break;
+      return MakePlanError(
+          PlanError::kSearchLimit,
+          absl::StrCat("A* stopped after max_expansions = ",
+                       config_.max_expansions, " without reaching the goal"));
+    }
+    const Index3 cell = node.cell;
+    const float g = node.g;
+    for (const Neighbour& nb : Neighbours()) {
+      const Index3 next = cell + nb.offset;
+      if ((next.array() < lo.array()).any() ||
+          (next.array() > hi.array()).any()) {
+        continue;
+      }
+      const int32_t next_slot = static_cast<int32_t>(window.Slot(next));
+      Node& n = nodes_[next_slot];
+      const float next_g = g + nb.length;
+      if (n.stamp == generation_) {
+        if (n.closed || next_g >= n.g) continue;
+      } else {
+        if (!passable(next)) {
+          // Mark as closed so the cell is tested once per search.
+          n = Node{0.0f, -1, generation_, true, next};
+          continue;
+        }
+      }
+      n.g = next_g;
+      n.parent = slot;
+      n.stamp = generation_;
+      n.closed = false;
+      n.cell = next;
+      open_.push_back({next_g + w * Octile(next, goal), next_slot});
+      std::push_heap(open_.begin(), open_.end(), HeapGreater{});
+    }
+  }
+  const bool partial = !found && allow_partial && nearest_slot != start_slot;
+  if (!found && !partial) {
+    return MakePlanError(
+        PlanError::kNoPath,
+        absl::StrCat("A* found no path after ", expansions,
+                     " expansions within the search volume (margin ",
+                     config_.search_margin_m, " m)"));
+  }
+
+  AstarResult result;
+  result.expansions = expansions;
+  result.reached_goal = found;
+  for (int32_t slot = found ? goal_slot : nearest_slot; slot != -1;
+       slot = nodes_[slot].parent) {
+    result.path_world.push_back(map.CenterOf(nodes_[slot].cell));
+  }
+  std::reverse(result.path_world.begin(), result.path_world.end());
+  result.path_world.front() = start_world;
+  if (found) {
+    if (result.path_world.size() == 1) {
+      result.path_world.push_back(goal_world);
+    } else {
+      result.path_world.back() = goal_world;
+    }
+  }
+  for (size_t i = 1; i < result.path_world.size(); ++i) {
+    result.length_m += (result.path_world[i] - result.path_world[i - 1]).norm();
+  }
+  return result;
+}
+
+}  // namespace blindspot::initial

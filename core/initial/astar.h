@@ -1,0 +1,97 @@
+// AstarSearch: grid A* on the occupancy map's dense local window
+// (ALGORITHM.md section 1): 26-connected, octile distance heuristic,
+// inflated occupied cells blocked, unknown cells free by default
+// (optimistic, as EGO-Planner) or blocked (the conservative baseline).
+//
+// Node storage is allocated once per window size and reused across calls
+// through a generation stamp, so a search performs no per-node heap
+// allocation. The search is limited by a number of expansions and by a
+// search volume: the box around start and goal grown by search_margin_m,
+// intersected with the window and the map bounds.
+//
+// Usage:
+//   AstarSearch astar(AstarConfig{});
+//   absl::StatusOr<AstarResult> path = astar.Search(map, start_w, goal_w);
+//
+// Thread safety: not thread-safe (owns the reusable node storage); use one
+// instance per vehicle.
+#ifndef BLINDSPOT_CORE_INITIAL_ASTAR_H_
+#define BLINDSPOT_CORE_INITIAL_ASTAR_H_
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <utility>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/map/occupancy_map.h"
+
+namespace blindspot::initial {
+
+struct AstarConfig {
+  // Expansions before giving up with PlanError::kSearchLimit.
+  int max_expansions = 100000;
+  // The search volume: box around start and goal grown by this, metres.
+  double search_margin_m = 4.0;
+  // Heuristic multiplier; slightly above 1 breaks ties toward the goal
+  // (EGO-Planner uses 1.0001). Above 1 the path may be that much longer.
+  double heuristic_weight = 1.001;
+  // Treat unknown cells as occupied (the conservative baseline, ALGORITHM.md
+  // section 7).
+  bool unknown_is_occupied = false;
+};
+
+struct AstarResult {
+  // Cell centres from the start cell to the goal cell; the first and last
+  // entries are the exact start and goal positions.
+  std::vector<Eigen::Vector3d> path_world;
+  // False for a partial result (allow_partial): the path ends at the
+  // expanded cell nearest to the goal instead.
+  bool reached_goal = true;
+  int expansions = 0;
+  double length_m = 0.0;
+};
+
+class AstarSearch {
+ public:
+  explicit AstarSearch(const AstarConfig& config) : config_(config) {}
+
+  const AstarConfig& config() const { return config_; }
+
+  // Errors (see plan_error.h): kStartOutsideMap when start is outside the
+  // window; kStartInObstacle when the start cell is raw-occupied;
+  // kNoPath, kSearchLimit. A start inside inflated (not raw) occupancy is
+  // allowed to leave it: cells within the inflation distance of the start
+  // that are only inflated are passable. The goal must be passable (the
+  // caller moves it, see InitialPlanner). With allow_partial, a search
+  // that cannot reach the goal (volume exhausted, expansion limit, or goal
+  // not passable) returns the path to the expanded cell nearest to the goal
+  // (by the heuristic), unless that is the start cell itself.
+  absl::StatusOr<AstarResult> Search(const map::OccupancyMap& map,
+                                     const Eigen::Vector3d& start_world,
+                                     const Eigen::Vector3d& goal_world,
+                                     bool allow_partial = false);
+
+  // Whether the planner may enter `cell` under this configuration
+  // (inflated-free, in bounds, in the window, and known when
+  // unknown_is_occupied).
+  bool Passable(const map::OccupancyMap& map, const map::Index3& cell) const;
+
+ private:
+  struct Node {
+    float g = 0.0f;
+    int32_t parent = -1;  // slot of the parent node
+    uint32_t stamp = 0;   // generation in which the node was reached
+    bool closed = false;
+    map::Index3 cell = map::Index3::Zero();
+  };
+
+  AstarConfig config_;
+  std::vector<Node> nodes_;                      // one per window slot
+  std::vector<std::pair<float, int32_t>> open_;  // heap of (f, slot)
+  uint32_t generation_ = 0;
+};
+
+}  // namespace blindspot::initial
+
+#endif  // BLINDSPOT_CORE_INITIAL_ASTAR_H_

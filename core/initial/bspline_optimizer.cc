@@ -1,0 +1,278 @@
+#include "core/initial/bspline_optimizer.h"
+
+#include <LBFGS.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <exception>
+#include <limits>
+
+#include "core/trajectory/uniform_bspline.h"
+
+namespace blindspot::initial {
+namespace {
+
+constexpr int kDegree = 3;  // the planner's splines are cubic
+
+// A rebound anchor: (Q - p).v >= clearance is the wish.
+struct Anchor {
+  Eigen::Vector3d p;
+  Eigen::Vector3d v;
+};
+
+// The objective of bspline_optimizer.h over the free control points
+// Q_kDegree .. Q_{n-1-kDegree}, flattened 3 per point.
+class Objective {
+ public:
+  Objective(const BsplineOptimizerConfig& config, const OptimizerLimits& limits,
+            const Eigen::Matrix3Xd& fixed, double dt,
+            const std::vector<std::vector<Anchor>>& anchors)
+      : config_(config),
+        limits_(limits),
+        q_(fixed),
+        grad_q_(3, fixed.cols()),
+        dt_(dt),
+        anchors_(anchors) {}
+
+  double operator()(const Eigen::VectorXd& x, Eigen::VectorXd& grad) {
+    const int n = static_cast<int>(q_.cols());
+    const int m = n - 2 * kDegree;
+    q_.middleCols(kDegree, m) =
+        Eigen::Map<const Eigen::Matrix3Xd>(x.data(), 3, m);
+    grad_q_.setZero();
+    double cost = 0.0;
+
+    // J_s: squared jerk control points.
+    const double ls = config_.lambda_smoothness;
+    for (int i = 0; i + 3 < n; ++i) {
+      const Eigen::Vector3d j =
+          q_.col(i + 3) - 3.0 * q_.col(i + 2) + 3.0 * q_.col(i + 1) - q_.col(i);
+      cost += ls * j.squaredNorm();
+      const Eigen::Vector3d g = 2.0 * ls * j;
+      grad_q_.col(i + 3) += g;
+      grad_q_.col(i + 2) -= 3.0 * g;
+      grad_q_.col(i + 1) += 3.0 * g;
+      grad_q_.col(i) -= g;
+    }
+
+    // J_d: per-axis excess of velocity and acceleration control points.
+    const double ld = config_.lambda_feasibility;
+    const double inv_dt = 1.0 / dt_;
+    const double inv_dt2 = inv_dt * inv_dt;
+    for (int i = 0; i + 1 < n; ++i) {
+      const Eigen::Vector3d v = (q_.col(i + 1) - q_.col(i)) * inv_dt;
+      for (int ax = 0; ax < 3; ++ax) {
+        const double e = std::abs(v[ax]) - limits_.max_speed_mps;
+        if (e <= 0.0) continue;
+        cost += ld * e * e;
+        const double g = 2.0 * ld * e * (v[ax] > 0 ? 1.0 : -1.0) * inv_dt;
+        grad_q_(ax, i + 1) += g;
+        grad_q_(ax, i) -= g;
+      }
+    }
+    for (int i = 0; i + 2 < n; ++i) {
+      const Eigen::Vector3d a =
+          (q_.col(i + 2) - 2.0 * q_.col(i + 1) + q_.col(i)) * inv_dt2;
+      for (int ax = 0; ax < 3; ++ax) {
+        const double e = std::abs(a[ax]) - limits_.max_accel_mps2;
+        if (e <= 0.0) continue;
+        cost += ld * e * e;
+        const double g = 2.0 * ld * e * (a[ax] > 0 ? 1.0 : -1.0) * inv_dt2;
+        grad_q_(ax, i + 2) += g;
+        grad_q_(ax, i + 1) -= 2.0 * g;
+        grad_q_(ax, i) += g;
+      }
+    }
+
+    // J_c: rebound anchors.
+    const double lc = config_.lambda_collision;
+    for (int i = kDegree; i < n - kDegree; ++i) {
+      for (const Anchor& anchor : anchors_[i]) {
+        const double c =
+            config_.clearance_m - (q_.col(i) - anchor.p).dot(anchor.v);
+        if (c <= 0.0) continue;
+        cost += lc * c * c;
+        grad_q_.col(i) -= 2.0 * lc * c * anchor.v;
+      }
+    }
+
+    grad = Eigen::Map<const Eigen::VectorXd>(
+        grad_q_.middleCols(kDegree, m).data(), 3 * m);
+    if (cost < best_cost_) {
+      best_cost_ = cost;
+      best_x_ = x;
+    }
+    return cost;
+  }
+
+  const Eigen::VectorXd& best_x() const { return best_x_; }
+
+ private:
+  const BsplineOptimizerConfig& config_;
+  const OptimizerLimits& limits_;
+  Eigen::Matrix3Xd q_;
+  Eigen::Matrix3Xd grad_q_;
+  double dt_;
+  const std::vector<std::vector<Anchor>>& anchors_;
+  double best_cost_ = std::numeric_limits<double>::infinity();
+  Eigen::VectorXd best_x_;
+};
+
+// Nearest point to x on the polyline.
+Eigen::Vector3d NearestOnPolyline(const std::vector<Eigen::Vector3d>& line,
+                                  const Eigen::Vector3d& x) {
+  Eigen::Vector3d best = line.front();
+  double best_d2 = (x - best).squaredNorm();
+  for (size_t i = 1; i < line.size(); ++i) {
+    const Eigen::Vector3d a = line[i - 1];
+    const Eigen::Vector3d ab = line[i] - a;
+    const double len2 = ab.squaredNorm();
+    const double s =
+        len2 > 0.0 ? std::clamp((x - a).dot(ab) / len2, 0.0, 1.0) : 0.0;
+    const Eigen::Vector3d c = a + s * ab;
+    const double d2 = (x - c).squaredNorm();
+    if (d2 < best_d2) {
+      best_d2 = d2;
+      best = c;
+    }
+  }
+  return best;
+}
+
+bool Blocked(const map::OccupancyMap& map, const Eigen::Vector3d& p,
+             bool unknown_is_occupied) {
+  const map::Index3 cell = map.IndexOf(p);
+  if (map.IsInflatedOccupied(cell)) return true;
+  return unknown_is_occupied && map.State(cell) == map::CellState::kUnknown;
+}
+
+}  // namespace
+
+double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
+                                        const Eigen::Matrix3Xd& control_points,
+                                        double knot_span_s,
+                                        bool unknown_is_occupied,
+                                        double sample_dt_s,
+                                        std::vector<double>* all_times) {
+  if (all_times) all_times->clear();
+  const trajectory::UniformBspline spline(control_points, knot_span_s, kDegree);
+  const double duration = spline.Duration();
+  const int steps =
+      std::max(1, static_cast<int>(std::ceil(duration / sample_dt_s)));
+  double first = -1.0;
+  bool leading = true;  // still inside the inflation the start lies in
+  Eigen::Vector3d a = spline.Position(0.0);
+  for (int k = 1; k <= steps; ++k) {
+    const double t = std::min(duration, k * sample_dt_s);
+    const Eigen::Vector3d b = spline.Position(t);
+    if (leading) {
+      if (Blocked(map, b, unknown_is_occupied) &&
+          map.State(b) != map::CellState::kOccupied &&
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+        a = b;
+        continue;
+      }
+      leading = false;
+      if (!Blocked(map, b, unknown_is_occupied)) {
+        a = b;
+        continue;  // this step leaves the start's inflation
+      }
+    }
+    const map::SegmentTraversal tr =
+        map.TraverseSegment(a, b, map::OccupancyMap::kInflated);
+    const bool hit = tr.first_occupied.has_value() ||
+                     (unknown_is_occupied && tr.first_unknown.has_value());
+    if (hit) {
+      if (first < 0.0) first = t;
+      if (!all_times) return first;
+      all_times->push_back(t);
+    }
+    a = b;
+  }
+  return first;
+}
+
+OptimizeResult BsplineOptimizer::Optimize(
+    const map::OccupancyMap& map,
+    const std::vector<Eigen::Vector3d>& guide_world,
+    Eigen::Matrix3Xd control_points, double knot_span_s,
+    const OptimizerLimits& limits) const {
+  OptimizeResult result;
+  const int n = static_cast<int>(control_points.cols());
+  const int m = n - 2 * kDegree;
+  const double sample_dt = limits.collision_sample_dt_s;
+  std::vector<std::vector<Anchor>> anchors(n);
+
+  LBFGSpp::LBFGSParam<double> param;
+  param.epsilon_rel = config_.gradient_tolerance;
+  param.epsilon = 1e-8;
+  param.max_iterations = config_.max_iterations;
+  param.linesearch = LBFGSpp::LBFGS_LINESEARCH_BACKTRACKING_STRONG_WOLFE;
+  LBFGSpp::LBFGSSolver<double, LBFGSpp::LineSearchNocedalWright> solver(param);
+
+  std::vector<double> hits;
+  for (int round = 0; round < std::max(1, config_.max_rebound_rounds);
+       ++round) {
+    if (m > 0) {
+      Objective objective(config_, limits, control_points, knot_span_s,
+                          anchors);
+      Eigen::VectorXd x = Eigen::Map<const Eigen::VectorXd>(
+          control_points.middleCols(kDegree, m).data(), 3 * m);
+      double fx = 0.0;
+      try {
+        result.iterations += solver.minimize(objective, x, fx);
+      } catch (const std::exception& e) {
+        if (std::getenv("BLINDSPOT_DEBUG"))
+          std::fprintf(stderr, "lbfgs: %s\n", e.what());
+        // Line search could not progress: keep the best point evaluated.
+      }
+      if (objective.best_x().size() == x.size()) x = objective.best_x();
+      control_points.middleCols(kDegree, m) =
+          Eigen::Map<const Eigen::Matrix3Xd>(x.data(), 3, m);
+    }
+    result.rounds = round + 1;
+    FirstCollision(map, control_points, knot_span_s, limits.unknown_is_occupied,
+                   sample_dt, &hits);
+    if (hits.empty()) {
+      result.collision_free = true;
+      break;
+    }
+    if (m <= 0) break;
+    // Rebound: one anchor per affected free control point and round.
+    const trajectory::UniformBspline spline(control_points, knot_span_s,
+                                            kDegree);
+    std::vector<bool> anchored(n, false);
+    for (double t : hits) {
+      const Eigen::Vector3d x = spline.Position(t);
+      const Eigen::Vector3d g = NearestOnPolyline(guide_world, x);
+      const Eigen::Vector3d dir = g - x;
+      const double len = dir.norm();
+      if (len < 1e-9) continue;
+      const Eigen::Vector3d v = dir / len;
+      // Surface: where the ray from x toward the guide leaves the obstacle.
+      const double step = 0.25 * map.resolution();
+      Eigen::Vector3d p = g;
+      for (double s = 0.0; s <= len; s += step) {
+        const Eigen::Vector3d y = x + s * v;
+        if (!Blocked(map, y, limits.unknown_is_occupied)) {
+          p = y;
+          break;
+        }
+      }
+      const int span = std::clamp(static_cast<int>(std::floor(t / knot_span_s)),
+                                  0, n - kDegree - 1);
+      for (int i = span; i <= span + kDegree; ++i) {
+        if (i < kDegree || i >= n - kDegree || anchored[i]) continue;
+        anchored[i] = true;
+        anchors[i].push_back({p, v});
+        ++result.anchor_pairs;
+      }
+    }
+  }
+  result.control_points = std::move(control_points);
+  return result;
+}
+
+}  // namespace blindspot::initial

@@ -1,0 +1,317 @@
+#include "core/initial/initial_planner.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "core/initial/plan_error.h"
+
+namespace blindspot::initial {
+namespace {
+
+using Eigen::Vector3d;
+constexpr int kDegree = 3;
+
+bool AllFinite(const Vector3d& v) { return v.allFinite(); }
+
+std::string Fmt(const Vector3d& v) {
+  return absl::StrCat("(", v.x(), ", ", v.y(), ", ", v.z(), ")");
+}
+
+// Whether the straight segment a -> b is free for the planner.
+bool SegmentFree(const map::OccupancyMap& map, const Vector3d& a,
+                 const Vector3d& b, bool unknown_is_occupied) {
+  const map::SegmentTraversal tr =
+      map.TraverseSegment(a, b, map::OccupancyMap::kInflated);
+  return !tr.first_occupied && !(unknown_is_occupied && tr.first_unknown);
+}
+
+// Greedy line-of-sight pruning: from each kept vertex jump to the farthest
+// following vertex still visible through free cells. The first vertex is
+// never skipped past when the start lies in inflation (no line leaves it).
+std::vector<Vector3d> PrunePath(const map::OccupancyMap& map,
+                                const std::vector<Vector3d>& path,
+                                bool unknown_is_occupied) {
+  if (path.size() <= 2) return path;
+  std::vector<Vector3d> out = {path.front()};
+  size_t i = 0;
+  while (i + 1 < path.size()) {
+    size_t j = i + 1;
+    while (j + 1 < path.size() &&
+           SegmentFree(map, path[i], path[j + 1], unknown_is_occupied)) {
+      ++j;
+    }
+    out.push_back(path[j]);
+    i = j;
+  }
+  return out;
+}
+
+// Point at arc length s along the polyline (clamped).
+Vector3d AlongPolyline(const std::vector<Vector3d>& line, double s) {
+  for (size_t i = 1; i < line.size(); ++i) {
+    const double len = (line[i] - line[i - 1]).norm();
+    if (s <= len || i + 1 == line.size()) {
+      const double f = len > 0.0 ? std::clamp(s / len, 0.0, 1.0) : 1.0;
+      return line[i - 1] + f * (line[i] - line[i - 1]);
+    }
+    s -= len;
+  }
+  return line.back();
+}
+
+// Trapezoidal (or triangular) speed profile over length L from speed v0 to
+// rest, peak speed vmax, acceleration a. Distance travelled at time t.
+struct SpeedProfile {
+  double length, v0, vmax, a;
+  double t_acc = 0, t_cruise = 0, t_dec = 0, v_peak = 0;
+
+  SpeedProfile(double L, double v_start, double v_max, double acc)
+      : length(L), v0(std::min(v_start, v_max)), vmax(v_max), a(acc) {
+    // Peak speed reachable: accelerate from v0 then brake to 0 within L.
+    const double v_tri = std::sqrt(std::max(0.0, a * L + 0.5 * v0 * v0));
+    v_peak = std::max(v0, std::min(vmax, v_tri));
+    t_acc = (v_peak - v0) / a;
+    t_dec = v_peak / a;
+    const double d_acc = 0.5 * (v0 + v_peak) * t_acc;
+    const double d_dec = 0.5 * v_peak * t_dec;
+    t_cruise = std::max(0.0, (L - d_acc - d_dec) / std::max(v_peak, 1e-9));
+  }
+  double Duration() const { return t_acc + t_cruise + t_dec; }
+  double Distance(double t) const {
+    if (t <= t_acc) return v0 * t + 0.5 * a * t * t;
+    const double d_acc = 0.5 * (v0 + v_peak) * t_acc;
+    t -= t_acc;
+    if (t <= t_cruise) return d_acc + v_peak * t;
+    const double d_cr = v_peak * t_cruise;
+    t = std::min(t - t_cruise, t_dec);
+    return std::min(length, d_acc + d_cr + v_peak * t - 0.5 * a * t * t);
+  }
+};
+
+// The first three control points of a uniform cubic B-spline whose start
+// state is (p, v, a): p = (Q0 + 4 Q1 + Q2) / 6, v = (Q2 - Q0) / (2 dt),
+// a = (Q0 - 2 Q1 + Q2) / dt^2.
+void SetStartState(const trajectory::BoundaryState& s, double dt,
+                   Eigen::Matrix3Xd* q) {
+  const Vector3d q1 = s.p - s.a * dt * dt / 6.0;
+  q->col(1) = q1;
+  q->col(0) = q1 + 0.5 * s.a * dt * dt - s.v * dt;
+  q->col(2) = q1 + 0.5 * s.a * dt * dt + s.v * dt;
+}
+
+// Largest ratio of a velocity / acceleration control point over its
+// per-axis limit, over the control points that involve a free point (the
+// start state's own are the caller's). Returns {v_ratio, a_ratio}.
+std::pair<double, double> LimitRatios(const Eigen::Matrix3Xd& q, double dt,
+                                      double vmax, double amax) {
+  const int n = static_cast<int>(q.cols());
+  double v = 0.0, a = 0.0;
+  for (int i = kDegree - 1; i + 1 < n; ++i) {
+    v = std::max(v, ((q.col(i + 1) - q.col(i)) / dt).cwiseAbs().maxCoeff());
+  }
+  for (int i = 1; i + 2 < n; ++i) {
+    a = std::max(a, ((q.col(i + 2) - 2.0 * q.col(i + 1) + q.col(i)) / (dt * dt))
+                        .cwiseAbs()
+                        .maxCoeff());
+  }
+  return {v / vmax, a / amax};
+}
+
+}  // namespace
+
+absl::Status ValidateInitialPlannerConfig(const InitialPlannerConfig& c) {
+  auto positive = [](double v, const char* name) -> absl::Status {
+    if (!(v > 0.0) || !std::isfinite(v)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, " must be finite and > 0, got ", v));
+    }
+    return absl::OkStatus();
+  };
+  for (auto [v, name] : std::initializer_list<std::pair<double, const char*>>{
+           {c.max_speed_mps, "max_speed_mps"},
+           {c.max_accel_mps2, "max_accel_mps2"},
+           {c.planning_horizon_m, "planning_horizon_m"},
+           {c.control_point_spacing_m, "control_point_spacing_m"},
+           {c.collision_check_cell_fraction, "collision_check_cell_fraction"},
+           {c.astar.heuristic_weight, "astar.heuristic_weight"},
+           {c.optimizer.lambda_smoothness, "optimizer.lambda_smoothness"},
+           {c.optimizer.gradient_tolerance, "optimizer.gradient_tolerance"}}) {
+    if (absl::Status s = positive(v, name); !s.ok()) return s;
+  }
+  if (c.limit_tolerance < 0.0) {
+    return absl::InvalidArgumentError("limit_tolerance must be >= 0");
+  }
+  if (c.max_time_reallocations < 0) {
+    return absl::InvalidArgumentError("max_time_reallocations must be >= 0");
+  }
+  if (c.astar.max_expansions <= 0) {
+    return absl::InvalidArgumentError("astar.max_expansions must be > 0");
+  }
+  if (c.astar.search_margin_m < 0.0) {
+    return absl::InvalidArgumentError("astar.search_margin_m must be >= 0");
+  }
+  if (c.optimizer.lambda_feasibility < 0.0 ||
+      c.optimizer.lambda_collision < 0.0 || c.optimizer.clearance_m < 0.0) {
+    return absl::InvalidArgumentError(
+        "optimizer.lambda_feasibility, lambda_collision and clearance_m must "
+        "be >= 0");
+  }
+  if (c.optimizer.max_iterations <= 0 || c.optimizer.max_rebound_rounds <= 0) {
+    return absl::InvalidArgumentError(
+        "optimizer.max_iterations and max_rebound_rounds must be > 0");
+  }
+  return absl::OkStatus();
+}
+
+AstarBsplinePlanner::AstarBsplinePlanner(const InitialPlannerConfig& config)
+    : config_(config), astar_(config.astar), optimizer_(config.optimizer) {}
+
+absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
+    const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+    const Vector3d& goal_world) {
+  if (!AllFinite(start.p) || !AllFinite(start.v) || !AllFinite(start.a)) {
+    return MakePlanError(PlanError::kInvalidRequest,
+                         "start p, v and a must be finite");
+  }
+  if (!AllFinite(goal_world)) {
+    return MakePlanError(PlanError::kInvalidRequest, "goal must be finite");
+  }
+  const bool conservative = config_.astar.unknown_is_occupied;
+  InitialPlan plan;
+  const map::Index3 start_cell = map.IndexOf(start.p);
+  if (!map.window().Contains(start_cell) || !map.InBounds(start_cell)) {
+    return MakePlanError(PlanError::kStartOutsideMap,
+                         absl::StrCat("start ", Fmt(start.p),
+                                      " is outside the local window or the "
+                                      "map bounds"));
+  }
+  if (map.State(start_cell) == map::CellState::kOccupied) {
+    return MakePlanError(
+        PlanError::kStartInObstacle,
+        absl::StrCat("start ", Fmt(start.p), " lies in an occupied cell"));
+  }
+
+  // 1. Local goal on the straight line, within the horizon and the window,
+  // moved back toward the start until passable.
+  const Vector3d to_goal = goal_world - start.p;
+  const double goal_dist = to_goal.norm();
+  Vector3d local_goal = goal_world;
+  if (goal_dist > config_.planning_horizon_m) {
+    local_goal = start.p + to_goal * (config_.planning_horizon_m / goal_dist);
+  }
+  {
+    const double line_len = (local_goal - start.p).norm();
+    const double step = 0.5 * map.resolution();
+    const int start_margin = map.window().inflation_cells();
+    double s = line_len;
+    Vector3d candidate = local_goal;
+    bool found = false;
+    while (s >= 0.0) {
+      candidate =
+          line_len > 0.0
+              ? Vector3d(start.p + (local_goal - start.p) * (s / line_len))
+              : start.p;
+      const map::Index3 cell = map.IndexOf(candidate);
+      if (map.window().ContainsWithMargin(cell, 0) &&
+          astar_.Passable(map, cell)) {
+        found = true;
+        break;
+      }
+      // Within the start's own inflation the start cell itself is the goal.
+      if ((cell - start_cell).cwiseAbs().maxCoeff() <= start_margin) break;
+      s -= step;
+    }
+    if (!found) {
+      return MakePlanError(
+          PlanError::kGoalUnreachable,
+          absl::StrCat("no passable cell on the line from the start ",
+                       Fmt(start.p), " to the goal ", Fmt(goal_world),
+                       " within the local window"));
+    }
+    plan.local_goal_moved = (candidate - local_goal).norm() > 1e-9;
+    local_goal = candidate;
+  }
+  plan.local_goal = local_goal;
+  plan.reached_final_goal =
+      (local_goal - goal_world).norm() <= map.resolution();
+
+  // 2. A* and pruning.
+  // When the local goal is only a point on the line to a farther goal, it
+  // may lie in a pocket the vehicle cannot reach: then aim for the reachable
+  // cell nearest to it. A requested goal within the horizon must be reached.
+  const bool allow_partial = !plan.reached_final_goal;
+  absl::StatusOr<AstarResult> astar =
+      astar_.Search(map, start.p, local_goal, allow_partial);
+  if (!astar.ok()) return astar.status();
+  if (!astar->reached_goal) {
+    plan.local_goal = local_goal = astar->path_world.back();
+    plan.local_goal_moved = true;
+  }
+  plan.astar_expansions = astar->expansions;
+  plan.astar_path = std::move(astar->path_world);
+  plan.guide_path = PrunePath(map, plan.astar_path, conservative);
+
+  // 3. Time allocation and control points.
+  double length = 0.0;
+  for (size_t i = 1; i < plan.guide_path.size(); ++i) {
+    length += (plan.guide_path[i] - plan.guide_path[i - 1]).norm();
+  }
+  const Vector3d first_dir =
+      plan.guide_path.size() >= 2 && length > 0.0
+          ? Vector3d((plan.guide_path[1] - plan.guide_path[0]).normalized())
+          : Vector3d::Zero();
+  const SpeedProfile profile(length, std::max(0.0, start.v.dot(first_dir)),
+                             config_.max_speed_mps, config_.max_accel_mps2);
+  double dt = config_.control_point_spacing_m / config_.max_speed_mps;
+  const int k_max =
+      std::max(kDegree, static_cast<int>(std::ceil(profile.Duration() / dt)));
+  const int n = k_max + kDegree;
+  Eigen::Matrix3Xd q(3, n);
+  for (int k = 0; k <= k_max; ++k) {
+    q.col(k + 1) = AlongPolyline(plan.guide_path, profile.Distance(k * dt));
+  }
+  q.col(n - 1) = local_goal;
+  for (int i = n - kDegree; i < n; ++i) q.col(i) = local_goal;
+  SetStartState(start, dt, &q);
+
+  // 4. Optimize, re-time while the limits are exceeded.
+  OptimizerLimits limits;
+  limits.max_speed_mps = config_.max_speed_mps;
+  limits.max_accel_mps2 = config_.max_accel_mps2;
+  limits.unknown_is_occupied = conservative;
+  limits.collision_sample_dt_s = config_.collision_check_cell_fraction *
+                                 map.resolution() / config_.max_speed_mps;
+  for (int r = 0;; ++r) {
+    OptimizeResult opt =
+        optimizer_.Optimize(map, plan.guide_path, q, dt, limits);
+    plan.optimizer_iterations += opt.iterations;
+    plan.rebound_rounds += opt.rounds;
+    if (!opt.collision_free) {
+      return MakePlanError(
+          PlanError::kOptimizerFailed,
+          absl::StrCat("the optimized B-spline still collides after ",
+                       opt.rounds, " rebound rounds (", opt.anchor_pairs,
+                       " anchors)"));
+    }
+    q = std::move(opt.control_points);
+    const auto [v_ratio, a_ratio] =
+        LimitRatios(q, dt, config_.max_speed_mps, config_.max_accel_mps2);
+    const double ratio = std::max({1.0, v_ratio, std::sqrt(a_ratio)});
+    if (ratio <= 1.0 + config_.limit_tolerance) break;
+    if (r >= config_.max_time_reallocations) {
+      return MakePlanError(PlanError::kInfeasible,
+                           absl::StrCat("limits still exceeded after ", r,
+                                        " re-timings: velocity at ", v_ratio,
+                                        " x max_speed_mps, acceleration at ",
+                                        a_ratio, " x max_accel_mps2"));
+    }
+    dt *= ratio * (1.0 + config_.limit_tolerance);
+    SetStartState(start, dt, &q);
+    ++plan.time_reallocations;
+  }
+  plan.trajectory = trajectory::UniformBspline(std::move(q), dt, kDegree);
+  return plan;
+}
+
+}  // namespace blindspot::initial

@@ -1,0 +1,115 @@
+// The initial planner (paper section 3.1, ALGORITHM.md section 1): A* on the
+// local window from the vehicle to the local goal, then a uniform cubic
+// B-spline refined for smoothness, feasibility and collision, re-timed when
+// the limits are exceeded. The occlusion framework needs only the
+// InitialPlanner interface ("map + state + goal -> parameterized
+// trajectory"), so this stage can be swapped.
+//
+// Steps of AstarBsplinePlanner::Plan:
+//  1. Local goal: the goal, or the point at planning_horizon_m on the
+//     straight line to it; then clipped to the window; a local goal in an
+//     (inflated) obstacle, or unknown in conservative mode, moves back
+//     along the line toward the start to the nearest passable cell.
+//  2. A* (astar.h), then line-of-sight pruning of the path on the inflated
+//     map (the guide polyline).
+//  3. Time allocation: a trapezoidal speed profile along the guide (from the
+//     start speed along it, to rest at the local goal, at max speed and max
+//     acceleration), sampled every knot span (control_point_spacing_m /
+//     max_speed_mps) to seed the control points; the first three carry the
+//     start state (p, v, a) exactly, the last three the local goal at rest.
+//  4. Optimization (bspline_optimizer.h), then re-timing: when a velocity or
+//     acceleration control point exceeds the per-axis limits (the spline
+//     lies in their convex hull, so the sampled curve then respects them
+//     too) the knot span grows by the excess ratio and step 4 repeats.
+//
+// Usage:
+//   AstarBsplinePlanner planner(InitialPlannerConfig{});
+//   absl::StatusOr<InitialPlan> plan = planner.Plan(map, start, goal);
+//   if (!plan.ok()) { ... GetPlanError(plan.status()) ... }
+//
+// Thread safety: not thread-safe (reuses A* storage); one per vehicle.
+#ifndef BLINDSPOT_CORE_INITIAL_INITIAL_PLANNER_H_
+#define BLINDSPOT_CORE_INITIAL_INITIAL_PLANNER_H_
+
+#include <Eigen/Core>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "core/initial/astar.h"
+#include "core/initial/bspline_optimizer.h"
+#include "core/map/occupancy_map.h"
+#include "core/trajectory/trajectory.h"
+#include "core/trajectory/uniform_bspline.h"
+
+namespace blindspot::initial {
+
+struct InitialPlannerConfig {
+  // Per-axis velocity limit, m/s (paper: 5 partial routes, 4 full).
+  double max_speed_mps = 5.0;
+  // Per-axis acceleration limit, m/s^2 (ALGORITHM.md section 0: 4).
+  double max_accel_mps2 = 4.0;
+  // Distance to the local goal when the goal is farther, metres (EGO: 7.5).
+  double planning_horizon_m = 7.5;
+  // Spacing of control points at max speed, metres; the knot span is
+  // control_point_spacing_m / max_speed_mps (EGO-Planner: 0.4 m).
+  double control_point_spacing_m = 0.4;
+  // Re-timing rounds before PlanError::kInfeasible.
+  int max_time_reallocations = 4;
+  // Relative excess over a limit that re-timing tolerates.
+  double limit_tolerance = 1e-3;
+  // Sampling step of the final collision check, as a fraction of the time
+  // to cross one cell at max speed.
+  double collision_check_cell_fraction = 0.5;
+  AstarConfig astar;
+  BsplineOptimizerConfig optimizer;
+};
+
+// InvalidArgument naming the field when a parameter is out of range.
+absl::Status ValidateInitialPlannerConfig(const InitialPlannerConfig& config);
+
+// The planner's output: the trajectory and how it was obtained.
+struct InitialPlan {
+  trajectory::UniformBspline trajectory;  // local time 0 = the start state
+  Eigen::Vector3d local_goal = Eigen::Vector3d::Zero();
+  bool local_goal_moved = false;            // clipped or moved out of obstacle
+  bool reached_final_goal = false;          // local goal is the requested goal
+  std::vector<Eigen::Vector3d> astar_path;  // raw A* cells
+  std::vector<Eigen::Vector3d> guide_path;  // pruned polyline
+  int astar_expansions = 0;
+  int optimizer_iterations = 0;
+  int rebound_rounds = 0;
+  int time_reallocations = 0;
+};
+
+class InitialPlanner {
+ public:
+  virtual ~InitialPlanner() = default;
+  // A trajectory starting exactly at `start` and ending at rest at the
+  // local goal for `goal_world`, collision-free on the inflated map. Errors
+  // are typed (plan_error.h).
+  virtual absl::StatusOr<InitialPlan> Plan(
+      const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+      const Eigen::Vector3d& goal_world) = 0;
+};
+
+class AstarBsplinePlanner : public InitialPlanner {
+ public:
+  // Precondition: ValidateInitialPlannerConfig(config).ok().
+  explicit AstarBsplinePlanner(const InitialPlannerConfig& config);
+
+  absl::StatusOr<InitialPlan> Plan(const map::OccupancyMap& map,
+                                   const trajectory::BoundaryState& start,
+                                   const Eigen::Vector3d& goal_world) override;
+
+  const InitialPlannerConfig& config() const { return config_; }
+
+ private:
+  InitialPlannerConfig config_;
+  AstarSearch astar_;
+  BsplineOptimizer optimizer_;
+};
+
+}  // namespace blindspot::initial
+
+#endif  // BLINDSPOT_CORE_INITIAL_INITIAL_PLANNER_H_

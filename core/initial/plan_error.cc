@@ -1,0 +1,64 @@
+#include "core/initial/plan_error.h"
+
+#include <array>
+
+#include "absl/strings/cord.h"
+#include "absl/strings/str_cat.h"
+
+namespace blindspot::initial {
+namespace {
+
+constexpr absl::string_view kPayloadUrl = "type.blindspot/initial.PlanError";
+
+struct ErrorInfo {
+  PlanError error;
+  const char* name;
+  absl::StatusCode code;
+};
+
+constexpr std::array<ErrorInfo, 8> kErrors = {{
+    {PlanError::kInvalidRequest, "INVALID_REQUEST",
+     absl::StatusCode::kInvalidArgument},
+    {PlanError::kStartInObstacle, "START_IN_OBSTACLE",
+     absl::StatusCode::kFailedPrecondition},
+    {PlanError::kStartOutsideMap, "START_OUTSIDE_MAP",
+     absl::StatusCode::kOutOfRange},
+    {PlanError::kGoalUnreachable, "GOAL_UNREACHABLE",
+     absl::StatusCode::kNotFound},
+    {PlanError::kNoPath, "NO_PATH", absl::StatusCode::kNotFound},
+    {PlanError::kSearchLimit, "SEARCH_LIMIT",
+     absl::StatusCode::kResourceExhausted},
+    {PlanError::kOptimizerFailed, "OPTIMIZER_FAILED",
+     absl::StatusCode::kAborted},
+    {PlanError::kInfeasible, "INFEASIBLE", absl::StatusCode::kOutOfRange},
+}};
+
+const ErrorInfo& Info(PlanError error) {
+  for (const ErrorInfo& info : kErrors) {
+    if (info.error == error) return info;
+  }
+  return kErrors[0];
+}
+
+}  // namespace
+
+const char* PlanErrorName(PlanError error) { return Info(error).name; }
+
+absl::Status MakePlanError(PlanError error, absl::string_view message) {
+  const ErrorInfo& info = Info(error);
+  absl::Status status(info.code, absl::StrCat(info.name, ": ", message));
+  status.SetPayload(kPayloadUrl, absl::Cord(info.name));
+  return status;
+}
+
+std::optional<PlanError> GetPlanError(const absl::Status& status) {
+  if (status.ok()) return std::nullopt;
+  auto payload = status.GetPayload(kPayloadUrl);
+  if (!payload) return std::nullopt;
+  for (const ErrorInfo& info : kErrors) {
+    if (*payload == info.name) return info.error;
+  }
+  return std::nullopt;
+}
+
+}  // namespace blindspot::initial

@@ -1,0 +1,7 @@
+add_library(blindspot_map
+  occupancy_map.cc
+)
+target_include_directories(blindspot_map PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(blindspot_map
+  PUBLIC Eigen3::Eigen absl::status absl::statusor blindspot_octomap
+  PRIVATE absl::strings)

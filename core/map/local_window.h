@@ -1,0 +1,113 @@
+// LocalWindow: the dense ring-buffer grid around the vehicle that every
+// planning hot loop reads (OccupancyMap owns one; see occupancy_map.h).
+// Cells are addressed by global index (floor(p / resolution) per axis); the
+// window covers [origin, origin + size) and maps a global index to storage
+// by taking it modulo the size per axis, so scrolling moves no data.
+//
+// The accessors here are inline and do no bounds checks beyond what they
+// state: callers test Contains() first.
+//
+// Thread safety: thread-compatible.
+#ifndef BLINDSPOT_CORE_MAP_LOCAL_WINDOW_H_
+#define BLINDSPOT_CORE_MAP_LOCAL_WINDOW_H_
+
+#include <cstdint>
+#include <vector>
+
+#include <Eigen/Core>
+
+namespace blindspot::map {
+
+// The three cell states of the paper: X_free, X_occ, X_unk.
+enum class CellState : uint8_t { kUnknown = 0, kFree = 1, kOccupied = 2 };
+
+const char* CellStateName(CellState state);
+
+// Global integer cell index: floor(p / resolution) per axis.
+using Index3 = Eigen::Vector3i;
+
+class LocalWindow {
+ public:
+  LocalWindow() = default;
+
+  // Global index of the window's min corner, and its size in cells.
+  const Index3& origin() const { return origin_; }
+  const Index3& size() const { return size_; }
+  int64_t num_cells() const {
+    return int64_t{size_.x()} * size_.y() * size_.z();
+  }
+
+  bool Contains(const Index3& g) const {
+    const Index3 d = g - origin_;
+    return d.x() >= 0 && d.y() >= 0 && d.z() >= 0 && d.x() < size_.x() &&
+           d.y() < size_.y() && d.z() < size_.z();
+  }
+  // True when all cells within `margin` cells of g are in the window.
+  bool ContainsWithMargin(const Index3& g, int margin) const {
+    const Index3 d = g - origin_;
+    return d.x() >= margin && d.y() >= margin && d.z() >= margin &&
+           d.x() < size_.x() - margin && d.y() < size_.y() - margin &&
+           d.z() < size_.z() - margin;
+  }
+
+  // Storage slot of a global index. Precondition: Contains(g).
+  int64_t Slot(const Index3& g) const {
+    const int x = Wrap(g.x(), size_.x());
+    const int y = Wrap(g.y(), size_.y());
+    const int z = Wrap(g.z(), size_.z());
+    return (int64_t{z} * size_.y() + y) * size_.x() + x;
+  }
+
+  // Precondition: Contains(g).
+  CellState StateAt(const Index3& g) const {
+    return static_cast<CellState>(cells_[Slot(g)].state);
+  }
+  // Occupied after inflation. Precondition: ContainsWithMargin(g,
+  // inflation_cells()); nearer the border use OccupancyMap's exact query.
+  bool InflatedAt(const Index3& g) const {
+    return cells_[Slot(g)].inflation_count > 0;
+  }
+  int inflation_cells() const { return inflation_cells_; }
+
+ private:
+  friend class OccupancyMap;
+  friend class OccupancyMapImpl;  // occupancy_map.cc: fusion, scrolling
+
+  static int Wrap(int v, int n) {
+    const int r = v % n;
+    return r < 0 ? r + n : r;
+  }
+
+  // One slot, stored together (array of structs) so that a ray step touches
+  // one cache line.
+  struct Cell {
+    float log_odds = 0.0f;  // meaningful only where state != kUnknown
+    // Per-scan deduplication during an insert: (scan number << kMarkBits) |
+    // flags; values below the current scan's base are stale. Replaces a hash
+    // set of touched cells.
+    uint32_t scan_mark = 0;
+    // Number of occupied cells (in the window) within the inflation radius.
+    uint16_t inflation_count = 0;
+    uint8_t state = 0;  // CellState
+    uint8_t dirty = 0;  // changed since the last write-back to the octree
+  };
+
+  Index3 origin_ = Index3::Zero();
+  Index3 size_ = Index3::Zero();
+  int inflation_cells_ = 0;
+  std::vector<Cell> cells_;  // per slot
+  // Offsets (cells) of the inflation sphere, and the same as slot offsets
+  // valid where the sphere does not wrap around the ring buffer.
+  std::vector<Index3> inflation_offsets_;
+  std::vector<int64_t> inflation_slot_offsets_;
+  uint32_t scan_number_ = 0;     // last insert's scan number
+  // Insert scratch: endpoint cells outside the window, an open-addressing
+  // set whose entries carry far_generation_ (see occupancy_map.cc).
+  std::vector<uint64_t> far_table_;
+  uint16_t far_generation_ = 0;
+  bool octree_inner_stale_ = false;  // leaves written without inner update
+};
+
+}  // namespace blindspot::map
+
+#endif  // BLINDSPOT_CORE_MAP_LOCAL_WINDOW_H_

@@ -1,0 +1,1189 @@
+// OccupancyMap: octree of record plus a dense ring-buffer window. See
+// occupancy_map.h for the contract; this file documents the algorithms.
+//
+// Insertion (one scan), following OctoMap's insertPointCloud(discretize=true)
+// semantics but fusing into the dense window instead of hash sets:
+//  1. Endpoints. Each point p at distance d from the sensor origin o:
+//     - d > max_range_m: the ray is cut at max_range_m; its target is the
+//       cell of o + (p - o) * max_range_m / d, which gets no hit;
+//     - p outside config.bounds_m (or its cell centre outside): target
+//       without a hit;
+//     - otherwise the cell of p is a hit target.
+//     Targets are deduplicated per cell (hits and free-only targets
+//     separately) with a per-scan mark stored in the window cell.
+//  2. Rays. For every target a 3D DDA runs from o to the target cell's
+//     centre (as OctoMap's discretize does) and gives every cell it crosses,
+//     except the target cell itself, one miss per scan. Cells marked as hits
+//     in step 1 are skipped, so a cell both crossed and hit gets only the
+//     hit. Cells outside the bounds are never touched.
+//  3. Hits are applied to the hit targets.
+//  Cells outside the window (rare with the default window and range) are
+//  collected in octomap::KeySets and fused into the octree directly.
+//
+// Log-odds arithmetic is OctoMap's, in float, with the values the octree
+// itself holds (getProbHitLog() etc.), so a window cell and an octree node
+// fed the same updates hold bit-identical values. A new cell starts at log
+// odds 0, as a new OctoMap node does.
+//
+// Inflation counters: every window cell counts the occupied window cells
+// whose centres lie within inflation_radius_m of its centre. They are
+// updated incrementally when a cell enters or leaves the occupied state and
+// fully recomputed after a scroll. They are exact for cells at least
+// inflation_cells() from the window border; elsewhere IsInflatedOccupied
+// brute-forces the sphere (window where inside, octree outside).
+#include "core/map/occupancy_map.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <limits>
+#include <utility>
+
+#include <octomap/OcTree.h>
+
+#include "absl/strings/str_cat.h"
+
+namespace blindspot::map {
+
+const char* CellStateName(CellState state) {
+  switch (state) {
+    case CellState::kUnknown:
+      return "unknown";
+    case CellState::kFree:
+      return "free";
+    case CellState::kOccupied:
+      return "occupied";
+  }
+  return "invalid";
+}
+
+namespace {
+
+// OctoMap's 16-level keys: key = global index + tree_max_val (2^15).
+constexpr int kOctreeKeyOffset = 1 << 15;
+constexpr int kMinIndex = -kOctreeKeyOffset;
+constexpr int kMaxIndex = kOctreeKeyOffset - 1;
+// Indices are clamped to this before the int cast (avoids UB for far
+// points; anything beyond kMaxIndex is off the octree anyway).
+constexpr double kIndexClamp = 1 << 30;
+// Tolerance, in cells, when rounding metric sizes to whole cells and when
+// testing leaf/cell overlaps while resampling .bt leaves.
+constexpr double kCellRoundingTolerance = 1e-6;
+// Inflation counters are uint16: the sphere of this radius (in cells) has
+// about 58,000 cells, below 65,535.
+constexpr int kMaxInflationRadiusCells = 24;
+// Upper bound on window cells (12 bytes each): 2^27 cells = 1.6 GB.
+constexpr int64_t kMaxWindowCells = int64_t{1} << 27;
+// A no-return depth pixel is cast as a return at this multiple of
+// max_range_m along its pixel ray, i.e. beyond range: free space up to
+// max_range_m and no hit.
+constexpr double kNoReturnDepthFactor = 2.0;
+constexpr double kMillimetresPerMetre = 1000.0;
+
+// Per-scan marks in LocalWindow::Cell::scan_mark.
+constexpr int kMarkBits = 3;
+constexpr uint32_t kMarkHit = 1;     // hit target of this scan
+constexpr uint32_t kMarkTarget = 2;  // free-only ray target of this scan
+constexpr uint32_t kMarkMiss = 4;    // got its miss in this scan
+constexpr uint32_t kMaxScanNumber = (uint32_t{1} << (32 - kMarkBits)) - 1;
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+inline int ToIndex(double scaled) {
+  const double f = std::floor(scaled);
+  if (!(f >= -kIndexClamp)) return static_cast<int>(-kIndexClamp);  // + NaN
+  if (f > kIndexClamp) return static_cast<int>(kIndexClamp);
+  return static_cast<int>(f);
+}
+
+inline bool KeyInRange(const Index3& g) {
+  return g.x() >= kMinIndex && g.x() <= kMaxIndex && g.y() >= kMinIndex &&
+         g.y() <= kMaxIndex && g.z() >= kMinIndex && g.z() <= kMaxIndex;
+}
+
+inline octomap::OcTreeKey KeyOf(const Index3& g) {
+  return octomap::OcTreeKey(static_cast<octomap::key_type>(g.x() + kOctreeKeyOffset),
+                            static_cast<octomap::key_type>(g.y() + kOctreeKeyOffset),
+                            static_cast<octomap::key_type>(g.z() + kOctreeKeyOffset));
+}
+
+inline Index3 IndexOfKey(const octomap::OcTreeKey& k) {
+  return Index3(int{k[0]} - kOctreeKeyOffset, int{k[1]} - kOctreeKeyOffset,
+                int{k[2]} - kOctreeKeyOffset);
+}
+
+// State of a cell in the octree (no window). Unknown = no node.
+CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
+  if (!KeyInRange(g)) return CellState::kUnknown;
+  const octomap::OcTreeNode* node = tree.search(KeyOf(g));
+  if (node == nullptr) return CellState::kUnknown;
+  return tree.isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
+}
+
+// 3D DDA (Amanatides & Woo 1987; ALGORITHM.md section 2: segment tests are
+// voxel traversals) from point a in cell ca to point b in cell cb. Steps one
+// axis at a time, so consecutive cells share a face (no gaps). The number of
+// steps per axis is fixed in advance to |cb - ca|, so the walk always ends
+// exactly in cb even when rounding would overshoot; the axis order follows
+// the ray's boundary crossings with OctoMap's tie-breaking (computeRayKeys).
+// Parameter t is the fraction of the segment a -> b.
+class GridRay {
+ public:
+  GridRay(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Index3& ca,
+          const Index3& cb, double resolution_m) {
+    num_steps_ = 0;
+    for (int i = 0; i < 3; ++i) {
+      const int n = cb[i] - ca[i];
+      left_[i] = std::abs(n);
+      num_steps_ += left_[i];
+      step_[i] = (n > 0) - (n < 0);
+      const double d = b[i] - a[i];
+      if (n == 0) {
+        t_max_[i] = kInf;
+        t_delta_[i] = kInf;
+      } else if (d == 0.0 || (d > 0.0) != (n > 0)) {
+        // Only reachable through rounding at a cell border: step at once.
+        t_max_[i] = 0.0;
+        t_delta_[i] = 0.0;
+      } else {
+        const double border = (ca[i] + (n > 0 ? 1 : 0)) * resolution_m;
+        t_max_[i] = (border - a[i]) / d;
+        t_delta_[i] = resolution_m / std::abs(d);
+      }
+    }
+  }
+  int num_steps() const { return num_steps_; }
+  int step(int axis) const { return step_[axis]; }
+
+  // Advances to the next cell; returns the axis stepped and the parameter at
+  // which the segment enters the new cell. Precondition: steps are left.
+  int Next(double* t_entry) {
+    const int dim = t_max_[0] < t_max_[1] ? (t_max_[0] < t_max_[2] ? 0 : 2)
+                                          : (t_max_[1] < t_max_[2] ? 1 : 2);
+    *t_entry = t_max_[dim];
+    if (--left_[dim] == 0) {
+      t_max_[dim] = kInf;
+    } else {
+      t_max_[dim] += t_delta_[dim];
+    }
+    return dim;
+  }
+
+ private:
+  int num_steps_;
+  int step_[3];
+  int left_[3];
+  double t_max_[3];
+  double t_delta_[3];
+};
+
+}  // namespace
+
+// Mutating algorithms on the window and the octree. Constructed per call:
+// it only caches the fusion constants.
+class OccupancyMapImpl {
+ public:
+  OccupancyMapImpl(const OccupancyMapConfig& config, octomap::OcTree* tree,
+                   LocalWindow* window)
+      : config_(config),
+        tree_(*tree),
+        w_(*window),
+        res_(config.resolution_m),
+        inv_res_(1.0 / config.resolution_m),
+        hit_(tree->getProbHitLog()),
+        miss_(tree->getProbMissLog()),
+        clamp_min_(tree->getClampingThresMinLog()),
+        clamp_max_(tree->getClampingThresMaxLog()),
+        threshold_(tree->getOccupancyThresLog()) {
+    bound_lo_ = Index3::Constant(kMinIndex);
+    bound_hi_ = Index3::Constant(kMaxIndex);
+    if (!config.bounds_m.isEmpty()) {
+      // Cells whose centres (i + 0.5) * res lie in [min, max].
+      for (int i = 0; i < 3; ++i) {
+        bound_lo_[i] = std::max(
+            bound_lo_[i], ToIndex(-std::floor(-(config.bounds_m.min()[i] *
+                                                    inv_res_ -
+                                                0.5))));
+        bound_hi_[i] = std::min(
+            bound_hi_[i], ToIndex(config.bounds_m.max()[i] * inv_res_ - 0.5));
+      }
+    }
+  }
+
+  // --- Geometry ------------------------------------------------------------
+  Index3 IndexOf(const Eigen::Vector3d& p) const {
+    // Same expression as OcTreeBaseImpl::coordToKey: floor(p * (1 / res)).
+    return Index3(ToIndex(inv_res_ * p.x()), ToIndex(inv_res_ * p.y()),
+                  ToIndex(inv_res_ * p.z()));
+  }
+  Eigen::Vector3d CenterOf(const Index3& g) const {
+    return (g.cast<double>().array() + 0.5).matrix() * res_;
+  }
+  bool InBounds(const Index3& g) const {
+    return (g.array() >= bound_lo_.array()).all() &&
+           (g.array() <= bound_hi_.array()).all();
+  }
+  const Index3& bound_lo() const { return bound_lo_; }
+  const Index3& bound_hi() const { return bound_hi_; }
+
+  // --- Cell updates ----------------------------------------------------------
+  CellState StateOf(float log_odds) const {
+    return log_odds >= threshold_ ? CellState::kOccupied : CellState::kFree;
+  }
+
+  // Adds `delta` to the inflation counters of the window cells within the
+  // inflation radius of g (g itself included).
+  void AdjustInflation(const Index3& g, int64_t slot, int delta) {
+    const int r = w_.inflation_cells_;
+    const Index3& n = w_.size_;
+    const Index3 local = g - w_.origin_;
+    bool fast = true;
+    for (int i = 0; i < 3 && fast; ++i) {
+      const int wrapped = LocalWindow::Wrap(g[i], n[i]);
+      fast = local[i] >= r && local[i] < n[i] - r && wrapped >= r &&
+             wrapped < n[i] - r;
+    }
+    LocalWindow::Cell* cells = w_.cells_.data();
+    if (fast) {
+      // The sphere is inside the window and does not wrap: plain offsets.
+      for (const int64_t offset : w_.inflation_slot_offsets_) {
+        cells[slot + offset].inflation_count =
+            static_cast<uint16_t>(cells[slot + offset].inflation_count + delta);
+      }
+      return;
+    }
+    for (const Index3& offset : w_.inflation_offsets_) {
+      const Index3 q = g + offset;
+      if (!w_.Contains(q)) continue;
+      LocalWindow::Cell& c = cells[w_.Slot(q)];
+      c.inflation_count = static_cast<uint16_t>(c.inflation_count + delta);
+    }
+  }
+
+  // Sets a window cell's value, maintaining inflation and the dirty flag.
+  void SetWindowCell(const Index3& g, int64_t slot, CellState state,
+                     float log_odds) {
+    LocalWindow::Cell& c = w_.cells_[slot];
+    const bool was_occupied = c.state == uint8_t(CellState::kOccupied);
+    const bool is_occupied = state == CellState::kOccupied;
+    c.state = static_cast<uint8_t>(state);
+    c.log_odds = state == CellState::kUnknown ? 0.0f : log_odds;
+    c.dirty = 1;
+    if (was_occupied != is_occupied) {
+      AdjustInflation(g, slot, is_occupied ? 1 : -1);
+    }
+  }
+
+  // One log-odds update of a window cell (OctoMap's updateNodeLogOdds).
+  void FuseWindowCell(const Index3& g, int64_t slot, float update) {
+    LocalWindow::Cell& c = w_.cells_[slot];
+    float value =
+        (c.state == uint8_t(CellState::kUnknown) ? 0.0f : c.log_odds) + update;
+    if (value < clamp_min_) value = clamp_min_;
+    if (value > clamp_max_) value = clamp_max_;
+    const uint8_t old_state = c.state;
+    const uint8_t new_state = static_cast<uint8_t>(StateOf(value));
+    c.log_odds = value;
+    c.state = new_state;
+    c.dirty = 1;
+    constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
+    if ((old_state == kOcc) != (new_state == kOcc)) {
+      AdjustInflation(g, slot, new_state == kOcc ? 1 : -1);
+    }
+  }
+
+  // --- Window <-> octree -----------------------------------------------------
+  void WriteBack(const Index3& g, int64_t slot) {
+    LocalWindow::Cell& c = w_.cells_[slot];
+    if (!c.dirty) return;
+    c.dirty = 0;
+    if (!KeyInRange(g)) return;
+    if (c.state == uint8_t(CellState::kUnknown)) {
+      tree_.deleteNode(KeyOf(g));
+    } else {
+      tree_.setNodeValue(KeyOf(g), c.log_odds, /*lazy_eval=*/true);
+    }
+    w_.octree_inner_stale_ = true;
+  }
+
+  void Load(const Index3& g, int64_t slot) {
+    LocalWindow::Cell& c = w_.cells_[slot];
+    c.dirty = 0;
+    c.inflation_count = 0;
+    const octomap::OcTreeNode* node =
+        KeyInRange(g) ? tree_.search(KeyOf(g)) : nullptr;
+    if (node == nullptr) {
+      c.state = uint8_t(CellState::kUnknown);
+      c.log_odds = 0.0f;
+    } else {
+      c.log_odds = node->getLogOdds();
+      c.state = static_cast<uint8_t>(StateOf(c.log_odds));
+    }
+  }
+
+  // Calls fn(g, slot) for every window cell, in storage-friendly order.
+  template <typename Fn>
+  void ForEachWindowCell(Fn fn) {
+    const Index3& o = w_.origin_;
+    const Index3& n = w_.size_;
+    for (int z = o.z(); z < o.z() + n.z(); ++z) {
+      for (int y = o.y(); y < o.y() + n.y(); ++y) {
+        const int64_t row =
+            (int64_t{LocalWindow::Wrap(z, n.z())} * n.y() +
+             LocalWindow::Wrap(y, n.y())) *
+            n.x();
+        int wx = LocalWindow::Wrap(o.x(), n.x());
+        for (int x = o.x(); x < o.x() + n.x(); ++x) {
+          fn(Index3(x, y, z), row + wx);
+          if (++wx == n.x()) wx = 0;
+        }
+      }
+    }
+  }
+
+  void LoadAll() {
+    ForEachWindowCell([&](const Index3& g, int64_t slot) { Load(g, slot); });
+    RecomputeInflation();
+  }
+
+  void Sync() {
+    ForEachWindowCell(
+        [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
+    if (w_.octree_inner_stale_) {
+      tree_.updateInnerOccupancy();
+      tree_.prune();
+      w_.octree_inner_stale_ = false;
+    }
+  }
+
+  void RecomputeInflation() {
+    for (LocalWindow::Cell& c : w_.cells_) c.inflation_count = 0;
+    ForEachWindowCell([&](const Index3& g, int64_t slot) {
+      if (w_.cells_[slot].state == uint8_t(CellState::kOccupied)) {
+        AdjustInflation(g, slot, 1);
+      }
+    });
+  }
+
+  void MoveOrigin(const Index3& new_origin) {
+    const Index3 old_origin = w_.origin_;
+    const Index3& n = w_.size_;
+    auto in_box = [&n](const Index3& g, const Index3& lo) {
+      const Index3 d = g - lo;
+      return (d.array() >= 0).all() && (d.array() < n.array()).all();
+    };
+    // Cells leaving: write back (same slots are reused by entering cells).
+    ForEachWindowCell([&](const Index3& g, int64_t slot) {
+      if (!in_box(g, new_origin)) WriteBack(g, slot);
+    });
+    w_.origin_ = new_origin;
+    ForEachWindowCell([&](const Index3& g, int64_t slot) {
+      if (!in_box(g, old_origin)) Load(g, slot);
+    });
+    RecomputeInflation();
+  }
+
+  // --- Queries -----------------------------------------------------------------
+  CellState State(const Index3& g) const {
+    if (w_.Contains(g)) return w_.StateAt(g);
+    return OctreeState(tree_, g);
+  }
+
+  bool InflatedBruteForce(const Index3& g) const {
+    for (const Index3& offset : w_.inflation_offsets_) {
+      if (State(Index3(g + offset)) == CellState::kOccupied) return true;
+    }
+    return false;
+  }
+
+  bool IsInflated(const Index3& g) const {
+    if (w_.ContainsWithMargin(g, w_.inflation_cells_)) return w_.InflatedAt(g);
+    return InflatedBruteForce(g);
+  }
+
+  // --- Inserts -------------------------------------------------------------------
+  struct Target {
+    Index3 cell;           // the ray's last cell (excluded from the misses)
+    bool hit;              // the last cell gets a hit
+    Eigen::Vector3d end;   // where the ray ends
+  };
+  struct Scan {
+    Eigen::Vector3d origin;
+    Index3 origin_cell;
+    Index3 window_wrap;  // Wrap(window origin), per axis
+    Index3 last_cell;    // endpoint cell of the previous point
+    uint32_t mark_base = 0;
+    double max_range_m = 0.0;
+    std::vector<Target> targets;
+    // Out-of-window ray cells (rare): deduplicated in key sets.
+    octomap::KeySet out_hits, out_misses;
+    InsertStats stats;
+  };
+
+  // Checks that every cell within max range of `origin` has an octree key.
+  absl::Status CheckSensorOrigin(const Eigen::Vector3d& origin,
+                                 const char* field) const {
+    if (!origin.allFinite()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, " must be finite, got (", origin.x(), ", ",
+                       origin.y(), ", ", origin.z(), ")"));
+    }
+    const int reach =
+        static_cast<int>(std::ceil(config_.max_range_m * inv_res_)) + 2;
+    const Index3 c = IndexOf(origin);
+    for (int i = 0; i < 3; ++i) {
+      if (c[i] - reach < kMinIndex || c[i] + reach > kMaxIndex) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            field, " is outside the map's addressable range (|coordinate| < ",
+            (kOctreeKeyOffset - reach) * res_, " m)"));
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  void BeginScan(const Eigen::Vector3d& origin, size_t num_points,
+                 Scan* scan) {
+    if (w_.scan_number_ >= kMaxScanNumber) {
+      for (LocalWindow::Cell& c : w_.cells_) c.scan_mark = 0;
+      w_.scan_number_ = 0;
+    }
+    ++w_.scan_number_;
+    scan->mark_base = w_.scan_number_ << kMarkBits;
+    scan->origin = origin;
+    scan->origin_cell = IndexOf(origin);
+    scan->max_range_m = config_.max_range_m;
+    scan->last_cell = Index3::Constant(std::numeric_limits<int>::min());
+    for (int i = 0; i < 3; ++i) {
+      scan->window_wrap[i] = LocalWindow::Wrap(w_.origin_[i], w_.size_[i]);
+    }
+    scan->targets.reserve(num_points / 4);
+    // Endpoint cells outside the window: open-addressing set, entries
+    // (generation << 48) | packed key, so it is never cleared between scans.
+    size_t table_size = 1024;
+    while (table_size < 2 * num_points) table_size *= 2;
+    if (w_.far_table_.size() < table_size) {
+      w_.far_table_.assign(table_size, 0);
+      w_.far_generation_ = 0;
+    }
+    if (++w_.far_generation_ == 0) {
+      std::fill(w_.far_table_.begin(), w_.far_table_.end(), 0);
+      w_.far_generation_ = 1;
+    }
+  }
+
+  // Inserts a key into this scan's far-endpoint set; false if present.
+  bool InsertFar(const Index3& cell) {
+    const octomap::OcTreeKey k = KeyOf(cell);
+    const uint64_t packed =
+        (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
+    const uint64_t entry = (uint64_t{w_.far_generation_} << 48) | packed;
+    const size_t mask = w_.far_table_.size() - 1;
+    // Fibonacci hashing of the packed key.
+    size_t i = static_cast<size_t>((packed * 0x9E3779B97F4A7C15ull) >> 20) &
+               mask;
+    for (;; i = (i + 1) & mask) {
+      uint64_t& e = w_.far_table_[i];
+      if (e == entry) return false;
+      if ((e >> 48) != w_.far_generation_) {
+        e = entry;
+        return true;
+      }
+    }
+  }
+
+  // Step 1 for one point (see the file comment). OctoMap's discretize: the
+  // point is replaced by its cell's centre, which decides range and bounds.
+  void AddEndpoint(const Eigen::Vector3d& p, Scan* scan) {
+    const Index3 cell = IndexOf(p);
+    if (cell == scan->last_cell) return;  // neighbouring pixels, same voxel
+    scan->last_cell = cell;
+    const Eigen::Vector3d& o = scan->origin;
+    LocalWindow::Cell* window_cell = nullptr;
+    if (!KeyInRange(cell)) {
+      // Beyond the octree (kilometres away): only its direction matters.
+      const Eigen::Vector3d diff = p - o;
+      const Eigen::Vector3d cut = o + diff * (scan->max_range_m / diff.norm());
+      scan->targets.push_back(Target{IndexOf(cut), false, cut});
+      return;
+    }
+    const Index3 local = cell - w_.origin_;
+    if (static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
+        static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
+        static_cast<unsigned>(local.z()) < unsigned(w_.size_.z())) {
+      int64_t slot = 0;
+      for (int i = 2; i >= 0; --i) {
+        int wi = local[i] + scan->window_wrap[i];
+        if (wi >= w_.size_[i]) wi -= w_.size_[i];
+        slot = slot * w_.size_[i] + wi;
+      }
+      window_cell = &w_.cells_[slot];
+      const uint32_t mark = std::max(window_cell->scan_mark, scan->mark_base);
+      if (mark & kMarkTarget) return;
+      window_cell->scan_mark = mark | kMarkTarget;
+    } else if (!InsertFar(cell)) {
+      return;
+    }
+    const Eigen::Vector3d centre = CenterOf(cell);
+    const Eigen::Vector3d diff = centre - o;
+    const double d2 = diff.squaredNorm();
+    if (d2 > scan->max_range_m * scan->max_range_m) {
+      // Cut at max range: free space up to there, no hit.
+      const Eigen::Vector3d cut = o + diff * (scan->max_range_m / std::sqrt(d2));
+      scan->targets.push_back(Target{IndexOf(cut), false, cut});
+      return;
+    }
+    if (!InBounds(cell)) {
+      ++scan->stats.outside_bounds;
+      scan->targets.push_back(Target{cell, false, centre});
+      return;
+    }
+    if (window_cell != nullptr) {
+      window_cell->scan_mark |= kMarkHit;
+    } else {
+      scan->out_hits.insert(KeyOf(cell));
+    }
+    scan->targets.push_back(Target{cell, true, centre});
+  }
+
+  // Per-point statistics (before deduplication).
+  void CountPoint(const Eigen::Vector3d& p, Scan* scan) const {
+    if ((p - scan->origin).squaredNorm() >
+        scan->max_range_m * scan->max_range_m) {
+      ++scan->stats.no_return;
+    }
+  }
+
+  // Gives the cells from the origin cell up to (excluding) `target` a miss.
+  // The hot loop: slot and in-window tests are updated incrementally.
+  void CastRay(const Target& t, Scan* scan) {
+    const Index3& target = t.cell;
+    const Index3& oc = scan->origin_cell;
+    GridRay ray(scan->origin, t.end, oc, target, res_);
+    // Cells after the origin cell to visit (the target cell is excluded).
+    const int n_cells = ray.num_steps() - 1;
+    if (n_cells < 0) return;
+
+    // Fast box: window ∩ bounds, per axis as [lo, lo + extent).
+    int lo[3];
+    unsigned extent[3];
+    int size[3];
+    int64_t stride[3];
+    int g[3], wrapped[3];
+    const Index3& o = w_.origin_;
+    stride[0] = 1;
+    stride[1] = w_.size_.x();
+    stride[2] = int64_t{w_.size_.x()} * w_.size_.y();
+    for (int i = 0; i < 3; ++i) {
+      size[i] = w_.size_[i];
+      lo[i] = std::max(o[i], bound_lo_[i]);
+      const int hi = std::min(o[i] + size[i] - 1, bound_hi_[i]);
+      extent[i] = hi >= lo[i] ? static_cast<unsigned>(hi - lo[i] + 1) : 0u;
+      g[i] = oc[i];
+      wrapped[i] = LocalWindow::Wrap(g[i], size[i]);
+    }
+    int64_t slot = wrapped[0] + stride[1] * wrapped[1] + stride[2] * wrapped[2];
+    LocalWindow::Cell* cells = w_.cells_.data();
+    const uint32_t base = scan->mark_base;
+
+    auto visit = [&]() {
+      if (static_cast<unsigned>(g[0] - lo[0]) < extent[0] &&
+          static_cast<unsigned>(g[1] - lo[1]) < extent[1] &&
+          static_cast<unsigned>(g[2] - lo[2]) < extent[2]) {
+        LocalWindow::Cell& c = cells[slot];
+        const uint32_t mark = std::max(c.scan_mark, base);
+        if (mark & (kMarkHit | kMarkMiss)) return;
+        c.scan_mark = mark | kMarkMiss;
+        ++scan->stats.free_updates;
+        FuseWindowCell(Index3(g[0], g[1], g[2]), slot, miss_);
+        return;
+      }
+      const Index3 cell(g[0], g[1], g[2]);
+      // Outside the fast box: either out of bounds (never touched) or
+      // outside the window (fused into the octree at the end).
+      if (!InBounds(cell) || w_.Contains(cell)) return;
+      scan->out_misses.insert(KeyOf(cell));
+    };
+
+    visit();  // the origin cell
+    double t_entry;
+    for (int k = 0; k < n_cells; ++k) {
+      const int d = ray.Next(&t_entry);
+      const int s = ray.step(d);
+      g[d] += s;
+      int wd = wrapped[d] + s;
+      if (wd == size[d]) {
+        wd = 0;
+        slot -= stride[d] * (size[d] - 1);
+      } else if (wd < 0) {
+        wd = size[d] - 1;
+        slot += stride[d] * (size[d] - 1);
+      } else {
+        slot += stride[d] * s;
+      }
+      wrapped[d] = wd;
+      visit();
+    }
+  }
+
+  void FinishScan(Scan* scan) {
+    scan->stats.rays = static_cast<int>(scan->targets.size());
+    for (const Target& t : scan->targets) CastRay(t, scan);
+    for (const Target& t : scan->targets) {
+      if (!t.hit) continue;
+      ++scan->stats.occupied_updates;
+      if (w_.Contains(t.cell)) {
+        FuseWindowCell(t.cell, w_.Slot(t.cell), hit_);
+      } else {
+        tree_.updateNode(KeyOf(t.cell), hit_, /*lazy_eval=*/true);
+        w_.octree_inner_stale_ = true;
+      }
+    }
+    for (const octomap::OcTreeKey& key : scan->out_misses) {
+      if (scan->out_hits.count(key)) continue;
+      ++scan->stats.free_updates;
+      tree_.updateNode(key, miss_, /*lazy_eval=*/true);
+      w_.octree_inner_stale_ = true;
+    }
+  }
+
+  // --- SetRegion -----------------------------------------------------------------
+  void SetRegion(const Eigen::AlignedBox3d& box, CellState state) {
+    if (box.isEmpty()) return;
+    Index3 lo, hi;
+    for (int i = 0; i < 3; ++i) {
+      // Cells whose centres (i + 0.5) * res lie in [min, max].
+      lo[i] = std::max(bound_lo_[i],
+                       ToIndex(-std::floor(-(box.min()[i] * inv_res_ - 0.5))));
+      hi[i] = std::min(bound_hi_[i], ToIndex(box.max()[i] * inv_res_ - 0.5));
+      if (lo[i] > hi[i]) return;
+    }
+    const float value = state == CellState::kOccupied ? clamp_max_ : clamp_min_;
+    for (int z = lo.z(); z <= hi.z(); ++z) {
+      for (int y = lo.y(); y <= hi.y(); ++y) {
+        for (int x = lo.x(); x <= hi.x(); ++x) {
+          const Index3 g(x, y, z);
+          if (w_.Contains(g)) {
+            SetWindowCell(g, w_.Slot(g), state, value);
+          } else if (state == CellState::kUnknown) {
+            tree_.deleteNode(KeyOf(g));
+            w_.octree_inner_stale_ = true;
+          } else {
+            tree_.setNodeValue(KeyOf(g), value, /*lazy_eval=*/true);
+            w_.octree_inner_stale_ = true;
+          }
+        }
+      }
+    }
+  }
+
+  // --- Resampling a loaded tree onto this grid -------------------------------
+  void ResampleFrom(const octomap::OcTree& source) {
+    const double tol = kCellRoundingTolerance * res_;
+    for (auto it = source.begin_leafs(); it != source.end_leafs(); ++it) {
+      const float value = it->getLogOdds();
+      const double half = 0.5 * it.getSize();
+      const octomap::point3d c = it.getCoordinate();
+      Index3 lo, hi;
+      for (int i = 0; i < 3; ++i) {
+        // Cells [j * res, (j + 1) * res) overlapping the leaf with positive
+        // volume.
+        lo[i] = std::max(kMinIndex, ToIndex((c(i) - half + tol) * inv_res_));
+        hi[i] = std::min(kMaxIndex,
+                         ToIndex(-std::floor(-((c(i) + half - tol) * inv_res_))) -
+                             1);
+        hi[i] = std::max(hi[i], lo[i]);
+      }
+      for (int z = lo.z(); z <= hi.z(); ++z) {
+        for (int y = lo.y(); y <= hi.y(); ++y) {
+          for (int x = lo.x(); x <= hi.x(); ++x) {
+            const octomap::OcTreeKey key = KeyOf(Index3(x, y, z));
+            const octomap::OcTreeNode* node = tree_.search(key);
+            if (node != nullptr && node->getLogOdds() >= value) continue;
+            tree_.setNodeValue(key, value, /*lazy_eval=*/true);
+          }
+        }
+      }
+    }
+    tree_.updateInnerOccupancy();
+    tree_.prune();
+  }
+
+ private:
+  const OccupancyMapConfig& config_;
+  octomap::OcTree& tree_;
+  LocalWindow& w_;
+  const double res_;
+  const double inv_res_;
+  const float hit_, miss_, clamp_min_, clamp_max_, threshold_;
+  Index3 bound_lo_, bound_hi_;
+};
+
+// ---------------------------------------------------------------------------
+// OccupancyMap
+// ---------------------------------------------------------------------------
+
+namespace {
+
+Index3 WindowCells(const OccupancyMapConfig& config) {
+  Index3 n;
+  for (int i = 0; i < 3; ++i) {
+    n[i] = static_cast<int>(std::ceil(config.window_size_m[i] /
+                                          config.resolution_m -
+                                      kCellRoundingTolerance));
+    n[i] = std::max(n[i], 1);
+  }
+  return n;
+}
+
+absl::Status CheckProbability(const char* field, double value, double lo,
+                              double hi) {
+  if (!(value > lo && value < hi)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        field, " must be in (", lo, ", ", hi, "), got ", value));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status OccupancyMap::ValidateConfig(const OccupancyMapConfig& config) {
+  if (!(std::isfinite(config.resolution_m) && config.resolution_m > 0.0)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "resolution_m must be > 0, got ", config.resolution_m));
+  }
+  const char* kAxis[3] = {"x", "y", "z"};
+  for (int i = 0; i < 3; ++i) {
+    const double s = config.window_size_m[i];
+    if (!(std::isfinite(s) && s > 0.0)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "window_size_m.", kAxis[i], " must be > 0, got ", s));
+    }
+    if (s / config.resolution_m > kOctreeKeyOffset) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "window_size_m.", kAxis[i], " must be at most ",
+          kOctreeKeyOffset * config.resolution_m, " m, got ", s));
+    }
+  }
+  const Index3 n = WindowCells(config);
+  if (int64_t{n.x()} * n.y() * n.z() > kMaxWindowCells) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "window_size_m / resolution_m gives ",
+        int64_t{n.x()} * n.y() * n.z(), " cells, more than ", kMaxWindowCells));
+  }
+  if (!(std::isfinite(config.window_recenter_distance_m) &&
+        config.window_recenter_distance_m >= 0.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("window_recenter_distance_m must be >= 0, got ",
+                     config.window_recenter_distance_m));
+  }
+  // Hits must raise and misses lower the occupancy.
+  if (auto s = CheckProbability("prob_hit", config.prob_hit, 0.5, 1.0);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = CheckProbability("prob_miss", config.prob_miss, 0.0, 0.5);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = CheckProbability("clamping_min", config.clamping_min, 0.0, 1.0);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = CheckProbability("clamping_max", config.clamping_max, 0.0, 1.0);
+      !s.ok()) {
+    return s;
+  }
+  if (!(config.clamping_min < config.clamping_max)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "clamping_min must be < clamping_max, got ", config.clamping_min,
+        " >= ", config.clamping_max));
+  }
+  if (auto s = CheckProbability("occupancy_threshold",
+                                config.occupancy_threshold, 0.0, 1.0);
+      !s.ok()) {
+    return s;
+  }
+  if (!(std::isfinite(config.max_range_m) && config.max_range_m > 0.0)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "max_range_m must be > 0, got ", config.max_range_m));
+  }
+  if (!(std::isfinite(config.inflation_radius_m) &&
+        config.inflation_radius_m >= 0.0)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "inflation_radius_m must be >= 0, got ", config.inflation_radius_m));
+  }
+  if (config.inflation_radius_m / config.resolution_m >
+      kMaxInflationRadiusCells) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "inflation_radius_m must be at most ",
+        kMaxInflationRadiusCells * config.resolution_m, " m (",
+        kMaxInflationRadiusCells, " cells), got ", config.inflation_radius_m));
+  }
+  if (!config.bounds_m.isEmpty() && !(config.bounds_m.min().allFinite() &&
+                                      config.bounds_m.max().allFinite())) {
+    return absl::InvalidArgumentError(
+        "bounds_m must have finite corners (or be empty for unbounded)");
+  }
+  return absl::OkStatus();
+}
+
+OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
+  const absl::Status status = ValidateConfig(config);
+  if (!status.ok()) {
+    std::fprintf(stderr, "OccupancyMap: invalid config: %s\n",
+                 status.ToString().c_str());
+    std::abort();
+  }
+  tree_ = std::make_unique<octomap::OcTree>(config.resolution_m);
+  tree_->setProbHit(config.prob_hit);
+  tree_->setProbMiss(config.prob_miss);
+  tree_->setClampingThresMin(config.clamping_min);
+  tree_->setClampingThresMax(config.clamping_max);
+  tree_->setOccupancyThres(config.occupancy_threshold);
+
+  window_ = std::make_unique<LocalWindow>();
+  LocalWindow& w = *window_;
+  w.size_ = WindowCells(config);
+  w.origin_ = -w.size_ / 2;  // centred on the world origin
+  w.cells_.assign(static_cast<size_t>(w.num_cells()), LocalWindow::Cell{});
+
+  // Inflation sphere: offsets d with |d| * res <= inflation_radius_m, tested
+  // in cell units with a rounding tolerance.
+  const double r_cells = config.inflation_radius_m / config.resolution_m;
+  const int r = static_cast<int>(std::floor(r_cells + kCellRoundingTolerance));
+  const double r2 = r_cells * r_cells + kCellRoundingTolerance;
+  w.inflation_cells_ = 0;
+  for (int dz = -r; dz <= r; ++dz) {
+    for (int dy = -r; dy <= r; ++dy) {
+      for (int dx = -r; dx <= r; ++dx) {
+        if (double(dx * dx + dy * dy + dz * dz) > r2) continue;
+        w.inflation_offsets_.emplace_back(dx, dy, dz);
+        w.inflation_slot_offsets_.push_back(
+            (int64_t{dz} * w.size_.y() + dy) * w.size_.x() + dx);
+        w.inflation_cells_ =
+            std::max({w.inflation_cells_, std::abs(dx), std::abs(dy),
+                      std::abs(dz)});
+      }
+    }
+  }
+}
+
+OccupancyMap::~OccupancyMap() = default;
+OccupancyMap::OccupancyMap(OccupancyMap&&) noexcept = default;
+OccupancyMap& OccupancyMap::operator=(OccupancyMap&&) noexcept = default;
+
+absl::StatusOr<OccupancyMap> OccupancyMap::Create(
+    const OccupancyMapConfig& config) {
+  if (absl::Status s = ValidateConfig(config); !s.ok()) return s;
+  return OccupancyMap(config);
+}
+
+absl::StatusOr<OccupancyMap> OccupancyMap::FromBtFile(
+    const std::string& path, const OccupancyMapConfig& config) {
+  if (absl::Status s = ValidateConfig(config); !s.ok()) return s;
+  {
+    std::ifstream probe(path, std::ios::binary);
+    if (!probe.is_open()) {
+      return absl::NotFoundError(
+          absl::StrCat("cannot open .bt file '", path, "'"));
+    }
+  }
+  OccupancyMap map(config);
+  // readBinary sets leaf log-odds to the reading tree's clamping values, so
+  // give it this map's fusion parameters first.
+  auto source = std::make_unique<octomap::OcTree>(config.resolution_m);
+  source->setProbHit(config.prob_hit);
+  source->setProbMiss(config.prob_miss);
+  source->setClampingThresMin(config.clamping_min);
+  source->setClampingThresMax(config.clamping_max);
+  source->setOccupancyThres(config.occupancy_threshold);
+  if (!source->readBinary(path)) {
+    return absl::DataLossError(
+        absl::StrCat("'", path, "' is not a readable OctoMap .bt file"));
+  }
+  const double source_res = source->getResolution();
+  if (std::abs(source_res - config.resolution_m) <=
+      kCellRoundingTolerance * config.resolution_m) {
+    map.tree_ = std::move(source);
+  } else {
+    OccupancyMapImpl(map.config_, map.tree_.get(), map.window_.get())
+        .ResampleFrom(*source);
+  }
+  OccupancyMapImpl(map.config_, map.tree_.get(), map.window_.get()).LoadAll();
+  ++map.revision_;
+  return map;
+}
+
+absl::Status OccupancyMap::SaveBt(const std::string& path) {
+  SyncOctree();
+  // writeBinaryConst: the non-const writeBinary would convert the map of
+  // record to maximum likelihood.
+  if (!tree_->writeBinaryConst(path)) {
+    return absl::InternalError(absl::StrCat("cannot write .bt file '", path,
+                                            "'"));
+  }
+  return absl::OkStatus();
+}
+
+bool OccupancyMap::MoveWindowTo(const Eigen::Vector3d& position_world,
+                                bool force) {
+  if (!position_world.allFinite()) return false;
+  const Eigen::Vector3d drift = position_world - WindowCenter();
+  if (!force &&
+      drift.cwiseAbs().maxCoeff() <= config_.window_recenter_distance_m) {
+    return false;
+  }
+  OccupancyMapImpl impl(config_, tree_.get(), window_.get());
+  const Index3 new_origin = impl.IndexOf(position_world) - window_->size_ / 2;
+  if (new_origin == window_->origin_) return false;
+  impl.MoveOrigin(new_origin);
+  return true;
+}
+
+Eigen::Vector3d OccupancyMap::WindowCenter() const {
+  return WindowBounds().center();
+}
+
+Eigen::AlignedBox3d OccupancyMap::WindowBounds() const {
+  const Eigen::Vector3d lo = window_->origin_.cast<double>() * resolution();
+  const Eigen::Vector3d hi =
+      (window_->origin_ + window_->size_).cast<double>() * resolution();
+  return Eigen::AlignedBox3d(lo, hi);
+}
+
+absl::StatusOr<InsertStats> OccupancyMap::InsertPointCloud(
+    const std::vector<Eigen::Vector3f>& points_world,
+    const Eigen::Vector3d& sensor_origin_world) {
+  OccupancyMapImpl impl(config_, tree_.get(), window_.get());
+  // Validate everything before touching the map.
+  if (absl::Status s =
+          impl.CheckSensorOrigin(sensor_origin_world, "sensor_origin_world");
+      !s.ok()) {
+    return s;
+  }
+  for (size_t i = 0; i < points_world.size(); ++i) {
+    if (!points_world[i].allFinite()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("points_world[", i, "] is not finite"));
+    }
+  }
+  OccupancyMapImpl::Scan scan;
+  impl.BeginScan(sensor_origin_world, points_world.size(), &scan);
+  scan.stats.points_in = static_cast<int>(points_world.size());
+  for (const Eigen::Vector3f& p : points_world) {
+    const Eigen::Vector3d p_world = p.cast<double>();
+    impl.CountPoint(p_world, &scan);
+    impl.AddEndpoint(p_world, &scan);
+  }
+  impl.FinishScan(&scan);
+  ++revision_;
+  return scan.stats;
+}
+
+absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
+    const DepthImageView& image, const Eigen::Isometry3d& T_world_camera) {
+  const PinholeIntrinsics& k = image.intrinsics;
+  if (k.width <= 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("intrinsics.width must be > 0, got ", k.width));
+  }
+  if (k.height <= 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("intrinsics.height must be > 0, got ", k.height));
+  }
+  if (!(std::isfinite(k.fx) && k.fx > 0.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("intrinsics.fx must be > 0, got ", k.fx));
+  }
+  if (!(std::isfinite(k.fy) && k.fy > 0.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("intrinsics.fy must be > 0, got ", k.fy));
+  }
+  if (!std::isfinite(k.cx)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("intrinsics.cx must be finite, got ", k.cx));
+  }
+  if (!std::isfinite(k.cy)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("intrinsics.cy must be finite, got ", k.cy));
+  }
+  if ((image.depth_mm == nullptr) == (image.depth_m == nullptr)) {
+    return absl::InvalidArgumentError(
+        "exactly one of depth_mm and depth_m must be set");
+  }
+  if (!T_world_camera.matrix().allFinite()) {
+    return absl::InvalidArgumentError("T_world_camera must be finite");
+  }
+  const Eigen::Matrix3d rotation = T_world_camera.linear();
+  const double orthonormality_error =
+      (rotation.transpose() * rotation - Eigen::Matrix3d::Identity())
+          .cwiseAbs()
+          .maxCoeff();
+  if (orthonormality_error > kCellRoundingTolerance) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("T_world_camera rotation is not orthonormal (error ",
+                     orthonormality_error, ")"));
+  }
+  OccupancyMapImpl impl(config_, tree_.get(), window_.get());
+  const Eigen::Vector3d origin = T_world_camera.translation();
+  if (absl::Status s = impl.CheckSensorOrigin(origin, "T_world_camera.translation");
+      !s.ok()) {
+    return s;
+  }
+  const int64_t num_pixels = int64_t{k.width} * k.height;
+  if (image.depth_m != nullptr) {
+    for (int64_t i = 0; i < num_pixels; ++i) {
+      if (image.depth_m[i] < 0.0f) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "depth_m[", i, "] is negative (", image.depth_m[i], ")"));
+      }
+    }
+  }
+
+  OccupancyMapImpl::Scan scan;
+  impl.BeginScan(origin, static_cast<size_t>(num_pixels), &scan);
+  scan.stats.points_in = static_cast<int>(num_pixels);
+  const double no_return_depth_m = kNoReturnDepthFactor * config_.max_range_m;
+  // Each pixel becomes exactly the world point a caller would compute:
+  // p_cam = ((u - cx) z / fx, (v - cy) z / fy, z), p = (T p_cam) as float.
+  for (int v = 0; v < k.height; ++v) {
+    for (int u = 0; u < k.width; ++u) {
+      const int64_t i = int64_t{v} * k.width + u;
+      double z;
+      if (image.depth_mm != nullptr) {
+        z = image.depth_mm[i] / kMillimetresPerMetre;
+      } else {
+        z = image.depth_m[i];
+      }
+      if (!(z > 0.0) || !std::isfinite(z)) z = no_return_depth_m;
+      const Eigen::Vector3d p_cam((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy,
+                                  z);
+      const Eigen::Vector3f p_world = (T_world_camera * p_cam).cast<float>();
+      const Eigen::Vector3d p = p_world.cast<double>();
+      impl.CountPoint(p, &scan);
+      impl.AddEndpoint(p, &scan);
+    }
+  }
+  impl.FinishScan(&scan);
+  ++revision_;
+  return scan.stats;
+}
+
+void OccupancyMap::SetRegion(const Eigen::AlignedBox3d& box_world,
+                             CellState state) {
+  OccupancyMapImpl(config_, tree_.get(), window_.get())
+      .SetRegion(box_world, state);
+  ++revision_;
+}
+
+Index3 OccupancyMap::IndexOf(const Eigen::Vector3d& p_world) const {
+  const double inv_res = 1.0 / config_.resolution_m;
+  return Index3(ToIndex(inv_res * p_world.x()), ToIndex(inv_res * p_world.y()),
+                ToIndex(inv_res * p_world.z()));
+}
+
+Eigen::Vector3d OccupancyMap::CenterOf(const Index3& cell) const {
+  return (cell.cast<double>().array() + 0.5).matrix() * config_.resolution_m;
+}
+
+bool OccupancyMap::InWindow(const Index3& cell) const {
+  return window_->Contains(cell);
+}
+
+bool OccupancyMap::InBounds(const Index3& cell) const {
+  return OccupancyMapImpl(config_, tree_.get(), window_.get()).InBounds(cell);
+}
+
+CellState OccupancyMap::State(const Index3& cell) const {
+  if (window_->Contains(cell)) return window_->StateAt(cell);
+  return OctreeState(*tree_, cell);
+}
+
+bool OccupancyMap::IsInflatedOccupied(const Index3& cell) const {
+  const LocalWindow& w = *window_;
+  if (w.ContainsWithMargin(cell, w.inflation_cells_)) return w.InflatedAt(cell);
+  for (const Index3& offset : w.inflation_offsets_) {
+    if (State(Index3(cell + offset)) == CellState::kOccupied) return true;
+  }
+  return false;
+}
+
+SegmentTraversal OccupancyMap::TraverseSegment(const Eigen::Vector3d& a_world,
+                                               const Eigen::Vector3d& b_world,
+                                               Occupancy kind) const {
+  SegmentTraversal result;
+  if (!a_world.allFinite() || !b_world.allFinite()) return result;
+  const Index3 ca = IndexOf(a_world);
+  const Index3 cb = IndexOf(b_world);
+  GridRay ray(a_world, b_world, ca, cb, config_.resolution_m);
+  Index3 g = ca;
+  double t = 0.0;
+  const int n = ray.num_steps();
+  for (int k = 0;; ++k) {
+    ++result.cells_visited;
+    const CellState state = State(g);
+    const bool occupied = kind == kRaw ? state == CellState::kOccupied
+                                       : IsInflatedOccupied(g);
+    const double f = std::clamp(t, 0.0, 1.0);
+    if (occupied && !result.first_occupied) {
+      result.first_occupied = SegmentHit{g, a_world + f * (b_world - a_world), f};
+    }
+    if (state == CellState::kUnknown && !result.first_unknown) {
+      result.first_unknown = SegmentHit{g, a_world + f * (b_world - a_world), f};
+    }
+    if ((result.first_occupied && result.first_unknown) || k == n) break;
+    const int d = ray.Next(&t);
+    g[d] += ray.step(d);
+  }
+  return result;
+}
+
+std::optional<Eigen::Vector3d> OccupancyMap::NearestOccupied(
+    const Eigen::Vector3d& p_world, double radius_m) const {
+  if (!p_world.allFinite() || !(radius_m >= 0.0)) return std::nullopt;
+  const double res = config_.resolution_m;
+  const Index3 c = IndexOf(p_world);
+  // Cells of shell k (Chebyshev distance k from c) have centres at least
+  // (k - 0.5) * res from any point of cell c.
+  const int max_shell = static_cast<int>(std::ceil(radius_m / res + 0.5));
+  double best_d2 = radius_m * radius_m;
+  std::optional<Index3> best;
+  auto consider = [&](const Index3& g) {
+    if (State(g) != CellState::kOccupied) return;
+    const double d2 = (CenterOf(g) - p_world).squaredNorm();
+    if (d2 <= best_d2 && (!best || d2 < best_d2)) {
+      best_d2 = d2;
+      best = g;
+    }
+  };
+  for (int k = 0; k <= max_shell; ++k) {
+    const double min_d = std::max(0.0, (k - 0.5) * res);
+    if (min_d * min_d > best_d2) break;
+    for (int dz = -k; dz <= k; ++dz) {
+      for (int dy = -k; dy <= k; ++dy) {
+        const bool face = std::abs(dz) == k || std::abs(dy) == k;
+        if (face) {
+          for (int dx = -k; dx <= k; ++dx) consider(c + Index3(dx, dy, dz));
+        } else {
+          consider(c + Index3(-k, dy, dz));
+          if (k != 0) consider(c + Index3(k, dy, dz));
+        }
+      }
+    }
+  }
+  if (!best) return std::nullopt;
+  return CenterOf(*best);
+}
+
+void OccupancyMap::SyncOctree() {
+  OccupancyMapImpl(config_, tree_.get(), window_.get()).Sync();
+}
+
+const octomap::OcTree& OccupancyMap::octree() {
+  SyncOctree();
+  return *tree_;
+}
+
+}  // namespace blindspot::map

@@ -1,0 +1,241 @@
+// OccupancyMap: blindspot's occupancy map. An octomap::OcTree is the map of
+// record (probabilistic log-odds fusion, persistence, export); a dense local
+// window around the vehicle holds the same log-odds for the cells near it
+// plus the occupancy inflated by the vehicle radius, so that planning queries
+// (A*, collision checks, segment traversals) never walk the octree.
+//
+// Storage rules:
+//  - Inside the window the window is authoritative: inserts fuse into it
+//    directly and mark the touched cells dirty. Dirty cells are written back
+//    to the octree when they leave the window (scroll), and on SyncOctree(),
+//    octree(), SaveBt(). So after SyncOctree() every window cell agrees with
+//    the octree, and a cell that leaves the window and comes back keeps its
+//    state.
+//  - Outside the window every query falls back to the octree.
+//  - The window is a ring buffer over global cell indices: scrolling moves
+//    no data; it writes back the slabs that leave and loads the slabs that
+//    enter from the octree.
+//
+// Frames and units: positions are world frame, metres, z up. A global cell
+// index is floor(p / resolution_m) per axis (the same grid as the octree's
+// keys, which are that index + 2^15).
+//
+// Usage:
+//   OccupancyMapConfig config;                 // paper defaults
+//   OccupancyMap map(config);
+//   map.MoveWindowTo(vehicle_position_world);  // scrolls if drifted
+//   map.InsertPointCloud(points_world, sensor_origin_world);
+//   if (map.IsInflatedOccupied(p)) ...
+//   auto traversal = map.TraverseSegment(a, b, OccupancyMap::kInflated);
+//
+// Thread safety: thread-compatible (const methods may run concurrently with
+// each other; any non-const call needs exclusive access). OctoMap itself is
+// not safe for concurrent writes.
+#ifndef BLINDSPOT_CORE_MAP_OCCUPANCY_MAP_H_
+#define BLINDSPOT_CORE_MAP_OCCUPANCY_MAP_H_
+
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "core/map/local_window.h"
+
+namespace octomap {
+class OcTree;
+}
+
+namespace blindspot::map {
+
+struct OccupancyMapConfig {
+  // Voxel edge, metres (ALGORITHM.md section 0: 0.1 m).
+  double resolution_m = 0.1;
+  // Edge lengths of the dense local window, metres (x, y, z). Rounded up to
+  // whole cells.
+  Eigen::Vector3d window_size_m{12.0, 12.0, 4.0};
+  // The window re-centres on the vehicle when the vehicle is farther than
+  // this from the window centre in any axis, metres (hysteresis, so the
+  // window does not scroll on every cell the vehicle crosses).
+  double window_recenter_distance_m = 1.0;
+  // Log-odds fusion; OctoMap's defaults.
+  double prob_hit = 0.7;
+  double prob_miss = 0.4;
+  double clamping_min = 0.1192;
+  double clamping_max = 0.971;
+  double occupancy_threshold = 0.5;
+  // Maximum range of inserted rays, metres (sensor range d_s, 4.0 m). A
+  // return farther than this, and a no-return pixel, marks free space up to
+  // this range along its ray and no occupied cell.
+  double max_range_m = 4.0;
+  // Inflation radius, metres: vehicle radius plus safety margin. A cell is
+  // inflated-occupied when an occupied cell's centre lies within this
+  // distance of its centre.
+  double inflation_radius_m = 0.25;
+  // Map bounds, world frame, metres. Points outside are not marked occupied
+  // and rays are clipped at the bounds; cells outside are never changed.
+  // Empty box (the default) means unbounded.
+  Eigen::AlignedBox3d bounds_m;
+};
+
+// Pinhole intrinsics of a depth camera, pixels.
+struct PinholeIntrinsics {
+  int width = 0;
+  int height = 0;
+  double fx = 0.0;
+  double fy = 0.0;
+  double cx = 0.0;
+  double cy = 0.0;
+};
+
+// A depth image borrowed from the caller. Exactly one of the two data
+// pointers is set, with width * height entries, row-major. Camera frame is
+// the optical frame: z forward along the optical axis, x right, y down.
+// The depth is the z coordinate (not the ray length). No-return pixels are
+// 0 (uint16), or 0, NaN or +inf (float32).
+struct DepthImageView {
+  PinholeIntrinsics intrinsics;
+  const uint16_t* depth_mm = nullptr;  // uint16 millimetres
+  const float* depth_m = nullptr;      // float32 metres
+};
+
+// What one insert did, for metrics and tests.
+struct InsertStats {
+  int rays = 0;              // rays cast (after per-voxel deduplication)
+  int points_in = 0;         // points or pixels received
+  int no_return = 0;         // no-return pixels / points beyond max range
+  int outside_bounds = 0;    // endpoints outside the map bounds
+  int occupied_updates = 0;  // cells given a hit
+  int free_updates = 0;      // cells given a miss
+};
+
+// Result of walking a segment cell by cell (3D DDA, Amanatides-Woo, no gaps).
+struct SegmentHit {
+  Index3 cell;            // global index of the cell
+  Eigen::Vector3d point;  // where the segment enters that cell, world frame
+  double fraction = 0.0;  // in [0, 1] along the segment from its start
+};
+struct SegmentTraversal {
+  std::optional<SegmentHit> first_occupied;  // first occupied cell, if any
+  std::optional<SegmentHit> first_unknown;   // first unknown cell, if any
+  int cells_visited = 0;
+};
+
+class OccupancyMap {
+ public:
+  // Which occupancy a query means.
+  enum Occupancy { kRaw, kInflated };
+
+  // Precondition: config is valid (see ValidateConfig); otherwise the
+  // constructor aborts. Use Create() at boundaries.
+  explicit OccupancyMap(const OccupancyMapConfig& config);
+  ~OccupancyMap();
+  OccupancyMap(OccupancyMap&&) noexcept;
+  OccupancyMap& operator=(OccupancyMap&&) noexcept;
+  OccupancyMap(const OccupancyMap&) = delete;
+  OccupancyMap& operator=(const OccupancyMap&) = delete;
+
+  // InvalidArgument naming the field when a field is out of range.
+  static absl::Status ValidateConfig(const OccupancyMapConfig& config);
+  static absl::StatusOr<OccupancyMap> Create(const OccupancyMapConfig& config);
+
+  // Loads a .bt file as the map of record. When the file's resolution
+  // differs from config.resolution_m the leaves are resampled onto this
+  // map's grid (a cell takes the highest log-odds of the leaves it
+  // overlaps). NotFound naming the path when it cannot be read.
+  static absl::StatusOr<OccupancyMap> FromBtFile(
+      const std::string& path, const OccupancyMapConfig& config);
+  // Writes the map of record (after SyncOctree) as a .bt file.
+  absl::Status SaveBt(const std::string& path);
+
+  const OccupancyMapConfig& config() const { return config_; }
+  double resolution() const { return config_.resolution_m; }
+  // Bumped by every change: insert, SetRegion, load. Scrolling is not a
+  // change of the map and leaves it alone.
+  uint64_t revision() const { return revision_; }
+
+  // --- Window placement -----------------------------------------------------
+  // Re-centres the window on `position_world` when it has drifted more than
+  // window_recenter_distance_m from the centre (or always, if force).
+  // Returns true when the window moved. Cost: proportional to the cells
+  // that leave and enter, plus recomputing inflation.
+  bool MoveWindowTo(const Eigen::Vector3d& position_world, bool force = false);
+  Eigen::Vector3d WindowCenter() const;
+  Eigen::AlignedBox3d WindowBounds() const;  // metres, world frame
+
+  // --- Inserts ----------------------------------------------------------------
+  // Fuses one scan: every cell a ray crosses gets a miss, the cell of each
+  // endpoint gets a hit (a cell both crossed and hit in one scan gets only
+  // the hit, as OctoMap's insertPointCloud). Endpoints are deduplicated per
+  // voxel first (OctoMap's discretize=true). Rays are cut at max_range_m.
+  // InvalidArgument when a coordinate is not finite (nothing is changed).
+  absl::StatusOr<InsertStats> InsertPointCloud(
+      const std::vector<Eigen::Vector3f>& points_world,
+      const Eigen::Vector3d& sensor_origin_world);
+  // Same, for a depth image seen from pose T_world_camera (optical frame).
+  // InvalidArgument when the intrinsics or data are inconsistent.
+  absl::StatusOr<InsertStats> InsertDepthImage(
+      const DepthImageView& image, const Eigen::Isometry3d& T_world_camera);
+
+  // Sets every cell whose centre lies in `box` to `state` with the clamped
+  // log-odds (kUnknown deletes the knowledge). For built maps in tests,
+  // demos and ground-truth seeding.
+  void SetRegion(const Eigen::AlignedBox3d& box_world, CellState state);
+
+  // --- Queries (window first, octree outside it) -------------------------------
+  Index3 IndexOf(const Eigen::Vector3d& p_world) const;
+  Eigen::Vector3d CenterOf(const Index3& cell) const;
+  bool InWindow(const Index3& cell) const;
+  bool InBounds(const Index3& cell) const;  // inside config.bounds_m
+
+  CellState State(const Index3& cell) const;
+  CellState State(const Eigen::Vector3d& p_world) const {
+    return State(IndexOf(p_world));
+  }
+  // Occupied after inflation by inflation_radius_m. Exact anywhere (near
+  // the window border it also looks at the octree).
+  bool IsInflatedOccupied(const Index3& cell) const;
+  bool IsInflatedOccupied(const Eigen::Vector3d& p_world) const {
+    return IsInflatedOccupied(IndexOf(p_world));
+  }
+  bool IsOccupied(const Index3& cell, Occupancy kind) const {
+    return kind == kRaw ? State(cell) == CellState::kOccupied
+                        : IsInflatedOccupied(cell);
+  }
+
+  // Walks a -> b through every cell it touches (3D DDA), reporting the first
+  // occupied (raw or inflated) and the first unknown cell. Stops early once
+  // both are found.
+  SegmentTraversal TraverseSegment(const Eigen::Vector3d& a_world,
+                                   const Eigen::Vector3d& b_world,
+                                   Occupancy kind = kRaw) const;
+
+  // Centre of the (raw) occupied cell nearest to p within radius_m, if any.
+  std::optional<Eigen::Vector3d> NearestOccupied(const Eigen::Vector3d& p_world,
+                                                 double radius_m) const;
+
+  // The dense window, for hot loops that need inline per-cell access
+  // (A*, candidate sampling). Valid until the next non-const call.
+  const LocalWindow& window() const { return *window_; }
+
+  // --- Map of record -------------------------------------------------------------
+  // Writes dirty window cells back to the octree.
+  void SyncOctree();
+  // The octree, synced first.
+  const octomap::OcTree& octree();
+
+ private:
+  OccupancyMapConfig config_;
+  std::unique_ptr<octomap::OcTree> tree_;
+  std::unique_ptr<LocalWindow> window_;
+  uint64_t revision_ = 0;
+};
+
+}  // namespace blindspot::map
+
+#endif  // BLINDSPOT_CORE_MAP_OCCUPANCY_MAP_H_

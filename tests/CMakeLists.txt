@@ -1,0 +1,26 @@
+include(GoogleTest)
+
+# blindspot_add_test(NAME SOURCES ... LIBS ...): one gtest binary, its tests
+# registered with ctest one by one.
+function(blindspot_add_test name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest_main GTest::gmock)
+  target_compile_definitions(${name} PRIVATE
+    BLINDSPOT_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    BLINDSPOT_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+endfunction()
+
+blindspot_add_test(map_test
+  SOURCES map/occupancy_map_test.cc
+  LIBS blindspot_map)
+
+blindspot_add_test(trajectory_test
+  SOURCES trajectory/uniform_bspline_test.cc trajectory/polynomial7_test.cc
+          trajectory/piecewise_trajectory_test.cc trajectory/analysis_test.cc
+  LIBS blindspot_trajectory)
+
+blindspot_add_test(initial_test
+  SOURCES initial/astar_test.cc initial/initial_planner_test.cc
+  LIBS blindspot_initial)

@@ -1,0 +1,150 @@
+#include "core/initial/astar.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "core/initial/plan_error.h"
+#include "tests/initial/test_worlds.h"
+
+namespace blindspot::initial {
+namespace {
+
+using Eigen::AlignedBox3d;
+using Eigen::Vector3d;
+using testing::MakeKnownWorld;
+
+const AlignedBox3d kRoom(Vector3d(-5, -5, 0), Vector3d(5, 5, 3));
+
+TEST(AstarTest, EmptyGridPathHasOctileLength) {
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {}, Vector3d(0, 0, 1.5));
+  AstarConfig config;
+  config.heuristic_weight = 1.0;
+  AstarSearch astar(config);
+  // 10 cells in x, 6 in y, 3 in z from cell centre to cell centre:
+  // octile = 3 sqrt3 + 3 sqrt2 + 4 cells.
+  const Vector3d a = m.CenterOf(map::Index3(-5, -3, 10));
+  const Vector3d b = m.CenterOf(map::Index3(5, 3, 13));
+  absl::StatusOr<AstarResult> r = astar.Search(m, a, b);
+  ASSERT_TRUE(r.ok()) << r.status();
+  const double expected = 0.1 * (3 * std::sqrt(3.0) + 3 * std::sqrt(2.0) + 4);
+  EXPECT_NEAR(r->length_m, expected, 1e-9);
+  EXPECT_EQ(r->path_world.front(), a);
+  EXPECT_EQ(r->path_world.back(), b);
+  // 26-connected: consecutive cells differ by at most one in every axis.
+  for (size_t i = 1; i < r->path_world.size(); ++i) {
+    const map::Index3 d =
+        m.IndexOf(r->path_world[i]) - m.IndexOf(r->path_world[i - 1]);
+    EXPECT_LE(d.cwiseAbs().maxCoeff(), 1);
+    EXPECT_GE(d.cwiseAbs().maxCoeff(), 1);
+  }
+}
+
+TEST(AstarTest, GoesAroundAWallAndNeverEntersInflation) {
+  // A wall across x = 0 leaving a gap at y > 3.
+  const AlignedBox3d wall(Vector3d(-0.1, -5, 0), Vector3d(0.1, 3, 3));
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {wall}, Vector3d(0, 0, 1.5));
+  AstarSearch astar(AstarConfig{});
+  absl::StatusOr<AstarResult> r =
+      astar.Search(m, Vector3d(-2, 0, 1.5), Vector3d(2, 0, 1.5));
+  ASSERT_TRUE(r.ok()) << r.status();
+  double max_y = -1e9;
+  for (const Vector3d& p : r->path_world) {
+    EXPECT_FALSE(m.IsInflatedOccupied(p)) << p.transpose();
+    max_y = std::max(max_y, p.y());
+  }
+  EXPECT_GT(max_y, 3.0);  // it went through the gap
+  // The detour is longer than the straight line by at least the way up to
+  // the gap and back.
+  EXPECT_GT(r->length_m, 2 * std::hypot(2.0, 3.0));
+}
+
+TEST(AstarTest, RepeatedSearchesReuseStorageAndAgree) {
+  const AlignedBox3d pillar(Vector3d(-0.5, -0.5, 0), Vector3d(0.5, 0.5, 3));
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {pillar}, Vector3d(0, 0, 1.5));
+  AstarSearch astar(AstarConfig{});
+  absl::StatusOr<AstarResult> first =
+      astar.Search(m, Vector3d(-3, 0.05, 1.5), Vector3d(3, -0.05, 1.5));
+  ASSERT_TRUE(first.ok());
+  for (int i = 0; i < 3; ++i) {
+    absl::StatusOr<AstarResult> again =
+        astar.Search(m, Vector3d(-3, 0.05, 1.5), Vector3d(3, -0.05, 1.5));
+    ASSERT_TRUE(again.ok());
+    EXPECT_EQ(again->path_world, first->path_world);
+    EXPECT_EQ(again->expansions, first->expansions);
+  }
+}
+
+TEST(AstarTest, EnclosedGoalIsNoPath) {
+  // A closed box shell around the goal.
+  std::vector<AlignedBox3d> shell = {
+      AlignedBox3d(Vector3d(1, -1, 0), Vector3d(3, -0.8, 3)),
+      AlignedBox3d(Vector3d(1, 0.8, 0), Vector3d(3, 1, 3)),
+      AlignedBox3d(Vector3d(1, -1, 0), Vector3d(1.2, 1, 3)),
+      AlignedBox3d(Vector3d(2.8, -1, 0), Vector3d(3, 1, 3)),
+  };
+  map::OccupancyMap m = MakeKnownWorld(kRoom, shell, Vector3d(0, 0, 1.5));
+  // A search volume small enough to exhaust before max_expansions.
+  AstarConfig config;
+  config.search_margin_m = 1.0;
+  AstarSearch astar(config);
+  absl::StatusOr<AstarResult> r =
+      astar.Search(m, Vector3d(-2, 0, 1.5), Vector3d(2, 0, 1.5));
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(GetPlanError(r.status()), PlanError::kNoPath);
+}
+
+TEST(AstarTest, ExpansionLimitIsResourceExhausted) {
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {}, Vector3d(0, 0, 1.5));
+  AstarConfig config;
+  config.max_expansions = 5;
+  AstarSearch astar(config);
+  absl::StatusOr<AstarResult> r =
+      astar.Search(m, Vector3d(-3, 0, 1.5), Vector3d(3, 0, 1.5));
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(GetPlanError(r.status()), PlanError::kSearchLimit);
+}
+
+TEST(AstarTest, StartInObstacleAndOutsideWindow) {
+  const AlignedBox3d pillar(Vector3d(-0.5, -0.5, 0), Vector3d(0.5, 0.5, 3));
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {pillar}, Vector3d(0, 0, 1.5));
+  AstarSearch astar(AstarConfig{});
+  absl::StatusOr<AstarResult> r =
+      astar.Search(m, Vector3d(0, 0, 1.5), Vector3d(3, 0, 1.5));
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(GetPlanError(r.status()), PlanError::kStartInObstacle);
+  r = astar.Search(m, Vector3d(40, 0, 1.5), Vector3d(3, 0, 1.5));
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(GetPlanError(r.status()), PlanError::kStartOutsideMap);
+}
+
+TEST(AstarTest, ConservativeModeStaysInKnownFreeSpace) {
+  // Only a band y in [-0.6, 0.6] plus a loop through y in [2, 3] is known.
+  map::OccupancyMapConfig config;
+  config.bounds_m = kRoom;
+  config.inflation_radius_m = 0.25;
+  map::OccupancyMap m(config);
+  m.MoveWindowTo(Vector3d(0, 0, 1.5), true);
+  m.SetRegion(AlignedBox3d(Vector3d(-4, -0.6, 1), Vector3d(4, 0.6, 2)),
+              map::CellState::kFree);
+  AstarConfig c;
+  c.unknown_is_occupied = true;
+  AstarSearch conservative(c);
+  absl::StatusOr<AstarResult> r =
+      conservative.Search(m, Vector3d(-3, 0, 1.5), Vector3d(3, 0, 1.5));
+  ASSERT_TRUE(r.ok()) << r.status();
+  for (const Vector3d& p : r->path_world) {
+    EXPECT_EQ(m.State(p), map::CellState::kFree) << p.transpose();
+  }
+  // A goal in unknown space is not passable for it, but is for optimism.
+  r = conservative.Search(m, Vector3d(-3, 0, 1.5), Vector3d(3, 3, 1.5));
+  EXPECT_EQ(GetPlanError(r.status()), PlanError::kNoPath);
+  AstarSearch optimistic(AstarConfig{});
+  EXPECT_TRUE(
+      optimistic.Search(m, Vector3d(-3, 0, 1.5), Vector3d(3, 3, 1.5)).ok());
+}
+
+}  // namespace
+}  // namespace blindspot::initial

@@ -1,0 +1,229 @@
+#include "core/initial/initial_planner.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "core/initial/plan_error.h"
+#include "tests/initial/test_worlds.h"
+
+namespace blindspot::initial {
+namespace {
+
+using Eigen::AlignedBox3d;
+using Eigen::Vector3d;
+using testing::CornerCorridorWalls;
+using testing::MakeKnownWorld;
+using trajectory::BoundaryState;
+
+constexpr double kSampleDt = 0.01;  // the check step, seconds
+
+// Checks every property the planner promises, sampling every 0.01 s.
+void ExpectFlyable(const map::OccupancyMap& m, const InitialPlan& plan,
+                   const BoundaryState& start, const InitialPlannerConfig& c) {
+  const auto& traj = plan.trajectory;
+  ASSERT_GT(traj.Duration(), 0.0);
+  // Starts exactly in the start state.
+  EXPECT_LT((traj.Position(0) - start.p).norm(), 1e-9);
+  EXPECT_LT((traj.Velocity(0) - start.v).norm(), 1e-9);
+  EXPECT_LT((traj.Acceleration(0) - start.a).norm(), 1e-9);
+  // Ends at rest at the local goal.
+  EXPECT_LT((traj.Position(traj.Duration()) - plan.local_goal).norm(), 1e-9);
+  EXPECT_LT(traj.Velocity(traj.Duration()).norm(), 1e-9);
+  const double v_lim = c.max_speed_mps * (1 + 2 * c.limit_tolerance);
+  const double a_lim = c.max_accel_mps2 * (1 + 2 * c.limit_tolerance);
+  for (double t = 0.0; t <= traj.Duration(); t += kSampleDt) {
+    const Vector3d p = traj.Position(t);
+    ASSERT_FALSE(m.IsInflatedOccupied(p))
+        << "collision at t=" << t << " p=" << p.transpose();
+    ASSERT_LE(traj.Velocity(t).cwiseAbs().maxCoeff(), v_lim) << "t=" << t;
+    ASSERT_LE(traj.Acceleration(t).cwiseAbs().maxCoeff(), a_lim) << "t=" << t;
+  }
+}
+
+TEST(InitialPlannerTest, CorridorCornerIsFlyable) {
+  const AlignedBox3d bounds(Vector3d(-1.5, -1.5, 0), Vector3d(6.5, 6.5, 3));
+  map::OccupancyMap m =
+      MakeKnownWorld(bounds, CornerCorridorWalls(), Vector3d(2.5, 2.5, 1.5));
+  InitialPlannerConfig config;
+  AstarBsplinePlanner planner(config);
+  const BoundaryState start{Vector3d(0, 0, 1), Vector3d::Zero(),
+                            Vector3d::Zero()};
+  const Vector3d goal(5, 5, 1);  // 7.07 m away: within the horizon
+  absl::StatusOr<InitialPlan> plan = planner.Plan(m, start, goal);
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  EXPECT_TRUE(plan->reached_final_goal);
+  EXPECT_LT((plan->local_goal - goal).norm(), 1e-9);
+  ExpectFlyable(m, *plan, start, config);
+  // The straight line crosses the corner's walls, so the plan turned.
+  EXPECT_FALSE(m.TraverseSegment(start.p, goal, map::OccupancyMap::kRaw)
+                   .first_occupied == std::nullopt);
+}
+
+TEST(InitialPlannerTest, CorridorCornerFromAMovingStart) {
+  const AlignedBox3d bounds(Vector3d(-1.5, -1.5, 0), Vector3d(6.5, 6.5, 3));
+  map::OccupancyMap m =
+      MakeKnownWorld(bounds, CornerCorridorWalls(), Vector3d(2.5, 2.5, 1.5));
+  InitialPlannerConfig config;
+  AstarBsplinePlanner planner(config);
+  const BoundaryState start{Vector3d(0.5, 0.1, 1), Vector3d(2.0, 0.0, 0.0),
+                            Vector3d(0.5, 0.0, 0.0)};
+  absl::StatusOr<InitialPlan> plan = planner.Plan(m, start, Vector3d(5, 5, 1));
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  ExpectFlyable(m, *plan, start, config);
+}
+
+TEST(InitialPlannerTest, RoomWithPillarIsFlyable) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
+  const AlignedBox3d pillar(Vector3d(-0.4, -0.4, 0), Vector3d(0.4, 0.4, 3));
+  map::OccupancyMap m = MakeKnownWorld(room, {pillar}, Vector3d(0, 0, 1.5));
+  InitialPlannerConfig config;
+  AstarBsplinePlanner planner(config);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> jitter(-0.2, 0.2);
+  for (int i = 0; i < 5; ++i) {
+    const BoundaryState start{Vector3d(-3, jitter(rng), 1.2), Vector3d::Zero(),
+                              Vector3d::Zero()};
+    const Vector3d goal(3, jitter(rng), 1.2);
+    absl::StatusOr<InitialPlan> plan = planner.Plan(m, start, goal);
+    ASSERT_TRUE(plan.ok()) << plan.status();
+    EXPECT_LT((plan->local_goal - goal).norm(), 1e-9);
+    ExpectFlyable(m, *plan, start, config);
+  }
+}
+
+TEST(InitialPlannerTest, FarGoalGivesLocalGoalAtHorizon) {
+  const AlignedBox3d bounds(Vector3d(-20, -5, 0), Vector3d(20, 5, 3));
+  map::OccupancyMap m = MakeKnownWorld(bounds, {}, Vector3d(0, 0, 1.5));
+  InitialPlannerConfig config;
+  config.planning_horizon_m = 4.0;  // inside the 6 m half window
+  AstarBsplinePlanner planner(config);
+  const BoundaryState start{Vector3d(0, 0, 1), Vector3d::Zero(),
+                            Vector3d::Zero()};
+  absl::StatusOr<InitialPlan> plan = planner.Plan(m, start, Vector3d(15, 0, 1));
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  EXPECT_FALSE(plan->reached_final_goal);
+  EXPECT_LT((plan->local_goal - Vector3d(4, 0, 1)).norm(), 1e-9);
+  ExpectFlyable(m, *plan, start, config);
+}
+
+TEST(InitialPlannerTest, GoalInsideObstacleMovesBackAlongTheLine) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
+  const AlignedBox3d block(Vector3d(2, -1, 0), Vector3d(3, 1, 3));
+  map::OccupancyMap m = MakeKnownWorld(room, {block}, Vector3d(0, 0, 1.5));
+  InitialPlannerConfig config;
+  AstarBsplinePlanner planner(config);
+  const BoundaryState start{Vector3d(-2, 0, 1), Vector3d::Zero(),
+                            Vector3d::Zero()};
+  absl::StatusOr<InitialPlan> plan =
+      planner.Plan(m, start, Vector3d(2.5, 0, 1));
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  EXPECT_TRUE(plan->local_goal_moved);
+  // On the line y = 0, z = 1, before the inflated block face (x = 2 - 0.25),
+  // and no farther back than one cell from it.
+  EXPECT_NEAR(plan->local_goal.y(), 0.0, 1e-9);
+  EXPECT_NEAR(plan->local_goal.z(), 1.0, 1e-9);
+  EXPECT_LT(plan->local_goal.x(), 2.0 - 0.25 + 1e-9);
+  EXPECT_GT(plan->local_goal.x(), 2.0 - 0.25 - 0.2);
+  EXPECT_FALSE(m.IsInflatedOccupied(plan->local_goal));
+  ExpectFlyable(m, *plan, start, config);
+}
+
+TEST(InitialPlannerTest, ImpossibleRequestsGiveTypedErrors) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
+  const AlignedBox3d pillar(Vector3d(-0.4, -0.4, 0), Vector3d(0.4, 0.4, 3));
+  std::vector<AlignedBox3d> cage = {
+      AlignedBox3d(Vector3d(1.5, -1.5, 0), Vector3d(3.5, -1.3, 3)),
+      AlignedBox3d(Vector3d(1.5, 1.3, 0), Vector3d(3.5, 1.5, 3)),
+      AlignedBox3d(Vector3d(1.5, -1.5, 0), Vector3d(1.7, 1.5, 3)),
+      AlignedBox3d(Vector3d(3.3, -1.5, 0), Vector3d(3.5, 1.5, 3)),
+      pillar,
+  };
+  map::OccupancyMap m = MakeKnownWorld(room, cage, Vector3d(0, 0, 1.5));
+  // A search volume small enough to exhaust before max_expansions.
+  InitialPlannerConfig config;
+  config.astar.search_margin_m = 1.0;
+  AstarBsplinePlanner planner(config);
+  const BoundaryState rest{Vector3d(-2, 0, 1), Vector3d::Zero(),
+                           Vector3d::Zero()};
+
+  // Goal inside a closed cage: A* exhausts the search volume.
+  absl::StatusOr<InitialPlan> plan = planner.Plan(m, rest, Vector3d(2.5, 0, 1));
+  EXPECT_EQ(plan.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kNoPath);
+
+  // Start inside the pillar.
+  BoundaryState inside = rest;
+  inside.p = Vector3d(0, 0, 1);
+  plan = planner.Plan(m, inside, Vector3d(-3, -3, 1));
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kStartInObstacle);
+  EXPECT_EQ(plan.status().code(), absl::StatusCode::kFailedPrecondition);
+
+  // Non-finite inputs.
+  BoundaryState bad = rest;
+  bad.v.x() = std::nan("");
+  plan = planner.Plan(m, bad, Vector3d(-3, -3, 1));
+  EXPECT_EQ(plan.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kInvalidRequest);
+  plan = planner.Plan(m, rest, Vector3d(INFINITY, 0, 1));
+  EXPECT_EQ(plan.status().code(), absl::StatusCode::kInvalidArgument);
+
+  // Start outside the window.
+  BoundaryState far = rest;
+  far.p = Vector3d(30, 0, 1);
+  plan = planner.Plan(m, far, Vector3d(-3, -3, 1));
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kStartOutsideMap);
+
+  // Too few expansions allowed.
+  InitialPlannerConfig tight;
+  tight.astar.max_expansions = 3;
+  AstarBsplinePlanner limited(tight);
+  plan = limited.Plan(m, rest, Vector3d(-3, 3, 1));
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kSearchLimit);
+  EXPECT_EQ(plan.status().code(), absl::StatusCode::kResourceExhausted);
+}
+
+TEST(InitialPlannerTest, ConservativePlanStaysInKnownFreeSpace) {
+  const AlignedBox3d room(Vector3d(-5, -5, 0), Vector3d(5, 5, 3));
+  map::OccupancyMapConfig mc;
+  mc.bounds_m = room;
+  map::OccupancyMap m(mc);
+  m.MoveWindowTo(Vector3d(0, 0, 1.5), true);
+  // Known free: an L-shaped band; everything else unknown.
+  m.SetRegion(AlignedBox3d(Vector3d(-4, -0.8, 0.5), Vector3d(2, 0.8, 2)),
+              map::CellState::kFree);
+  m.SetRegion(AlignedBox3d(Vector3d(0.4, -0.8, 0.5), Vector3d(2, 4, 2)),
+              map::CellState::kFree);
+  InitialPlannerConfig config;
+  config.astar.unknown_is_occupied = true;
+  AstarBsplinePlanner planner(config);
+  const BoundaryState start{Vector3d(-3, 0, 1.2), Vector3d::Zero(),
+                            Vector3d::Zero()};
+  // The straight line to the goal crosses unknown space: the plan must go
+  // round the corner of the known band.
+  absl::StatusOr<InitialPlan> plan =
+      planner.Plan(m, start, Vector3d(1.2, 3.0, 1.2));
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  for (double t = 0; t <= plan->trajectory.Duration(); t += kSampleDt) {
+    const Vector3d p = plan->trajectory.Position(t);
+    ASSERT_EQ(m.State(p), map::CellState::kFree) << "t=" << t;
+  }
+  ExpectFlyable(m, *plan, start, config);
+}
+
+TEST(InitialPlannerTest, InvalidConfigNamesTheField) {
+  InitialPlannerConfig c;
+  c.max_speed_mps = -1;
+  absl::Status s = ValidateInitialPlannerConfig(c);
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("max_speed_mps"), std::string::npos) << s;
+  c = InitialPlannerConfig{};
+  c.astar.max_expansions = 0;
+  s = ValidateInitialPlannerConfig(c);
+  EXPECT_NE(s.message().find("astar.max_expansions"), std::string::npos) << s;
+  EXPECT_TRUE(ValidateInitialPlannerConfig(InitialPlannerConfig{}).ok());
+}
+
+}  // namespace
+}  // namespace blindspot::initial

@@ -1,0 +1,5 @@
+# build/bin/blindspot-plan: the Quick start's main job for now; plans through
+# a scenario world whose map is known and prints the trajectory.
+add_executable(blindspot-plan plan_demo.cc)
+target_link_libraries(blindspot-plan PRIVATE
+  blindspot_sim blindspot_initial absl::flags absl::flags_parse)
