@@ -40,6 +40,9 @@ void BM_PlanInitial(benchmark::State& state) {
   blindspot::initial::InitialPlannerConfig config;
   config.max_speed_mps = scenario->limits().max_speed();
   config.max_accel_mps2 = scenario->limits().max_accel();
+  if (const char* w = std::getenv("BLINDSPOT_BENCH_HEURISTIC_WEIGHT")) {
+    config.astar.heuristic_weight = std::atof(w);
+  }
   blindspot::initial::AstarBsplinePlanner planner(config);
   // Moving at 3 m/s down the first leg, goal 5.5 m up the second leg: the
   // plan turns the corner (about 7.5 m of path).
@@ -48,14 +51,21 @@ void BM_PlanInitial(benchmark::State& state) {
   const Vector3d goal(10.0, 5.5, 1.0);
   int failures = 0;
   double length = 0;
+  int expansions = 0, iterations = 0;
   for (auto _ : state) {
     auto plan = planner.Plan(m, start, goal);
     if (!plan.ok()) ++failures;
     benchmark::DoNotOptimize(plan);
-    if (plan.ok()) length = plan->trajectory.Duration();
+    if (plan.ok()) {
+      length = plan->trajectory.Duration();
+      expansions = plan->astar_expansions;
+      iterations = plan->optimizer_iterations;
+    }
   }
   state.counters["failures"] = failures;
   state.counters["duration_s"] = length;
+  state.counters["astar_expansions"] = expansions;
+  state.counters["lbfgs_iterations"] = iterations;
 }
 BENCHMARK(BM_PlanInitial)->Unit(benchmark::kMillisecond);
 

@@ -33,9 +33,13 @@ struct AstarConfig {
   int max_expansions = 100000;
   // The search volume: box around start and goal grown by this, metres.
   double search_margin_m = 4.0;
-  // Heuristic multiplier; slightly above 1 breaks ties toward the goal
-  // (EGO-Planner uses 1.0001). Above 1 the path may be that much longer.
-  double heuristic_weight = 1.001;
+  // Heuristic multiplier (weighted A*): the path found costs at most this
+  // many times the optimum, and far fewer cells are expanded in 3D
+  // corridors, where an admissible heuristic (1.0) ties over the whole
+  // corridor cross-section. Pruning and the B-spline optimization straighten
+  // the result. Measured on BM_PlanInitial (docs/BENCHMARKS.md): 16.7k
+  // expansions at 1.001, 512 at 2.0, same trajectory duration.
+  double heuristic_weight = 2.0;
   // Treat unknown cells as occupied (the conservative baseline, ALGORITHM.md
   // section 7).
   bool unknown_is_occupied = false;

@@ -208,6 +208,10 @@ OptimizeResult BsplineOptimizer::Optimize(
   LBFGSpp::LBFGSParam<double> param;
   param.epsilon_rel = config_.gradient_tolerance;
   param.epsilon = 1e-8;
+  // Stop when the cost improved by less than relative_cost_tolerance over
+  // the last 3 iterations.
+  param.past = 3;
+  param.delta = config_.relative_cost_tolerance;
   param.max_iterations = config_.max_iterations;
   param.linesearch = LBFGSpp::LBFGS_LINESEARCH_BACKTRACKING_STRONG_WOLFE;
   LBFGSpp::LBFGSSolver<double, LBFGSpp::LineSearchNocedalWright> solver(param);

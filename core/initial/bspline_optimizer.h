@@ -43,6 +43,9 @@ struct BsplineOptimizerConfig {
   // L-BFGS iterations per solve, and its relative gradient tolerance.
   int max_iterations = 200;
   double gradient_tolerance = 1e-5;
+  // L-BFGS also stops when the cost fell by less than this fraction over
+  // its last 3 iterations.
+  double relative_cost_tolerance = 1e-4;
   // Solve / re-check rounds before the optimizer gives up.
   int max_rebound_rounds = 6;
 };

@@ -134,10 +134,14 @@ absl::Status ValidateInitialPlannerConfig(const InitialPlannerConfig& c) {
            {c.planning_horizon_m, "planning_horizon_m"},
            {c.control_point_spacing_m, "control_point_spacing_m"},
            {c.collision_check_cell_fraction, "collision_check_cell_fraction"},
+           {c.feasibility_target, "feasibility_target"},
            {c.astar.heuristic_weight, "astar.heuristic_weight"},
            {c.optimizer.lambda_smoothness, "optimizer.lambda_smoothness"},
            {c.optimizer.gradient_tolerance, "optimizer.gradient_tolerance"}}) {
     if (absl::Status s = positive(v, name); !s.ok()) return s;
+  }
+  if (c.feasibility_target > 1.0) {
+    return absl::InvalidArgumentError("feasibility_target must be <= 1");
   }
   if (c.limit_tolerance < 0.0) {
     return absl::InvalidArgumentError("limit_tolerance must be >= 0");
@@ -277,28 +281,34 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
 
   // 4. Optimize, re-time while the limits are exceeded.
   OptimizerLimits limits;
-  limits.max_speed_mps = config_.max_speed_mps;
-  limits.max_accel_mps2 = config_.max_accel_mps2;
+  // The soft feasibility penalty leaves a small excess at its optimum, so it
+  // aims a little inside the limits that the re-timing enforces.
+  limits.max_speed_mps = config_.max_speed_mps * config_.feasibility_target;
+  limits.max_accel_mps2 = config_.max_accel_mps2 * config_.feasibility_target;
   limits.unknown_is_occupied = conservative;
   limits.collision_sample_dt_s = config_.collision_check_cell_fraction *
                                  map.resolution() / config_.max_speed_mps;
   for (int r = 0;; ++r) {
-    OptimizeResult opt =
-        optimizer_.Optimize(map, plan.guide_path, q, dt, limits);
-    plan.optimizer_iterations += opt.iterations;
-    plan.rebound_rounds += opt.rounds;
-    if (!opt.collision_free) {
-      return MakePlanError(
-          PlanError::kOptimizerFailed,
-          absl::StrCat("the optimized B-spline still collides after ",
-                       opt.rounds, " rebound rounds (", opt.anchor_pairs,
-                       " anchors)"));
+    {
+      OptimizeResult opt =
+          optimizer_.Optimize(map, plan.guide_path, q, dt, limits);
+      plan.optimizer_iterations += opt.iterations;
+      plan.rebound_rounds += opt.rounds;
+      if (!opt.collision_free) {
+        return MakePlanError(
+            PlanError::kOptimizerFailed,
+            absl::StrCat("the optimized B-spline still collides after ",
+                         opt.rounds, " rebound rounds (", opt.anchor_pairs,
+                         " anchors)"));
+      }
+      q = std::move(opt.control_points);
     }
-    q = std::move(opt.control_points);
     const auto [v_ratio, a_ratio] =
         LimitRatios(q, dt, config_.max_speed_mps, config_.max_accel_mps2);
-    const double ratio = std::max({1.0, v_ratio, std::sqrt(a_ratio)});
-    if (ratio <= 1.0 + config_.limit_tolerance) break;
+    if (v_ratio <= 1.0 + config_.limit_tolerance &&
+        a_ratio <= 1.0 + config_.limit_tolerance) {
+      break;
+    }
     if (r >= config_.max_time_reallocations) {
       return MakePlanError(PlanError::kInfeasible,
                            absl::StrCat("limits still exceeded after ", r,
@@ -306,6 +316,9 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
                                         " x max_speed_mps, acceleration at ",
                                         a_ratio, " x max_accel_mps2"));
     }
+    // Stretching the knot span by r scales velocities by 1/r and
+    // accelerations by 1/r^2.
+    const double ratio = std::max({1.0, v_ratio, std::sqrt(a_ratio)});
     dt *= ratio * (1.0 + config_.limit_tolerance);
     SetStartState(start, dt, &q);
     ++plan.time_reallocations;

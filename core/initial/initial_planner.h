@@ -58,6 +58,10 @@ struct InitialPlannerConfig {
   int max_time_reallocations = 4;
   // Relative excess over a limit that re-timing tolerates.
   double limit_tolerance = 1e-3;
+  // Fraction of the limits at which the optimizer's feasibility penalty
+  // starts; below 1 so that its small residual excess stays under the
+  // limits and re-timing rarely runs.
+  double feasibility_target = 0.95;
   // Sampling step of the final collision check, as a fraction of the time
   // to cross one cell at max speed.
   double collision_check_cell_fraction = 0.5;
