@@ -3,4 +3,6 @@
 add_subdirectory(map)
 add_subdirectory(trajectory)
 add_subdirectory(initial)
+add_subdirectory(occlusion)
+add_subdirectory(session)
 add_subdirectory(sim)

@@ -24,3 +24,15 @@ blindspot_add_test(trajectory_test
 blindspot_add_test(initial_test
   SOURCES initial/astar_test.cc initial/initial_planner_test.cc
   LIBS blindspot_initial)
+
+blindspot_add_test(detection_test
+  SOURCES occlusion/detection_test.cc
+  LIBS blindspot_occlusion)
+
+blindspot_add_test(candidates_test
+  SOURCES occlusion/candidates_test.cc
+  LIBS blindspot_occlusion)
+
+blindspot_add_test(switching_test
+  SOURCES occlusion/switching_test.cc
+  LIBS blindspot_occlusion)

@@ -1,0 +1,82 @@
+// Execution and switching, paper section 3.3.4, ALGORITHM.md section 5.
+//
+// While the vehicle has not reached p_e (t_cur < t_e) the part of the active
+// trajectory ahead of it is checked for collision (inflated occupancy)
+// after every map update. When it collides, the best candidate replaces the
+// active trajectory beyond t_e: a primary whole, a secondary cut at
+// t_c,ij - t_q; the initial planner plans a connector from the candidate's
+// end state to the goal; the result is prefix + candidate + connector,
+// continuous in p, v, a at both joins.
+//
+// Times are local to the active trajectory unless stated.
+//
+// Thread safety: pure functions, except that the planner passed in is used
+// (not thread-safe itself).
+#ifndef BLINDSPOT_CORE_OCCLUSION_SWITCHING_H_
+#define BLINDSPOT_CORE_OCCLUSION_SWITCHING_H_
+
+#include <Eigen/Core>
+#include <optional>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/initial/initial_planner.h"
+#include "core/map/occupancy_map.h"
+#include "core/occlusion/candidates.h"
+#include "core/occlusion/occlusion_config.h"
+#include "core/trajectory/piecewise_trajectory.h"
+
+namespace blindspot::occlusion {
+
+// First local time in [t_from, Duration()] at which `traj` enters inflated
+// occupancy: samples every dt_s, the chords between samples traversed cell
+// by cell (no gaps). nullopt when collision-free.
+std::optional<double> FirstCollisionAhead(const map::OccupancyMap& map,
+                                          const trajectory::Trajectory& traj,
+                                          double t_from, double dt_s);
+
+enum class SwitchKind {
+  kKeep = 0,         // no collision ahead before t_e: keep flying T
+  kSwitch = 1,       // T collides: switched to a candidate + connector
+  kDiscard = 2,      // the vehicle passed t_e with no collision: candidates
+                     // are discarded, T is kept
+  kNoCandidate = 3,  // T collides and no candidate (or connector) survives:
+                     // the caller falls back to a replan from its state
+};
+const char* SwitchKindName(SwitchKind k);
+
+struct SwitchDecision {
+  SwitchKind kind = SwitchKind::kKeep;
+  // Local time on T of its first collision ahead of the vehicle, if any.
+  std::optional<double> collision_time;
+  // kSwitch: the chosen candidate (index into the set) and how much of it
+  // is flown (T_d for a primary, t_c,ij - t_q for a secondary).
+  int candidate_index = -1;
+  bool secondary = false;
+  double candidate_flown_s = 0.0;
+  // kSwitch: the new active trajectory, on T's local time axis:
+  // T[0, t_e] + candidate[0, candidate_flown_s] + connector.
+  trajectory::PiecewiseTrajectory trajectory;
+  // kSwitch: the connector's plan (local goal, A* and optimizer figures).
+  std::optional<initial::InitialPlan> connector;
+  // Candidates tried in score order whose connector could not be planned,
+  // with the planner's error.
+  std::vector<std::pair<int, absl::Status>> rejected;
+};
+
+// The decision of section 5 for a vehicle at local time t_cur on `active`,
+// with the evaluated candidate set `set` (EvaluateCandidates already run on
+// the current map). `planner` plans the connector from the candidate's end
+// state to p_goal on `map`. Candidates are tried in order of score
+// (primaries first, then secondaries); the first whose connector plans is
+// taken.
+SwitchDecision DecideSwitch(const map::OccupancyMap& map,
+                            const trajectory::PiecewiseTrajectory& active,
+                            double t_cur, const CandidateSet& set,
+                            const Eigen::Vector3d& p_goal,
+                            initial::InitialPlanner& planner,
+                            const OcclusionConfig& config);
+
+}  // namespace blindspot::occlusion
+
+#endif  // BLINDSPOT_CORE_OCCLUSION_SWITCHING_H_

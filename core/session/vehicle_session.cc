@@ -1,0 +1,507 @@
+#include "core/session/vehicle_session.h"
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "core/initial/plan_error.h"
+
+namespace blindspot::session {
+namespace {
+
+using Eigen::Vector3d;
+using trajectory::BoundaryState;
+using trajectory::PiecewiseTrajectory;
+
+absl::Status Prefixed(const absl::Status& s, const char* prefix) {
+  if (s.ok()) return s;
+  return absl::Status(s.code(), absl::StrCat(prefix, s.message()));
+}
+
+std::string Fmt(const Vector3d& v) {
+  return absl::StrFormat("(%.2f, %.2f, %.2f)", v.x(), v.y(), v.z());
+}
+
+PiecewiseTrajectory Single(const trajectory::UniformBspline& spline) {
+  PiecewiseTrajectory t;
+  // A single segment has no join to check.
+  t.Append(spline).IgnoreError();
+  return t;
+}
+
+}  // namespace
+
+const char* PlannerModeName(PlannerMode mode) {
+  switch (mode) {
+    case PlannerMode::kFramework:
+      return "framework";
+    case PlannerMode::kOptimistic:
+      return "optimistic";
+    case PlannerMode::kConservative:
+      return "conservative";
+  }
+  return "unknown";
+}
+
+absl::StatusOr<PlannerMode> ParsePlannerMode(const std::string& name) {
+  for (PlannerMode m : {PlannerMode::kFramework, PlannerMode::kOptimistic,
+                        PlannerMode::kConservative}) {
+    if (name == PlannerModeName(m)) return m;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("planner mode '", name,
+                   "' is not one of framework, optimistic, conservative"));
+}
+
+const char* DecisionKindName(DecisionKind kind) {
+  switch (kind) {
+    case DecisionKind::kPlanInitial:
+      return "PLAN_INITIAL";
+    case DecisionKind::kReplanCollision:
+      return "REPLAN_COLLISION";
+    case DecisionKind::kReplanPeriodic:
+      return "REPLAN_PERIODIC";
+    case DecisionKind::kReplanFallback:
+      return "REPLAN_FALLBACK";
+    case DecisionKind::kReplanFailed:
+      return "REPLAN_FAILED";
+    case DecisionKind::kEmergencyStop:
+      return "EMERGENCY_STOP";
+    case DecisionKind::kCandidatesCreated:
+      return "CANDIDATES_CREATED";
+    case DecisionKind::kSwitch:
+      return "SWITCH";
+    case DecisionKind::kDiscard:
+      return "DISCARD";
+    case DecisionKind::kGoalReached:
+      return "GOAL_REACHED";
+  }
+  return "UNKNOWN";
+}
+
+absl::Status ValidateSessionConfig(const SessionConfig& c) {
+  if (absl::Status s = map::OccupancyMap::ValidateConfig(c.map); !s.ok()) {
+    return Prefixed(s, "map.");
+  }
+  if (absl::Status s = initial::ValidateInitialPlannerConfig(c.planner);
+      !s.ok()) {
+    return Prefixed(s, "planner.");
+  }
+  if (absl::Status s = occlusion::ValidateOcclusionConfig(c.occlusion);
+      !s.ok()) {
+    return Prefixed(s, "occlusion.");
+  }
+  if (c.map.max_range_m != c.occlusion.sensor_range_m) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "map.max_range_m (", c.map.max_range_m,
+        ") must equal occlusion.sensor_range_m (", c.occlusion.sensor_range_m,
+        "): both are the sensor range d_s"));
+  }
+  if (c.planner.max_accel_mps2 != c.occlusion.max_accel_mps2) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("planner.max_accel_mps2 (", c.planner.max_accel_mps2,
+                     ") must equal occlusion.max_accel_mps2 (",
+                     c.occlusion.max_accel_mps2, "): both are a_max"));
+  }
+  using Field = std::pair<double, const char*>;
+  for (const Field& f : {Field{c.replan_distance_m, "replan_distance_m"},
+                         Field{c.emergency_horizon_s, "emergency_horizon_s"},
+                         Field{c.goal_tolerance_m, "goal_tolerance_m"}}) {
+    if (!(f.first > 0.0) || !std::isfinite(f.first)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(f.second, " must be finite and > 0, got ", f.first));
+    }
+  }
+  if (!(c.no_replan_goal_distance_m >= 0.0)) {
+    return absl::InvalidArgumentError("no_replan_goal_distance_m must be >= 0");
+  }
+  if (c.history_limit < 0) {
+    return absl::InvalidArgumentError("history_limit must be >= 0");
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Create(
+    const SessionConfig& config) {
+  if (absl::Status s = ValidateSessionConfig(config); !s.ok()) return s;
+  SessionConfig c = config;
+  c.planner.astar.unknown_is_occupied = c.mode == PlannerMode::kConservative;
+  map::OccupancyMap map(c.map);
+  return std::unique_ptr<VehicleSession>(new VehicleSession(c, std::move(map)));
+}
+
+VehicleSession::VehicleSession(const SessionConfig& config,
+                               map::OccupancyMap map)
+    : config_(config), map_(std::move(map)), planner_(config.planner) {}
+
+absl::Status VehicleSession::CheckState(const VehicleState& s) const {
+  if (!s.p.allFinite())
+    return absl::InvalidArgumentError("state.p must be finite");
+  if (!s.v.allFinite())
+    return absl::InvalidArgumentError("state.v must be finite");
+  if (!s.a.allFinite())
+    return absl::InvalidArgumentError("state.a must be finite");
+  if (s.yaw_rad && !std::isfinite(*s.yaw_rad)) {
+    return absl::InvalidArgumentError("state.yaw_rad must be finite");
+  }
+  if (!std::isfinite(s.stamp_s)) {
+    return absl::InvalidArgumentError("state.stamp_s must be finite");
+  }
+  if (last_stamp_s_ && s.stamp_s < *last_stamp_s_) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("state.stamp_s (", s.stamp_s,
+                     ") is before the previous state's stamp (", *last_stamp_s_,
+                     "): stamps must not go backwards"));
+  }
+  return absl::OkStatus();
+}
+
+double VehicleSession::LocalTime(double stamp_s) const {
+  if (!active_) return 0.0;
+  return std::clamp(stamp_s - active_->start_stamp_s, 0.0,
+                    active_->trajectory.Duration());
+}
+
+void VehicleSession::Record(double stamp_s, DecisionKind kind,
+                            std::string detail,
+                            std::vector<DecisionRecord>* step_log) {
+  DecisionRecord r{stamp_s, kind, std::move(detail)};
+  if (step_log) step_log->push_back(r);
+  if (config_.history_limit == 0) return;
+  history_.push_back(std::move(r));
+  while (static_cast<int>(history_.size()) > config_.history_limit) {
+    history_.pop_front();
+  }
+}
+
+void VehicleSession::SetActive(PiecewiseTrajectory traj, double start_stamp_s,
+                               const Vector3d& local_goal,
+                               const Vector3d& planned_from) {
+  active_ = Active{std::move(traj), start_stamp_s, next_trajectory_id_++,
+                   local_goal, planned_from};
+  candidates_.reset();
+}
+
+absl::StatusOr<MapUpdateResult> VehicleSession::UpdateMap(
+    const SensorFrame& frame, double stamp_s) {
+  if (!std::isfinite(stamp_s)) {
+    return absl::InvalidArgumentError("stamp_s must be finite");
+  }
+  absl::StatusOr<map::InsertStats> stats;
+  if (const auto* cloud = std::get_if<PointCloudFrame>(&frame)) {
+    if (cloud->points_world == nullptr) {
+      return absl::InvalidArgumentError("point cloud frame has no points");
+    }
+    map_.MoveWindowTo(cloud->sensor_origin_world);
+    stats =
+        map_.InsertPointCloud(*cloud->points_world, cloud->sensor_origin_world);
+  } else {
+    const auto& depth = std::get<DepthFrame>(frame);
+    map_.MoveWindowTo(depth.T_world_camera.translation());
+    stats = map_.InsertDepthImage(depth.image, depth.T_world_camera);
+  }
+  if (!stats.ok()) return stats.status();
+  MapUpdateResult result;
+  result.stats = *stats;
+  result.revision = map_.revision();
+  if (active_) {
+    const double t =
+        LocalTime(std::max(stamp_s, last_stamp_s_.value_or(stamp_s)));
+    std::optional<double> hit = occlusion::FirstCollisionAhead(
+        map_, active_->trajectory, t, config_.occlusion.evaluation_dt_s);
+    if (hit) result.active_collision_stamp_s = active_->start_stamp_s + *hit;
+  }
+  if (candidates_) {
+    occlusion::EvaluateCandidates(map_, last_position_, config_.occlusion,
+                                  &*candidates_);
+    result.candidates_rescored =
+        static_cast<int>(candidates_->candidates.size());
+  }
+  return result;
+}
+
+absl::StatusOr<PlanResult> VehicleSession::PlanInitial(
+    const VehicleState& state, const Vector3d& goal_world) {
+  if (absl::Status s = CheckState(state); !s.ok()) return s;
+  if (!goal_world.allFinite()) {
+    return absl::InvalidArgumentError("goal must be finite");
+  }
+  map_.MoveWindowTo(state.p);
+  absl::StatusOr<initial::InitialPlan> plan =
+      planner_.Plan(map_, BoundaryState{state.p, state.v, state.a}, goal_world);
+  if (!plan.ok()) return plan.status();
+  last_stamp_s_ = state.stamp_s;
+  last_position_ = state.p;
+  goal_ = goal_world;
+  goal_reached_ = false;
+  SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal, state.p);
+  ++counters_.plans;
+  Record(state.stamp_s, DecisionKind::kPlanInitial,
+         absl::StrCat("to local goal ", Fmt(plan->local_goal), ", ",
+                      absl::StrFormat("%.2f s", plan->trajectory.Duration())),
+         nullptr);
+  return PlanResult{*std::move(plan), state.stamp_s};
+}
+
+ClassifyResult VehicleSession::Classify(const VehicleState& state,
+                                        std::vector<DecisionRecord>* log) {
+  ClassifyResult result;
+  const double t_cur = LocalTime(state.stamp_s);
+  result.trajectory_start_stamp_s = active_->start_stamp_s;
+  result.occlusion =
+      occlusion::ClassifyOcclusion(map_, active_->trajectory, t_cur, state.p,
+                                   active_->local_goal, config_.occlusion);
+  const occlusion::OcclusionResult& det = result.occlusion;
+  if (det.occlusion_class == occlusion::OcclusionClass::kFree) return result;
+  if (config_.mode != PlannerMode::kFramework) {
+    result.note = absl::StrCat("mode ", PlannerModeName(config_.mode),
+                               " creates no candidates");
+    return result;
+  }
+  if (candidates_) {
+    result.note = "a candidate set is live: the periodic cycle waits for it";
+    return result;
+  }
+  absl::StatusOr<occlusion::CandidateSet> set = occlusion::GenerateCandidates(
+      map_, active_->trajectory, det, active_->local_goal, state.yaw_rad,
+      config_.occlusion);
+  if (!set.ok()) {
+    result.note = absl::StrCat("no candidates: ", set.status().message());
+    return result;
+  }
+  occlusion::EvaluateCandidates(map_, state.p, config_.occlusion, &*set);
+  const bool full = det.occlusion_class == occlusion::OcclusionClass::kFull;
+  ++(full ? counters_.full_occlusions : counters_.partial_occlusions);
+  if (det.cannot_stop_before_unknown) ++counters_.cannot_stop_before_unknown;
+  Record(
+      state.stamp_s, DecisionKind::kCandidatesCreated,
+      absl::StrFormat(
+          "%s: t_unk %.2f s, t_e %.2f s, %d primary, %d "
+          "secondary of %d%s",
+          occlusion::OcclusionClassName(det.occlusion_class),
+          det.t_unk.value_or(0.0), set->t_e,
+          set->num_in_state(occlusion::CandidateState::kPrimary),
+          set->num_in_state(occlusion::CandidateState::kSecondary),
+          static_cast<int>(set->candidates.size()),
+          det.cannot_stop_before_unknown ? "; cannot stop before p_unk" : ""),
+      log);
+  candidates_ = *std::move(set);
+  result.candidates_created = true;
+  return result;
+}
+
+absl::StatusOr<ClassifyResult> VehicleSession::ClassifyOcclusion(
+    const VehicleState& state) {
+  if (absl::Status s = CheckState(state); !s.ok()) return s;
+  if (!active_) {
+    return absl::FailedPreconditionError(
+        "no active trajectory: call PlanInitial first");
+  }
+  last_stamp_s_ = state.stamp_s;
+  last_position_ = state.p;
+  return Classify(state, nullptr);
+}
+
+CandidateDecision VehicleSession::Decide(const VehicleState& state,
+                                         std::vector<DecisionRecord>* log) {
+  CandidateDecision out;
+  if (!candidates_) return out;
+  if (candidates_->evaluated_revision != map_.revision()) {
+    occlusion::EvaluateCandidates(map_, state.p, config_.occlusion,
+                                  &*candidates_);
+  }
+  out.candidates = *candidates_;
+  const double t_cur = LocalTime(state.stamp_s);
+  occlusion::SwitchDecision d =
+      occlusion::DecideSwitch(map_, active_->trajectory, t_cur, *candidates_,
+                              *goal_, planner_, config_.occlusion);
+  out.kind = d.kind;
+  switch (d.kind) {
+    case occlusion::SwitchKind::kKeep:
+      break;
+    case occlusion::SwitchKind::kSwitch: {
+      const occlusion::Candidate& c =
+          candidates_->candidates[d.candidate_index];
+      Record(
+          state.stamp_s, DecisionKind::kSwitch,
+          absl::StrFormat("collision at t=%.2f s ahead; candidate %d (%s, "
+                          "F=%.3f) flown %.2f s, then a connector to %s",
+                          d.collision_time.value_or(0.0), d.candidate_index,
+                          d.secondary ? "secondary" : "primary", c.score.total,
+                          d.candidate_flown_s, Fmt(d.connector->local_goal)),
+          log);
+      ++counters_.switches;
+      ++counters_.plans;
+      // Same time axis: the switched trajectory keeps T[0, t_e] as prefix.
+      SetActive(d.trajectory, active_->start_stamp_s, d.connector->local_goal,
+                state.p);
+      break;
+    }
+    case occlusion::SwitchKind::kDiscard:
+      ++counters_.discards;
+      Record(state.stamp_s, DecisionKind::kDiscard,
+             absl::StrFormat("passed p_e (t_e %.2f s) with no collision",
+                             candidates_->t_e),
+             log);
+      candidates_.reset();
+      break;
+    case occlusion::SwitchKind::kNoCandidate:
+      ++counters_.no_candidate_fallbacks;
+      candidates_.reset();
+      out.replanned =
+          Replan(state, DecisionKind::kReplanFallback, d.collision_time, log);
+      break;
+  }
+  out.decision = std::move(d);
+  return out;
+}
+
+absl::StatusOr<CandidateDecision> VehicleSession::GetBestCandidate(
+    const VehicleState& state) {
+  if (absl::Status s = CheckState(state); !s.ok()) return s;
+  if (config_.mode != PlannerMode::kFramework) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("mode ", PlannerModeName(config_.mode),
+                     " has no candidates; only framework does"));
+  }
+  if (!active_) {
+    return absl::FailedPreconditionError(
+        "no active trajectory: call PlanInitial first");
+  }
+  last_stamp_s_ = state.stamp_s;
+  last_position_ = state.p;
+  return Decide(state, nullptr);
+}
+
+bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
+                            std::optional<double> collision_local_s,
+                            std::vector<DecisionRecord>* log) {
+  // EGO-Planner replans from the state on the active trajectory at the
+  // current time, so the new trajectory joins the flown one smoothly;
+  // beyond its end, from the reported state.
+  const double t_cur = LocalTime(state.stamp_s);
+  const bool on_traj =
+      state.stamp_s - active_->start_stamp_s <= active_->trajectory.Duration();
+  const BoundaryState start = on_traj
+                                  ? active_->trajectory.StateAt(t_cur)
+                                  : BoundaryState{state.p, state.v, state.a};
+  map_.MoveWindowTo(start.p);
+  absl::StatusOr<initial::InitialPlan> plan =
+      planner_.Plan(map_, start, *goal_);
+  if (plan.ok()) {
+    ++counters_.replans;
+    ++counters_.plans;
+    Record(state.stamp_s, why,
+           absl::StrCat("from ", Fmt(start.p), " to local goal ",
+                        Fmt(plan->local_goal)),
+           log);
+    SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal,
+              start.p);
+    return true;
+  }
+  ++counters_.replan_failures;
+  Record(state.stamp_s, DecisionKind::kReplanFailed,
+         absl::StrCat(DecisionKindName(why), ": ", plan.status().message()),
+         log);
+  if (collision_local_s &&
+      *collision_local_s - t_cur < config_.emergency_horizon_s) {
+    EmergencyStop(state, log);
+  }
+  return false;
+}
+
+void VehicleSession::EmergencyStop(const VehicleState& state,
+                                   std::vector<DecisionRecord>* log) {
+  // Brake along the current direction: a minimum-snap stop over
+  // T = 2 |v| / a_max covering |v| T / 2, i.e. an average deceleration of
+  // a_max / 2 with a peak near a_max (ALGORITHM.md section 7).
+  const double t_cur = LocalTime(state.stamp_s);
+  const bool on_traj =
+      state.stamp_s - active_->start_stamp_s <= active_->trajectory.Duration();
+  const BoundaryState start = on_traj
+                                  ? active_->trajectory.StateAt(t_cur)
+                                  : BoundaryState{state.p, state.v, state.a};
+  const double speed = start.v.norm();
+  const double a_max = config_.planner.max_accel_mps2;
+  const double duration =
+      std::max(2.0 * speed / a_max, config_.occlusion.evaluation_dt_s);
+  const Vector3d stop = start.p + start.v * (0.5 * duration);
+  absl::StatusOr<trajectory::Polynomial7> brake =
+      trajectory::Polynomial7::MinimumSnap(
+          start, BoundaryState{stop, Vector3d::Zero(), Vector3d::Zero()},
+          duration);
+  if (!brake.ok()) return;  // unreachable for finite states
+  PiecewiseTrajectory traj;
+  traj.Append(*brake).IgnoreError();  // first segment: no join
+  ++counters_.emergency_stops;
+  Record(state.stamp_s, DecisionKind::kEmergencyStop,
+         absl::StrFormat("braking from %.2f m/s over %.2f s to %s", speed,
+                         duration, Fmt(stop)),
+         log);
+  SetActive(std::move(traj), state.stamp_s, stop, start.p);
+}
+
+absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,
+                                                const VehicleState& state) {
+  if (absl::Status s = CheckState(state); !s.ok()) return s;
+  if (!active_ || !goal_) {
+    return absl::FailedPreconditionError(
+        "no active trajectory: call PlanInitial first");
+  }
+  StepResult result;
+  if (frame) {
+    absl::StatusOr<MapUpdateResult> update = UpdateMap(*frame, state.stamp_s);
+    if (!update.ok()) return update.status();
+    result.map_update = *update;
+  }
+  last_stamp_s_ = state.stamp_s;
+  last_position_ = state.p;
+  std::vector<DecisionRecord>* log = &result.decisions;
+
+  const double to_goal = (state.p - *goal_).norm();
+  if (!goal_reached_ && to_goal <= config_.goal_tolerance_m) {
+    goal_reached_ = true;
+    candidates_.reset();
+    Record(state.stamp_s, DecisionKind::kGoalReached,
+           absl::StrFormat("%.2f m from the goal", to_goal), log);
+  }
+  if (!goal_reached_) {
+    const bool framework = config_.mode == PlannerMode::kFramework;
+    bool handled = false;
+    if (framework && candidates_) {
+      result.candidate_decision = Decide(state, log);
+      // Keep: the periodic replan waits for the live set. Discard: the
+      // normal cycle goes on this step.
+      handled =
+          result.candidate_decision->kind != occlusion::SwitchKind::kDiscard;
+    }
+    if (!handled) {
+      const double t_cur = LocalTime(state.stamp_s);
+      const std::optional<double> hit = occlusion::FirstCollisionAhead(
+          map_, active_->trajectory, t_cur, config_.occlusion.evaluation_dt_s);
+      const bool ended = state.stamp_s - active_->start_stamp_s >=
+                         active_->trajectory.Duration();
+      const bool near_goal = to_goal <= config_.no_replan_goal_distance_m;
+      if (hit) {
+        Replan(state, DecisionKind::kReplanCollision, hit, log);
+      } else if (ended) {
+        Replan(state, DecisionKind::kReplanPeriodic, std::nullopt, log);
+      } else if (!near_goal && (state.p - active_->planned_from).norm() >=
+                                   config_.replan_distance_m) {
+        Replan(state, DecisionKind::kReplanPeriodic, std::nullopt, log);
+      }
+    }
+    if (framework && !candidates_) {
+      result.occlusion = Classify(state, log).occlusion;
+    }
+  }
+  result.goal_reached = goal_reached_;
+  result.trajectory = active_->trajectory;
+  result.trajectory_start_stamp_s = active_->start_stamp_s;
+  result.trajectory_id = active_->id;
+  return result;
+}
+
+}  // namespace blindspot::session

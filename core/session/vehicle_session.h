@@ -1,0 +1,289 @@
+// VehicleSession: one vehicle's planning state: its occupancy map, its
+// configuration, the active trajectory, the live candidate set and the
+// history of decisions. Its operations mirror the service's RPCs
+// (UpdateMap, PlanInitial, ClassifyOcclusion, GetBestCandidate) plus Step,
+// the whole cycle in one call (docs/DESIGN.md, "Data flow of one vehicle").
+//
+// Time is always the caller's: every call carries a stamp in seconds on the
+// vehicle's clock; nothing here reads a wall clock, so the same calls with
+// the same stamps give bit-identical results.
+//
+// Modes (ALGORITHM.md section 7), chosen in SessionConfig::mode:
+//  - kOptimistic: the initial planner alone with EGO-Planner's replanning
+//    cycle: replan from the active trajectory's state at the current time
+//    when it collides with a known occupied cell, or after flying
+//    replan_distance_m since the last plan (not near the goal); when a
+//    replan fails with the collision closer than emergency_horizon_s, brake
+//    to a stop (emergency stop) and plan again from rest.
+//  - kConservative: the same with unknown cells treated as occupied.
+//  - kFramework: the optimistic cycle plus sections 2-5: detection every
+//    cycle; candidates when PARTIAL or FULL; on a collision before t_e the
+//    switch takes precedence over a replan; while candidates are live the
+//    periodic replan waits; a new active trajectory discards them.
+//
+// Usage:
+//   auto session = VehicleSession::Create(SessionConfig{});
+//   (*session)->PlanInitial(state, goal);
+//   for (...) {
+//     absl::StatusOr<StepResult> step = (*session)->Step(&frame, state);
+//     fly step->trajectory from step->trajectory_start_stamp_s
+//   }
+//
+// Thread safety: thread-compatible. The server holds one lock per session.
+#ifndef BLINDSPOT_CORE_SESSION_VEHICLE_SESSION_H_
+#define BLINDSPOT_CORE_SESSION_VEHICLE_SESSION_H_
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <optional>
+#include <string>
+#include <variant>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "core/initial/initial_planner.h"
+#include "core/map/occupancy_map.h"
+#include "core/occlusion/candidates.h"
+#include "core/occlusion/detection.h"
+#include "core/occlusion/occlusion_config.h"
+#include "core/occlusion/switching.h"
+#include "core/trajectory/piecewise_trajectory.h"
+
+namespace blindspot::session {
+
+enum class PlannerMode { kFramework = 0, kOptimistic = 1, kConservative = 2 };
+const char* PlannerModeName(PlannerMode mode);  // "framework", ...
+// InvalidArgument naming the accepted names.
+absl::StatusOr<PlannerMode> ParsePlannerMode(const std::string& name);
+
+struct SessionConfig {
+  PlannerMode mode = PlannerMode::kFramework;
+  // map.max_range_m must equal occlusion.sensor_range_m, and
+  // planner.max_accel_mps2 must equal occlusion.max_accel_mps2 (one
+  // quantity each; ValidateSessionConfig checks).
+  map::OccupancyMapConfig map;
+  // planner.astar.unknown_is_occupied is set by the mode (conservative).
+  initial::InitialPlannerConfig planner;
+  occlusion::OcclusionConfig occlusion;
+  // Periodic replan after flying this far since the last plan, metres
+  // (EGO-Planner: 1.5 m).
+  double replan_distance_m = 1.5;
+  // No periodic replan this close to the goal, metres.
+  double no_replan_goal_distance_m = 1.5;
+  // A failed replan with the collision closer than this (s of flight on
+  // the active trajectory) triggers the emergency stop.
+  double emergency_horizon_s = 1.0;
+  // The goal counts as reached within this distance, metres.
+  double goal_tolerance_m = 0.5;
+  // Decisions kept in history() (older ones are dropped; counters keep
+  // the totals).
+  int history_limit = 1000;
+};
+
+// InvalidArgument naming the first offending field (including the fields of
+// the map, planner and occlusion configurations).
+absl::Status ValidateSessionConfig(const SessionConfig& config);
+
+// The vehicle's state at a stamp, world frame.
+struct VehicleState {
+  Eigen::Vector3d p = Eigen::Vector3d::Zero();  // m
+  Eigen::Vector3d v = Eigen::Vector3d::Zero();  // m/s
+  Eigen::Vector3d a = Eigen::Vector3d::Zero();  // m/s^2
+  std::optional<double> yaw_rad;                // sensor heading, if known
+  double stamp_s = 0.0;                         // vehicle clock
+};
+
+// Sensor data borrowed for one call.
+struct PointCloudFrame {
+  const std::vector<Eigen::Vector3f>* points_world = nullptr;
+  Eigen::Vector3d sensor_origin_world = Eigen::Vector3d::Zero();
+};
+struct DepthFrame {
+  map::DepthImageView image;
+  Eigen::Isometry3d T_world_camera = Eigen::Isometry3d::Identity();
+};
+using SensorFrame = std::variant<PointCloudFrame, DepthFrame>;
+
+enum class DecisionKind {
+  kPlanInitial = 0,    // PlanInitial
+  kReplanCollision,    // active trajectory hit a known obstacle
+  kReplanPeriodic,     // flew replan_distance_m since the last plan
+  kReplanFallback,     // collision with no surviving candidate (section 5)
+  kReplanFailed,       // a replan failed; the active trajectory is kept
+  kEmergencyStop,      // replan failed with the collision imminent
+  kCandidatesCreated,  // PARTIAL or FULL detected: candidate set created
+  kSwitch,             // switched to a candidate + connector
+  kDiscard,            // passed p_e without collision: candidates dropped
+  kGoalReached,
+};
+const char* DecisionKindName(DecisionKind kind);
+
+struct DecisionRecord {
+  double stamp_s = 0.0;
+  DecisionKind kind = DecisionKind::kPlanInitial;
+  std::string detail;  // human-readable: why, and the figures
+};
+
+// Totals since the session was created.
+struct SessionCounters {
+  int plans = 0;  // successful initial plans, replans and connectors
+  int replans = 0;
+  int replan_failures = 0;
+  int emergency_stops = 0;
+  int partial_occlusions = 0;  // candidate sets created for PARTIAL
+  int full_occlusions = 0;     // candidate sets created for FULL
+  int cannot_stop_before_unknown = 0;
+  int switches = 0;
+  int discards = 0;
+  int no_candidate_fallbacks = 0;
+};
+
+struct MapUpdateResult {
+  map::InsertStats stats;
+  uint64_t revision = 0;
+  // First collision of the active trajectory ahead of the vehicle, as a
+  // stamp, after this update.
+  std::optional<double> active_collision_stamp_s;
+  int candidates_rescored = 0;
+};
+
+struct PlanResult {
+  initial::InitialPlan plan;
+  double start_stamp_s = 0.0;
+};
+
+struct ClassifyResult {
+  occlusion::OcclusionResult occlusion;  // times local to the trajectory
+  double trajectory_start_stamp_s = 0.0;
+  bool candidates_created = false;
+  // Why no set was created for a PARTIAL/FULL class (e.g. one is live).
+  std::string note;
+};
+
+struct CandidateDecision {
+  // The set as evaluated for this decision (absent: none was live).
+  std::optional<occlusion::CandidateSet> candidates;
+  occlusion::SwitchKind kind = occlusion::SwitchKind::kKeep;
+  std::optional<occlusion::SwitchDecision> decision;
+  bool replanned = false;  // kNoCandidate led to a fallback replan
+};
+
+struct StepResult {
+  // The trajectory to fly: local time t corresponds to stamp
+  // trajectory_start_stamp_s + t.
+  trajectory::PiecewiseTrajectory trajectory;
+  double trajectory_start_stamp_s = 0.0;
+  uint64_t trajectory_id = 0;  // changes whenever the trajectory does
+  std::optional<MapUpdateResult> map_update;
+  std::optional<occlusion::OcclusionResult> occlusion;
+  std::optional<CandidateDecision> candidate_decision;
+  std::vector<DecisionRecord> decisions;  // made during this step
+  bool goal_reached = false;
+};
+
+class VehicleSession {
+ public:
+  static absl::StatusOr<std::unique_ptr<VehicleSession>> Create(
+      const SessionConfig& config);
+
+  const SessionConfig& config() const { return config_; }
+  const map::OccupancyMap& map() const { return map_; }
+  map::OccupancyMap& mutable_map() { return map_; }
+
+  // Fuses sensor data (moving the window to the sensor first), then
+  // re-checks the active trajectory and re-scores live candidates. No
+  // decision is applied here. InvalidArgument for bad data (nothing
+  // changed).
+  absl::StatusOr<MapUpdateResult> UpdateMap(const SensorFrame& frame,
+                                            double stamp_s);
+
+  // Plans from the reported state to `goal_world` and makes it the active
+  // trajectory (starting at state.stamp_s); discards candidates. Planner
+  // errors are returned as they are (plan_error.h); the previous active
+  // trajectory is then kept.
+  absl::StatusOr<PlanResult> PlanInitial(const VehicleState& state,
+                                         const Eigen::Vector3d& goal_world);
+
+  // Algorithm 1 on the active trajectory at the state's stamp; in framework
+  // mode creates (and evaluates) the candidate set when PARTIAL or FULL
+  // and none is live. FailedPrecondition without an active trajectory.
+  absl::StatusOr<ClassifyResult> ClassifyOcclusion(const VehicleState& state);
+
+  // Framework mode: evaluates the live candidates and applies the switching
+  // decision of section 5 (switch, keep, discard, or fallback replan).
+  // Without a live set: kind kKeep, no candidates. FailedPrecondition in the
+  // other modes or without an active trajectory.
+  absl::StatusOr<CandidateDecision> GetBestCandidate(const VehicleState& state);
+
+  // One cycle: optional map update, then the mode's cycle (ALGORITHM.md
+  // section 7). FailedPrecondition before the first PlanInitial.
+  absl::StatusOr<StepResult> Step(const SensorFrame* frame,
+                                  const VehicleState& state);
+
+  bool has_active() const { return active_.has_value(); }
+  const trajectory::PiecewiseTrajectory* active_trajectory() const {
+    return active_ ? &active_->trajectory : nullptr;
+  }
+  double active_start_stamp_s() const {
+    return active_ ? active_->start_stamp_s : 0.0;
+  }
+  uint64_t active_id() const { return active_ ? active_->id : 0; }
+  const std::optional<occlusion::CandidateSet>& candidates() const {
+    return candidates_;
+  }
+  const std::optional<Eigen::Vector3d>& goal() const { return goal_; }
+  const std::deque<DecisionRecord>& history() const { return history_; }
+  const SessionCounters& counters() const { return counters_; }
+
+ private:
+  struct Active {
+    trajectory::PiecewiseTrajectory trajectory;
+    double start_stamp_s = 0.0;
+    uint64_t id = 0;
+    Eigen::Vector3d local_goal = Eigen::Vector3d::Zero();
+    Eigen::Vector3d planned_from = Eigen::Vector3d::Zero();  // p at plan time
+  };
+
+  VehicleSession(const SessionConfig& config, map::OccupancyMap map);
+
+  absl::Status CheckState(const VehicleState& state) const;
+  double LocalTime(double stamp_s) const;
+  void Record(double stamp_s, DecisionKind kind, std::string detail,
+              std::vector<DecisionRecord>* step_log);
+  void SetActive(trajectory::PiecewiseTrajectory traj, double start_stamp_s,
+                 const Eigen::Vector3d& local_goal,
+                 const Eigen::Vector3d& planned_from);
+  // Replans from the active trajectory's state at the stamp (or the
+  // reported state when beyond its end); on failure applies the emergency
+  // stop rule. Returns whether a new trajectory is active.
+  bool Replan(const VehicleState& state, DecisionKind why,
+              std::optional<double> collision_local_s,
+              std::vector<DecisionRecord>* step_log);
+  void EmergencyStop(const VehicleState& state,
+                     std::vector<DecisionRecord>* step_log);
+  ClassifyResult Classify(const VehicleState& state,
+                          std::vector<DecisionRecord>* step_log);
+  CandidateDecision Decide(const VehicleState& state,
+                           std::vector<DecisionRecord>* step_log);
+
+  SessionConfig config_;
+  map::OccupancyMap map_;
+  initial::AstarBsplinePlanner planner_;
+  std::optional<Active> active_;
+  std::optional<occlusion::CandidateSet> candidates_;
+  std::optional<Eigen::Vector3d> goal_;
+  std::optional<double> last_stamp_s_;
+  Eigen::Vector3d last_position_ = Eigen::Vector3d::Zero();
+  uint64_t next_trajectory_id_ = 1;
+  bool goal_reached_ = false;
+  std::deque<DecisionRecord> history_;
+  SessionCounters counters_;
+};
+
+}  // namespace blindspot::session
+
+#endif  // BLINDSPOT_CORE_SESSION_VEHICLE_SESSION_H_
