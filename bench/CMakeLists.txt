@@ -3,9 +3,10 @@
 add_executable(blindspot-bench
   map_bench.cc
   initial_bench.cc
+  occlusion_bench.cc
 )
 target_link_libraries(blindspot-bench PRIVATE
-  blindspot_map blindspot_initial blindspot_sim blindspot_octomap
+  blindspot_map blindspot_initial blindspot_session blindspot_sim blindspot_octomap
   benchmark::benchmark_main)
 target_compile_definitions(blindspot-bench PRIVATE
   BLINDSPOT_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

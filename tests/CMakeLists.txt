@@ -36,3 +36,7 @@ blindspot_add_test(candidates_test
 blindspot_add_test(switching_test
   SOURCES occlusion/switching_test.cc
   LIBS blindspot_occlusion)
+
+blindspot_add_test(session_test
+  SOURCES session/vehicle_session_test.cc
+  LIBS blindspot_session)

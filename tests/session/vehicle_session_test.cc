@@ -1,0 +1,288 @@
+#include "core/session/vehicle_session.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+
+namespace blindspot::session {
+namespace {
+
+using Eigen::AlignedBox3d;
+using Eigen::Vector3d;
+
+// Points on the faces of a box as a sensor at `origin` would see them: a
+// grid over the box face nearest to the origin in x (for walls across x).
+std::vector<Eigen::Vector3f> FacePoints(const AlignedBox3d& box, double step) {
+  std::vector<Eigen::Vector3f> points;
+  for (double y = box.min().y(); y <= box.max().y() + 1e-9; y += step) {
+    for (double z = box.min().z(); z <= box.max().z() + 1e-9; z += step) {
+      points.emplace_back(box.min().x() + 0.01, y, z);
+    }
+  }
+  return points;
+}
+
+SessionConfig WallWorldConfig(PlannerMode mode) {
+  SessionConfig c;
+  c.mode = mode;
+  c.map.bounds_m = AlignedBox3d(Vector3d(-2, -8, 0), Vector3d(12, 8, 3));
+  return c;
+}
+
+// The large-wall world of ALGORITHM.md section 2's full branch: a wall 6 m
+// wide across the line to the goal, the space in front known free, all
+// behind and beside it unknown.
+void SeedWallWorld(VehicleSession* s) {
+  map::OccupancyMap& m = s->mutable_map();
+  m.MoveWindowTo(Vector3d(0, 0, 1), true);
+  m.SetRegion(AlignedBox3d(Vector3d(-1.5, -3.4, 0.2), Vector3d(2.9, 3.4, 2.5)),
+              map::CellState::kFree);
+  m.SetRegion(AlignedBox3d(Vector3d(3.0, -3.0, 0), Vector3d(3.2, 3.0, 3)),
+              map::CellState::kOccupied);
+}
+
+VehicleState At(const Vector3d& p, double stamp) {
+  VehicleState s;
+  s.p = p;
+  s.stamp_s = stamp;
+  return s;
+}
+
+TEST(VehicleSessionTest, BadConfigNamesTheField) {
+  SessionConfig c;
+  c.occlusion.curvature_threshold_per_m = -1;
+  auto s = VehicleSession::Create(c);
+  ASSERT_FALSE(s.ok());
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.status().message().find("occlusion.curvature_threshold_per_m"),
+            std::string::npos)
+      << s.status();
+  c = SessionConfig{};
+  c.map.max_range_m = 5.0;
+  s = VehicleSession::Create(c);
+  ASSERT_FALSE(s.ok());
+  EXPECT_NE(s.status().message().find("map.max_range_m"), std::string::npos);
+  c = SessionConfig{};
+  c.planner.max_speed_mps = 0;
+  s = VehicleSession::Create(c);
+  EXPECT_NE(s.status().message().find("planner.max_speed_mps"),
+            std::string::npos);
+  EXPECT_TRUE(VehicleSession::Create(SessionConfig{}).ok());
+}
+
+TEST(VehicleSessionTest, ModesParseAndName) {
+  for (PlannerMode m : {PlannerMode::kFramework, PlannerMode::kOptimistic,
+                        PlannerMode::kConservative}) {
+    auto parsed = ParsePlannerMode(PlannerModeName(m));
+    ASSERT_TRUE(parsed.ok());
+    EXPECT_EQ(*parsed, m);
+  }
+  EXPECT_EQ(ParsePlannerMode("ego").status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST(VehicleSessionTest, BadCallsGetExactCodesAndChangeNothing) {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+  ASSERT_TRUE(s.ok());
+  VehicleSession& session = **s;
+  // Before PlanInitial.
+  EXPECT_EQ(session.Step(nullptr, At(Vector3d(0, 0, 1), 0)).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(session.ClassifyOcclusion(At(Vector3d(0, 0, 1), 0)).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  SeedWallWorld(&session);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 1.0), Vector3d(8, 0, 1)).ok());
+  const uint64_t id = session.active_id();
+  // Non-finite state, stamps going backwards, non-finite goal.
+  VehicleState bad = At(Vector3d(0, 0, 1), 1.5);
+  bad.v.y() = NAN;
+  EXPECT_EQ(session.Step(nullptr, bad).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.5)).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(session.PlanInitial(At(Vector3d(0, 0, 1), 2.0), Vector3d(NAN, 0, 1))
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
+  // Bad sensor data: nothing fused, nothing replanned.
+  const uint64_t revision = session.map().revision();
+  std::vector<Eigen::Vector3f> nan_points = {{NAN, 0.f, 1.f}};
+  PointCloudFrame frame{&nan_points, Vector3d(0, 0, 1)};
+  EXPECT_EQ(session.UpdateMap(frame, 1.2).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(session.map().revision(), revision);
+  EXPECT_EQ(session.active_id(), id);
+}
+
+TEST(VehicleSessionTest, OtherModesHaveNoCandidates) {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kOptimistic));
+  ASSERT_TRUE(s.ok());
+  SeedWallWorld(s->get());
+  ASSERT_TRUE(
+      (*s)->PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  EXPECT_EQ((*s)->GetBestCandidate(At(Vector3d(0, 0, 1), 0.1)).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  auto c = (*s)->ClassifyOcclusion(At(Vector3d(0, 0, 1), 0.1));
+  ASSERT_TRUE(c.ok());
+  EXPECT_FALSE(c->candidates_created);
+  EXPECT_FALSE((*s)->candidates().has_value());
+}
+
+TEST(VehicleSessionTest, OptimisticReplansWhenANewObstacleBlocksTheTrajectory) {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kOptimistic));
+  ASSERT_TRUE(s.ok());
+  VehicleSession& session = **s;
+  map::OccupancyMap& m = session.mutable_map();
+  m.MoveWindowTo(Vector3d(0, 0, 1), true);
+  // Known free up to x = 2.4; beyond, unknown (optimistic: free).
+  m.SetRegion(AlignedBox3d(Vector3d(-1.5, -3, 0.2), Vector3d(2.4, 3, 2.5)),
+              map::CellState::kFree);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(5, 0, 1)).ok());
+  const uint64_t first = session.active_id();
+  // A wall appears across the path: seen by the sensor at the vehicle.
+  const AlignedBox3d wall(Vector3d(2.5, -1.0, 0.3), Vector3d(2.7, 1.0, 1.8));
+  std::vector<Eigen::Vector3f> points = FacePoints(wall, 0.05);
+  SensorFrame frame = PointCloudFrame{&points, Vector3d(0.2, 0, 1)};
+  absl::StatusOr<StepResult> step =
+      session.Step(&frame, At(Vector3d(0.2, 0, 1), 0.3));
+  ASSERT_TRUE(step.ok()) << step.status();
+  ASSERT_TRUE(step->map_update.has_value());
+  EXPECT_TRUE(step->map_update->active_collision_stamp_s.has_value());
+  ASSERT_FALSE(step->decisions.empty());
+  EXPECT_EQ(step->decisions.front().kind, DecisionKind::kReplanCollision);
+  EXPECT_NE(step->trajectory_id, first);
+  EXPECT_EQ(session.counters().replans, 1);
+  for (double t = 0; t <= step->trajectory.Duration(); t += 0.01) {
+    ASSERT_FALSE(session.map().IsInflatedOccupied(step->trajectory.Position(t)))
+        << "t=" << t;
+  }
+}
+
+TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+  ASSERT_TRUE(s.ok());
+  VehicleSession& session = **s;
+  SeedWallWorld(&session);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  absl::StatusOr<StepResult> step =
+      session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0));
+  ASSERT_TRUE(step.ok()) << step.status();
+  ASSERT_TRUE(step->occlusion.has_value());
+  EXPECT_EQ(step->occlusion->occlusion_class, occlusion::OcclusionClass::kFull)
+      << occlusion::DetectionReasonName(step->occlusion->reason);
+  ASSERT_TRUE(session.candidates().has_value());
+  EXPECT_EQ(session.candidates()->candidates.size(), 24u);
+  EXPECT_EQ(session.counters().full_occlusions, 1);
+  ASSERT_FALSE(step->decisions.empty());
+  EXPECT_EQ(step->decisions.back().kind, DecisionKind::kCandidatesCreated);
+}
+
+TEST(VehicleSessionTest, FrameworkSwitchesWhenTheWayRoundTheWallIsBlocked) {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+  ASSERT_TRUE(s.ok());
+  VehicleSession& session = **s;
+  SeedWallWorld(&session);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  ASSERT_TRUE(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+  ASSERT_TRUE(session.candidates().has_value());
+  const uint64_t before = session.active_id();
+  const double t_e = session.candidates()->t_e;
+  const trajectory::PiecewiseTrajectory old = *session.active_trajectory();
+
+  // Where the active trajectory passes the wall's edge, a hidden box stands
+  // in the unknown: the sensor sees its face now.
+  const double t_edge = [&] {
+    for (double t = 0; t <= old.Duration(); t += 0.01) {
+      if (old.Position(t).x() >= 3.1) return t;
+    }
+    return old.Duration();
+  }();
+  const Vector3d edge = old.Position(t_edge);
+  const AlignedBox3d hidden(Vector3d(3.6, edge.y() - 1.0, 0.0),
+                            Vector3d(3.8, edge.y() + 1.0, 3.0));
+  std::vector<Eigen::Vector3f> points = FacePoints(hidden, 0.05);
+  const double stamp = 0.5 * t_e;  // before p_e
+  VehicleState st;
+  st.p = old.Position(stamp);
+  st.v = old.Velocity(stamp);
+  st.a = old.Acceleration(stamp);
+  st.stamp_s = stamp;
+  SensorFrame frame = PointCloudFrame{&points, st.p};
+  absl::StatusOr<StepResult> step = session.Step(&frame, st);
+  ASSERT_TRUE(step.ok()) << step.status();
+  ASSERT_TRUE(step->map_update->active_collision_stamp_s.has_value());
+  ASSERT_TRUE(step->candidate_decision.has_value());
+  ASSERT_EQ(step->candidate_decision->kind, occlusion::SwitchKind::kSwitch);
+  EXPECT_EQ(step->decisions.front().kind, DecisionKind::kSwitch);
+  EXPECT_NE(step->trajectory_id, before);
+  EXPECT_EQ(session.counters().switches, 1);
+  // Same time axis, same prefix up to t_e, then collision-free.
+  EXPECT_EQ(step->trajectory_start_stamp_s, 0.0);
+  for (double t = 0; t <= t_e; t += 0.05) {
+    EXPECT_LT((step->trajectory.Position(t) - old.Position(t)).norm(), 1e-9);
+  }
+  for (double t = stamp; t <= step->trajectory.Duration(); t += 0.01) {
+    ASSERT_FALSE(session.map().IsInflatedOccupied(step->trajectory.Position(t)))
+        << "t=" << t;
+  }
+}
+
+// Runs a fixed call sequence and returns everything it produced, as bytes.
+std::string RunScript() {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+  VehicleSession& session = **s;
+  SeedWallWorld(&session);
+  std::string out;
+  auto append = [&out](const void* p, size_t n) {
+    out.append(static_cast<const char*>(p), n);
+  };
+  auto dump = [&](const trajectory::Trajectory& t) {
+    for (double x = 0; x <= t.Duration(); x += 0.05) {
+      const Vector3d p = t.Position(x);
+      append(p.data(), sizeof(double) * 3);
+    }
+  };
+  auto plan = session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1));
+  if (!plan.ok()) return "plan failed";
+  const AlignedBox3d hidden(Vector3d(3.4, 2.6, 0.2), Vector3d(3.6, 6.0, 2.5));
+  std::vector<Eigen::Vector3f> points = FacePoints(hidden, 0.05);
+  for (int k = 0; k < 12; ++k) {
+    const double stamp = 0.1 * k;
+    const trajectory::PiecewiseTrajectory& active =
+        *session.active_trajectory();
+    const double t = stamp - session.active_start_stamp_s();
+    VehicleState st;
+    st.p = active.Position(t);
+    st.v = active.Velocity(t);
+    st.a = active.Acceleration(t);
+    st.stamp_s = stamp;
+    SensorFrame frame = PointCloudFrame{&points, st.p};
+    auto step = session.Step(k >= 6 ? &frame : nullptr, st);
+    if (!step.ok()) return std::string(step.status().message());
+    append(&step->trajectory_id, sizeof(step->trajectory_id));
+    dump(step->trajectory);
+    for (const DecisionRecord& d : step->decisions) {
+      out += DecisionKindName(d.kind);
+      out += d.detail;
+    }
+    if (step->occlusion) {
+      append(&step->occlusion->occlusion_class, sizeof(int));
+    }
+  }
+  return out;
+}
+
+TEST(VehicleSessionTest, SameCallsSameStampsGiveIdenticalOutputs) {
+  const std::string a = RunScript();
+  const std::string b = RunScript();
+  ASSERT_GT(a.size(), 1000u) << a;
+  EXPECT_TRUE(a == b);
+}
+
+}  // namespace
+}  // namespace blindspot::session
