@@ -69,13 +69,15 @@ void BM_UpdateMapDepth(benchmark::State& state) {
   auto peer = bmt::MakePeerTree(config);
   for (const bmt::CorridorFrame& f : frames) {
     (void)fresh.InsertDepthImage(View(f), f.T_world_camera);
-    const auto cloud = bmt::ToOctomapCloud(bmt::FrameToCloud(f, config.max_range_m));
+    const auto cloud =
+        bmt::ToOctomapCloud(bmt::FrameToCloud(f, config.max_range_m));
     const Eigen::Vector3d o = f.T_world_camera.translation();
     peer->insertPointCloud(cloud, octomap::point3d(o.x(), o.y(), o.z()),
                            config.max_range_m, /*lazy_eval=*/false,
                            /*discretize=*/true);
   }
-  state.counters["agreement_pct"] = bmt::CompareWithPeer(fresh, *peer).percent();
+  state.counters["agreement_pct"] =
+      bmt::CompareWithPeer(fresh, *peer).percent();
 }
 BENCHMARK(BM_UpdateMapDepth)
     ->Name("BM_UpdateMapDepth/320x240")

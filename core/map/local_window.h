@@ -11,10 +11,9 @@
 #ifndef BLINDSPOT_CORE_MAP_LOCAL_WINDOW_H_
 #define BLINDSPOT_CORE_MAP_LOCAL_WINDOW_H_
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace blindspot::map {
 
@@ -78,14 +77,10 @@ class LocalWindow {
     return r < 0 ? r + n : r;
   }
 
-  // One slot, stored together (array of structs) so that a ray step touches
-  // one cache line.
+  // One slot, stored together (array of structs, 8 bytes) so that an
+  // update touches one cache line.
   struct Cell {
     float log_odds = 0.0f;  // meaningful only where state != kUnknown
-    // Per-scan deduplication during an insert: (scan number << kMarkBits) |
-    // flags; values below the current scan's base are stale. Replaces a hash
-    // set of touched cells.
-    uint32_t scan_mark = 0;
     // Number of occupied cells (in the window) within the inflation radius.
     uint16_t inflation_count = 0;
     uint8_t state = 0;  // CellState
@@ -96,11 +91,15 @@ class LocalWindow {
   Index3 size_ = Index3::Zero();
   int inflation_cells_ = 0;
   std::vector<Cell> cells_;  // per slot
+  // Per slot: per-scan deduplication marks of an insert (see
+  // occupancy_map.cc), kept apart so that ray steps over cells already seen
+  // in this scan touch one byte each.
+  std::vector<uint8_t> scan_marks_;
   // Offsets (cells) of the inflation sphere, and the same as slot offsets
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;
   std::vector<int64_t> inflation_slot_offsets_;
-  uint32_t scan_number_ = 0;     // last insert's scan number
+  uint32_t scan_number_ = 0;  // last insert's scan number
   // Insert scratch: endpoint cells outside the window, an open-addressing
   // set whose entries carry far_generation_ (see occupancy_map.cc).
   std::vector<uint64_t> far_table_;

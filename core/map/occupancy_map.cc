@@ -33,6 +33,8 @@
 // brute-forces the sphere (window where inside, octree outside).
 #include "core/map/occupancy_map.h"
 
+#include <octomap/OcTree.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -40,8 +42,6 @@
 #include <fstream>
 #include <limits>
 #include <utility>
-
-#include <octomap/OcTree.h>
 
 #include "absl/strings/str_cat.h"
 
@@ -82,20 +82,40 @@ constexpr int64_t kMaxWindowCells = int64_t{1} << 27;
 constexpr double kNoReturnDepthFactor = 2.0;
 constexpr double kMillimetresPerMetre = 1000.0;
 
-// Per-scan marks in LocalWindow::Cell::scan_mark.
+// Per-scan marks in LocalWindow::scan_marks_: (scan id << kMarkBits) |
+// flags. Scan ids grow from 1 to kMaxScanId, then all marks are cleared, so
+// max(mark, base) discards a previous scan's flags.
 constexpr int kMarkBits = 3;
-constexpr uint32_t kMarkHit = 1;     // hit target of this scan
-constexpr uint32_t kMarkTarget = 2;  // free-only ray target of this scan
-constexpr uint32_t kMarkMiss = 4;    // got its miss in this scan
-constexpr uint32_t kMaxScanNumber = (uint32_t{1} << (32 - kMarkBits)) - 1;
+constexpr uint8_t kMarkEndpoint = 1;  // an endpoint of this scan fell here
+constexpr uint8_t kMarkHit = 2;       // hit target of this scan
+constexpr uint8_t kMarkMiss = 4;      // got its miss in this scan
+constexpr uint32_t kMaxScanId = (1u << (8 - kMarkBits)) - 1;
 
-constexpr double kInf = std::numeric_limits<double>::infinity();
+// Far-endpoint table (see OccupancyMapImpl::InsertFar): initial entries, and
+// the mask of the packed 3 x 16-bit key below the 16-bit generation.
+constexpr size_t kFarTableInitialSize = size_t{1} << 14;
+constexpr uint64_t kPackedKeyMask = (uint64_t{1} << 48) - 1;
 
+// floor() to int, clamped to +-kIndexClamp (NaN -> -kIndexClamp). Written
+// out because std::floor is a libm call on baseline x86-64 and this runs per
+// point.
 inline int ToIndex(double scaled) {
-  const double f = std::floor(scaled);
-  if (!(f >= -kIndexClamp)) return static_cast<int>(-kIndexClamp);  // + NaN
-  if (f > kIndexClamp) return static_cast<int>(kIndexClamp);
-  return static_cast<int>(f);
+  if (!(scaled >= -kIndexClamp)) return static_cast<int>(-kIndexClamp);
+  if (scaled > kIndexClamp) return static_cast<int>(kIndexClamp);
+  const int truncated = static_cast<int>(scaled);  // rounds toward zero
+  return truncated - (scaled < truncated ? 1 : 0);
+}
+
+// double -> float -> double. The barrier keeps the rounding: GCC 12's SLP
+// vectorizer was seen to drop the float conversion of a vectorized pair of
+// coordinates (so a depth image and its float point cloud gave different
+// cells).
+inline double RoundToFloat(double v) {
+  float f = static_cast<float>(v);
+#if defined(__GNUC__)
+  asm("" : "+x"(f));
+#endif
+  return f;
 }
 
 inline bool KeyInRange(const Index3& g) {
@@ -104,9 +124,10 @@ inline bool KeyInRange(const Index3& g) {
 }
 
 inline octomap::OcTreeKey KeyOf(const Index3& g) {
-  return octomap::OcTreeKey(static_cast<octomap::key_type>(g.x() + kOctreeKeyOffset),
-                            static_cast<octomap::key_type>(g.y() + kOctreeKeyOffset),
-                            static_cast<octomap::key_type>(g.z() + kOctreeKeyOffset));
+  return octomap::OcTreeKey(
+      static_cast<octomap::key_type>(g.x() + kOctreeKeyOffset),
+      static_cast<octomap::key_type>(g.y() + kOctreeKeyOffset),
+      static_cast<octomap::key_type>(g.z() + kOctreeKeyOffset));
 }
 
 inline Index3 IndexOfKey(const octomap::OcTreeKey& k) {
@@ -131,6 +152,14 @@ CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
 // Parameter t is the fraction of the segment a -> b.
 class GridRay {
  public:
+  // Crossing parameters are fixed point (t * kDdaScale in an int64): the
+  // per-step compare-select-add chain is then integer, which is several
+  // times shorter than in double. 2^-40 of a ray is far below the rounding
+  // of its coordinates.
+  static constexpr double kDdaScale = double(int64_t{1} << 40);
+  static constexpr int64_t kNever = std::numeric_limits<int64_t>::max();
+  static constexpr double kDdaClamp = double(int64_t{1} << 61);
+
   GridRay(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Index3& ca,
           const Index3& cb, double resolution_m) {
     num_steps_ = 0;
@@ -141,42 +170,55 @@ class GridRay {
       step_[i] = (n > 0) - (n < 0);
       const double d = b[i] - a[i];
       if (n == 0) {
-        t_max_[i] = kInf;
-        t_delta_[i] = kInf;
+        t_max_[i] = kNever;
+        t_delta_[i] = 0;
       } else if (d == 0.0 || (d > 0.0) != (n > 0)) {
         // Only reachable through rounding at a cell border: step at once.
-        t_max_[i] = 0.0;
-        t_delta_[i] = 0.0;
+        t_max_[i] = 0;
+        t_delta_[i] = 0;
       } else {
         const double border = (ca[i] + (n > 0 ? 1 : 0)) * resolution_m;
-        t_max_[i] = (border - a[i]) / d;
-        t_delta_[i] = resolution_m / std::abs(d);
+        const double inv_d = 1.0 / d;
+        t_max_[i] = ToFixed((border - a[i]) * inv_d);
+        t_delta_[i] = ToFixed(resolution_m * std::abs(inv_d));
       }
     }
   }
   int num_steps() const { return num_steps_; }
   int step(int axis) const { return step_[axis]; }
+  int64_t t_max(int axis) const { return t_max_[axis]; }
+  int64_t t_delta(int axis) const { return t_delta_[axis]; }
+  int left(int axis) const { return left_[axis]; }
+
+  // Smallest of three crossing parameters, ties as OctoMap's computeRayKeys
+  // (x only when strictly below y and z, then y when strictly below z).
+  static int MinAxis(int64_t tx, int64_t ty, int64_t tz) {
+    const bool x_lt_y = tx < ty;
+    const int64_t m = x_lt_y ? tx : ty;
+    const int dim = x_lt_y ? 0 : 1;
+    return m < tz ? dim : 2;
+  }
 
   // Advances to the next cell; returns the axis stepped and the parameter at
   // which the segment enters the new cell. Precondition: steps are left.
   int Next(double* t_entry) {
-    const int dim = t_max_[0] < t_max_[1] ? (t_max_[0] < t_max_[2] ? 0 : 2)
-                                          : (t_max_[1] < t_max_[2] ? 1 : 2);
-    *t_entry = t_max_[dim];
-    if (--left_[dim] == 0) {
-      t_max_[dim] = kInf;
-    } else {
-      t_max_[dim] += t_delta_[dim];
-    }
+    const int dim = MinAxis(t_max_[0], t_max_[1], t_max_[2]);
+    *t_entry = t_max_[dim] / kDdaScale;
+    t_max_[dim] = --left_[dim] == 0 ? kNever : t_max_[dim] + t_delta_[dim];
     return dim;
   }
 
  private:
+  static int64_t ToFixed(double t) {
+    return static_cast<int64_t>(
+        std::clamp(t * kDdaScale, -kDdaClamp, kDdaClamp));
+  }
+
   int num_steps_;
   int step_[3];
   int left_[3];
-  double t_max_[3];
-  double t_delta_[3];
+  int64_t t_max_[3];
+  int64_t t_delta_[3];
 };
 
 }  // namespace
@@ -200,19 +242,25 @@ class OccupancyMapImpl {
     bound_lo_ = Index3::Constant(kMinIndex);
     bound_hi_ = Index3::Constant(kMaxIndex);
     if (!config.bounds_m.isEmpty()) {
-      // Cells whose centres (i + 0.5) * res lie in [min, max].
       for (int i = 0; i < 3; ++i) {
-        bound_lo_[i] = std::max(
-            bound_lo_[i], ToIndex(-std::floor(-(config.bounds_m.min()[i] *
-                                                    inv_res_ -
-                                                0.5))));
-        bound_hi_[i] = std::min(
-            bound_hi_[i], ToIndex(config.bounds_m.max()[i] * inv_res_ - 0.5));
+        bound_lo_[i] = std::max(bound_lo_[i],
+                                FirstCentreAtOrAbove(config.bounds_m.min()[i]));
+        bound_hi_[i] = std::min(bound_hi_[i],
+                                LastCentreAtOrBelow(config.bounds_m.max()[i]));
       }
     }
   }
 
   // --- Geometry ------------------------------------------------------------
+  // Indices of the first / last cell whose centre (i + 0.5) * res lies at
+  // or above / below v; a centre within kCellRoundingTolerance cells of v
+  // counts as on it (so a box given by a cell's own centre selects it).
+  int FirstCentreAtOrAbove(double v) const {
+    return -ToIndex(-(v * inv_res_ - 0.5 - kCellRoundingTolerance));
+  }
+  int LastCentreAtOrBelow(double v) const {
+    return ToIndex(v * inv_res_ - 0.5 + kCellRoundingTolerance);
+  }
   Index3 IndexOf(const Eigen::Vector3d& p) const {
     // Same expression as OcTreeBaseImpl::coordToKey: floor(p * (1 / res)).
     return Index3(ToIndex(inv_res_ * p.x()), ToIndex(inv_res_ * p.y()),
@@ -330,10 +378,9 @@ class OccupancyMapImpl {
     const Index3& n = w_.size_;
     for (int z = o.z(); z < o.z() + n.z(); ++z) {
       for (int y = o.y(); y < o.y() + n.y(); ++y) {
-        const int64_t row =
-            (int64_t{LocalWindow::Wrap(z, n.z())} * n.y() +
-             LocalWindow::Wrap(y, n.y())) *
-            n.x();
+        const int64_t row = (int64_t{LocalWindow::Wrap(z, n.z())} * n.y() +
+                             LocalWindow::Wrap(y, n.y())) *
+                            n.x();
         int wx = LocalWindow::Wrap(o.x(), n.x());
         for (int x = o.x(); x < o.x() + n.x(); ++x) {
           fn(Index3(x, y, z), row + wx);
@@ -385,7 +432,8 @@ class OccupancyMapImpl {
     RecomputeInflation();
   }
 
-  // --- Queries -----------------------------------------------------------------
+  // --- Queries
+  // -----------------------------------------------------------------
   CellState State(const Index3& g) const {
     if (w_.Contains(g)) return w_.StateAt(g);
     return OctreeState(tree_, g);
@@ -403,18 +451,25 @@ class OccupancyMapImpl {
     return InflatedBruteForce(g);
   }
 
-  // --- Inserts -------------------------------------------------------------------
+  // --- Inserts
+  // -------------------------------------------------------------------
   struct Target {
-    Index3 cell;           // the ray's last cell (excluded from the misses)
-    bool hit;              // the last cell gets a hit
-    Eigen::Vector3d end;   // where the ray ends
+    Index3 cell;          // the ray's last cell (excluded from the misses)
+    bool hit;             // the last cell gets a hit
+    Eigen::Vector3d end;  // where the ray ends
   };
   struct Scan {
     Eigen::Vector3d origin;
     Index3 origin_cell;
     Index3 window_wrap;  // Wrap(window origin), per axis
     Index3 last_cell;    // endpoint cell of the previous point
-    uint32_t mark_base = 0;
+    // Window ∩ bounds per axis as [fast_lo, fast_lo + fast_extent).
+    int fast_lo[3];
+    unsigned fast_extent[3];
+    int origin_wrap[3];  // Wrap(origin_cell)
+    int64_t origin_slot = 0;
+    uint8_t mark_base = 0;
+    size_t far_count = 0;  // entries in the far-endpoint table this scan
     double max_range_m = 0.0;
     std::vector<Target> targets;
     // Out-of-window ray cells (rare): deduplicated in key sets.
@@ -443,30 +498,38 @@ class OccupancyMapImpl {
     return absl::OkStatus();
   }
 
-  void BeginScan(const Eigen::Vector3d& origin, size_t num_points,
-                 Scan* scan) {
-    if (w_.scan_number_ >= kMaxScanNumber) {
-      for (LocalWindow::Cell& c : w_.cells_) c.scan_mark = 0;
+  void BeginScan(const Eigen::Vector3d& origin, size_t num_points, Scan* scan) {
+    if (w_.scan_number_ >= kMaxScanId) {
+      std::fill(w_.scan_marks_.begin(), w_.scan_marks_.end(), 0);
       w_.scan_number_ = 0;
     }
     ++w_.scan_number_;
-    scan->mark_base = w_.scan_number_ << kMarkBits;
+    scan->mark_base = static_cast<uint8_t>(w_.scan_number_ << kMarkBits);
     scan->origin = origin;
     scan->origin_cell = IndexOf(origin);
     scan->max_range_m = config_.max_range_m;
     scan->last_cell = Index3::Constant(std::numeric_limits<int>::min());
     for (int i = 0; i < 3; ++i) {
-      scan->window_wrap[i] = LocalWindow::Wrap(w_.origin_[i], w_.size_[i]);
+      const int n = w_.size_[i];
+      scan->window_wrap[i] = LocalWindow::Wrap(w_.origin_[i], n);
+      scan->origin_wrap[i] = LocalWindow::Wrap(scan->origin_cell[i], n);
+      scan->fast_lo[i] = std::max(w_.origin_[i], bound_lo_[i]);
+      const int hi = std::min(w_.origin_[i] + n - 1, bound_hi_[i]);
+      scan->fast_extent[i] =
+          hi >= scan->fast_lo[i]
+              ? static_cast<unsigned>(hi - scan->fast_lo[i] + 1)
+              : 0u;
     }
+    scan->origin_slot =
+        scan->origin_wrap[0] +
+        int64_t{w_.size_.x()} * (scan->origin_wrap[1] +
+                                 int64_t{w_.size_.y()} * scan->origin_wrap[2]);
     scan->targets.reserve(num_points / 4);
     // Endpoint cells outside the window: open-addressing set, entries
     // (generation << 48) | packed key, so it is never cleared between scans.
-    size_t table_size = 1024;
-    while (table_size < 2 * num_points) table_size *= 2;
-    if (w_.far_table_.size() < table_size) {
-      w_.far_table_.assign(table_size, 0);
-      w_.far_generation_ = 0;
-    }
+    // Starts small (it is probed once per far endpoint, and a table that
+    // stays in cache matters more than its load) and doubles when half full.
+    if (w_.far_table_.empty()) w_.far_table_.assign(kFarTableInitialSize, 0);
     if (++w_.far_generation_ == 0) {
       std::fill(w_.far_table_.begin(), w_.far_table_.end(), 0);
       w_.far_generation_ = 1;
@@ -474,15 +537,22 @@ class OccupancyMapImpl {
   }
 
   // Inserts a key into this scan's far-endpoint set; false if present.
-  bool InsertFar(const Index3& cell) {
+  bool InsertFar(const Index3& cell, Scan* scan) {
     const octomap::OcTreeKey k = KeyOf(cell);
     const uint64_t packed =
         (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
     const uint64_t entry = (uint64_t{w_.far_generation_} << 48) | packed;
+    if (!FarProbe(entry)) return false;
+    if (2 * ++scan->far_count > w_.far_table_.size()) GrowFarTable();
+    return true;
+  }
+  // Finds or inserts `entry`; false if it was present.
+  bool FarProbe(uint64_t entry) {
     const size_t mask = w_.far_table_.size() - 1;
+    const uint64_t packed = entry & kPackedKeyMask;
     // Fibonacci hashing of the packed key.
-    size_t i = static_cast<size_t>((packed * 0x9E3779B97F4A7C15ull) >> 20) &
-               mask;
+    size_t i =
+        static_cast<size_t>((packed * 0x9E3779B97F4A7C15ull) >> 20) & mask;
     for (;; i = (i + 1) & mask) {
       uint64_t& e = w_.far_table_[i];
       if (e == entry) return false;
@@ -490,6 +560,13 @@ class OccupancyMapImpl {
         e = entry;
         return true;
       }
+    }
+  }
+  void GrowFarTable() {
+    std::vector<uint64_t> old(w_.far_table_.size() * 2, 0);
+    old.swap(w_.far_table_);
+    for (const uint64_t e : old) {
+      if ((e >> 48) == w_.far_generation_) FarProbe(e);
     }
   }
 
@@ -500,7 +577,7 @@ class OccupancyMapImpl {
     if (cell == scan->last_cell) return;  // neighbouring pixels, same voxel
     scan->last_cell = cell;
     const Eigen::Vector3d& o = scan->origin;
-    LocalWindow::Cell* window_cell = nullptr;
+    uint8_t* window_mark = nullptr;
     if (!KeyInRange(cell)) {
       // Beyond the octree (kilometres away): only its direction matters.
       const Eigen::Vector3d diff = p - o;
@@ -518,11 +595,11 @@ class OccupancyMapImpl {
         if (wi >= w_.size_[i]) wi -= w_.size_[i];
         slot = slot * w_.size_[i] + wi;
       }
-      window_cell = &w_.cells_[slot];
-      const uint32_t mark = std::max(window_cell->scan_mark, scan->mark_base);
-      if (mark & kMarkTarget) return;
-      window_cell->scan_mark = mark | kMarkTarget;
-    } else if (!InsertFar(cell)) {
+      window_mark = &w_.scan_marks_[slot];
+      const uint8_t mark = std::max(*window_mark, scan->mark_base);
+      if (mark & kMarkEndpoint) return;
+      *window_mark = mark | kMarkEndpoint;
+    } else if (!InsertFar(cell, scan)) {
       return;
     }
     const Eigen::Vector3d centre = CenterOf(cell);
@@ -530,7 +607,8 @@ class OccupancyMapImpl {
     const double d2 = diff.squaredNorm();
     if (d2 > scan->max_range_m * scan->max_range_m) {
       // Cut at max range: free space up to there, no hit.
-      const Eigen::Vector3d cut = o + diff * (scan->max_range_m / std::sqrt(d2));
+      const Eigen::Vector3d cut =
+          o + diff * (scan->max_range_m / std::sqrt(d2));
       scan->targets.push_back(Target{IndexOf(cut), false, cut});
       return;
     }
@@ -539,8 +617,8 @@ class OccupancyMapImpl {
       scan->targets.push_back(Target{cell, false, centre});
       return;
     }
-    if (window_cell != nullptr) {
-      window_cell->scan_mark |= kMarkHit;
+    if (window_mark != nullptr) {
+      *window_mark |= kMarkHit;
     } else {
       scan->out_hits.insert(KeyOf(cell));
     }
@@ -555,76 +633,88 @@ class OccupancyMapImpl {
     }
   }
 
-  // Gives the cells from the origin cell up to (excluding) `target` a miss.
-  // The hot loop: slot and in-window tests are updated incrementally.
+  // Gives the cells from the origin cell up to (excluding) the target cell a
+  // miss. The hot loop: GridRay's walk written out with scalar state and
+  // selects, slot and in-window tests updated incrementally; the compact
+  // mark array is the only memory most steps touch.
   void CastRay(const Target& t, Scan* scan) {
-    const Index3& target = t.cell;
     const Index3& oc = scan->origin_cell;
-    GridRay ray(scan->origin, t.end, oc, target, res_);
+    GridRay ray(scan->origin, t.end, oc, t.cell, res_);
     // Cells after the origin cell to visit (the target cell is excluded).
     const int n_cells = ray.num_steps() - 1;
     if (n_cells < 0) return;
 
-    // Fast box: window ∩ bounds, per axis as [lo, lo + extent).
-    int lo[3];
-    unsigned extent[3];
-    int size[3];
-    int64_t stride[3];
-    int g[3], wrapped[3];
-    const Index3& o = w_.origin_;
-    stride[0] = 1;
-    stride[1] = w_.size_.x();
-    stride[2] = int64_t{w_.size_.x()} * w_.size_.y();
-    for (int i = 0; i < 3; ++i) {
-      size[i] = w_.size_[i];
-      lo[i] = std::max(o[i], bound_lo_[i]);
-      const int hi = std::min(o[i] + size[i] - 1, bound_hi_[i]);
-      extent[i] = hi >= lo[i] ? static_cast<unsigned>(hi - lo[i] + 1) : 0u;
-      g[i] = oc[i];
-      wrapped[i] = LocalWindow::Wrap(g[i], size[i]);
-    }
-    int64_t slot = wrapped[0] + stride[1] * wrapped[1] + stride[2] * wrapped[2];
-    LocalWindow::Cell* cells = w_.cells_.data();
-    const uint32_t base = scan->mark_base;
+    const int nx = w_.size_.x(), ny = w_.size_.y(), nz = w_.size_.z();
+    const int* lo = scan->fast_lo;
+    const unsigned* extent = scan->fast_extent;
+    const int64_t stride_y = nx;
+    const int64_t stride_z = int64_t{nx} * ny;
+    int gx = oc.x(), gy = oc.y(), gz = oc.z();
+    int wx = scan->origin_wrap[0], wy = scan->origin_wrap[1],
+        wz = scan->origin_wrap[2];
+    int64_t slot = scan->origin_slot;
+    const int sx = ray.step(0), sy = ray.step(1), sz = ray.step(2);
+    int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
+    const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
+    int left_x = ray.left(0), left_y = ray.left(1), left_z = ray.left(2);
+    uint8_t* marks = w_.scan_marks_.data();
+    const uint8_t base = scan->mark_base;
 
-    auto visit = [&]() {
-      if (static_cast<unsigned>(g[0] - lo[0]) < extent[0] &&
-          static_cast<unsigned>(g[1] - lo[1]) < extent[1] &&
-          static_cast<unsigned>(g[2] - lo[2]) < extent[2]) {
-        LocalWindow::Cell& c = cells[slot];
-        const uint32_t mark = std::max(c.scan_mark, base);
-        if (mark & (kMarkHit | kMarkMiss)) return;
-        c.scan_mark = mark | kMarkMiss;
-        ++scan->stats.free_updates;
-        FuseWindowCell(Index3(g[0], g[1], g[2]), slot, miss_);
-        return;
+    const int64_t slot_step[3] = {sx, sy * stride_y, sz * stride_z};
+    for (int k = 0; k <= n_cells; ++k) {
+      if (k > 0) {
+        // GridRay::Next written out with scalar state.
+        const int dim = GridRay::MinAxis(tx, ty, tz);
+        const bool bx = dim == 0, by = dim == 1, bz = dim == 2;
+        gx += bx ? sx : 0;
+        gy += by ? sy : 0;
+        gz += bz ? sz : 0;
+        wx += bx ? sx : 0;
+        wy += by ? sy : 0;
+        wz += bz ? sz : 0;
+        slot += slot_step[dim];
+        left_x -= bx;
+        left_y -= by;
+        left_z -= bz;
+        tx = bx ? (left_x == 0 ? GridRay::kNever : tx + dx) : tx;
+        ty = by ? (left_y == 0 ? GridRay::kNever : ty + dy) : ty;
+        tz = bz ? (left_z == 0 ? GridRay::kNever : tz + dz) : tz;
+        // Ring-buffer wrap (rare).
+        if (static_cast<unsigned>(wx) >= static_cast<unsigned>(nx) ||
+            static_cast<unsigned>(wy) >= static_cast<unsigned>(ny) ||
+            static_cast<unsigned>(wz) >= static_cast<unsigned>(nz)) {
+          wx = LocalWindow::Wrap(wx, nx);
+          wy = LocalWindow::Wrap(wy, ny);
+          wz = LocalWindow::Wrap(wz, nz);
+          slot = wx + stride_y * wy + stride_z * wz;
+        }
       }
-      const Index3 cell(g[0], g[1], g[2]);
-      // Outside the fast box: either out of bounds (never touched) or
-      // outside the window (fused into the octree at the end).
-      if (!InBounds(cell) || w_.Contains(cell)) return;
-      scan->out_misses.insert(KeyOf(cell));
-    };
-
-    visit();  // the origin cell
-    double t_entry;
-    for (int k = 0; k < n_cells; ++k) {
-      const int d = ray.Next(&t_entry);
-      const int s = ray.step(d);
-      g[d] += s;
-      int wd = wrapped[d] + s;
-      if (wd == size[d]) {
-        wd = 0;
-        slot -= stride[d] * (size[d] - 1);
-      } else if (wd < 0) {
-        wd = size[d] - 1;
-        slot += stride[d] * (size[d] - 1);
+      if (static_cast<unsigned>(gx - lo[0]) < extent[0] &&
+          static_cast<unsigned>(gy - lo[1]) < extent[1] &&
+          static_cast<unsigned>(gz - lo[2]) < extent[2]) {
+        const uint8_t mark = std::max(marks[slot], base);
+        if (mark & (kMarkHit | kMarkMiss)) continue;  // most steps end here
+        marks[slot] = mark | kMarkMiss;
+        MissWindowCell(gx, gy, gz, slot, scan);
       } else {
-        slot += stride[d] * s;
+        MissOutsideFastBox(gx, gy, gz, scan);
       }
-      wrapped[d] = wd;
-      visit();
     }
+  }
+
+  // The rare parts of CastRay, kept out of its loop.
+  [[gnu::noinline]] void MissWindowCell(int gx, int gy, int gz, int64_t slot,
+                                        Scan* scan) {
+    ++scan->stats.free_updates;
+    FuseWindowCell(Index3(gx, gy, gz), slot, miss_);
+  }
+  [[gnu::noinline]] void MissOutsideFastBox(int gx, int gy, int gz,
+                                            Scan* scan) {
+    const Index3 cell(gx, gy, gz);
+    // Either out of bounds (never touched) or outside the window (fused
+    // into the octree at the end of the scan).
+    if (!InBounds(cell) || w_.Contains(cell)) return;
+    scan->out_misses.insert(KeyOf(cell));
   }
 
   void FinishScan(Scan* scan) {
@@ -648,15 +738,14 @@ class OccupancyMapImpl {
     }
   }
 
-  // --- SetRegion -----------------------------------------------------------------
+  // --- SetRegion
+  // -----------------------------------------------------------------
   void SetRegion(const Eigen::AlignedBox3d& box, CellState state) {
     if (box.isEmpty()) return;
     Index3 lo, hi;
     for (int i = 0; i < 3; ++i) {
-      // Cells whose centres (i + 0.5) * res lie in [min, max].
-      lo[i] = std::max(bound_lo_[i],
-                       ToIndex(-std::floor(-(box.min()[i] * inv_res_ - 0.5))));
-      hi[i] = std::min(bound_hi_[i], ToIndex(box.max()[i] * inv_res_ - 0.5));
+      lo[i] = std::max(bound_lo_[i], FirstCentreAtOrAbove(box.min()[i]));
+      hi[i] = std::min(bound_hi_[i], LastCentreAtOrBelow(box.max()[i]));
       if (lo[i] > hi[i]) return;
     }
     const float value = state == CellState::kOccupied ? clamp_max_ : clamp_min_;
@@ -690,9 +779,9 @@ class OccupancyMapImpl {
         // Cells [j * res, (j + 1) * res) overlapping the leaf with positive
         // volume.
         lo[i] = std::max(kMinIndex, ToIndex((c(i) - half + tol) * inv_res_));
-        hi[i] = std::min(kMaxIndex,
-                         ToIndex(-std::floor(-((c(i) + half - tol) * inv_res_))) -
-                             1);
+        hi[i] = std::min(
+            kMaxIndex,
+            ToIndex(-std::floor(-((c(i) + half - tol) * inv_res_))) - 1);
         hi[i] = std::max(hi[i], lo[i]);
       }
       for (int z = lo.z(); z <= hi.z(); ++z) {
@@ -729,9 +818,9 @@ namespace {
 Index3 WindowCells(const OccupancyMapConfig& config) {
   Index3 n;
   for (int i = 0; i < 3; ++i) {
-    n[i] = static_cast<int>(std::ceil(config.window_size_m[i] /
-                                          config.resolution_m -
-                                      kCellRoundingTolerance));
+    n[i] = static_cast<int>(
+        std::ceil(config.window_size_m[i] / config.resolution_m -
+                  kCellRoundingTolerance));
     n[i] = std::max(n[i], 1);
   }
   return n;
@@ -740,8 +829,8 @@ Index3 WindowCells(const OccupancyMapConfig& config) {
 absl::Status CheckProbability(const char* field, double value, double lo,
                               double hi) {
   if (!(value > lo && value < hi)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        field, " must be in (", lo, ", ", hi, "), got ", value));
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, " must be in (", lo, ", ", hi, "), got ", value));
   }
   return absl::OkStatus();
 }
@@ -750,27 +839,27 @@ absl::Status CheckProbability(const char* field, double value, double lo,
 
 absl::Status OccupancyMap::ValidateConfig(const OccupancyMapConfig& config) {
   if (!(std::isfinite(config.resolution_m) && config.resolution_m > 0.0)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "resolution_m must be > 0, got ", config.resolution_m));
+    return absl::InvalidArgumentError(
+        absl::StrCat("resolution_m must be > 0, got ", config.resolution_m));
   }
   const char* kAxis[3] = {"x", "y", "z"};
   for (int i = 0; i < 3; ++i) {
     const double s = config.window_size_m[i];
     if (!(std::isfinite(s) && s > 0.0)) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "window_size_m.", kAxis[i], " must be > 0, got ", s));
+      return absl::InvalidArgumentError(
+          absl::StrCat("window_size_m.", kAxis[i], " must be > 0, got ", s));
     }
     if (s / config.resolution_m > kOctreeKeyOffset) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "window_size_m.", kAxis[i], " must be at most ",
-          kOctreeKeyOffset * config.resolution_m, " m, got ", s));
+      return absl::InvalidArgumentError(
+          absl::StrCat("window_size_m.", kAxis[i], " must be at most ",
+                       kOctreeKeyOffset * config.resolution_m, " m, got ", s));
     }
   }
   const Index3 n = WindowCells(config);
   if (int64_t{n.x()} * n.y() * n.z() > kMaxWindowCells) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "window_size_m / resolution_m gives ",
-        int64_t{n.x()} * n.y() * n.z(), " cells, more than ", kMaxWindowCells));
+        "window_size_m / resolution_m gives ", int64_t{n.x()} * n.y() * n.z(),
+        " cells, more than ", kMaxWindowCells));
   }
   if (!(std::isfinite(config.window_recenter_distance_m) &&
         config.window_recenter_distance_m >= 0.0)) {
@@ -796,9 +885,9 @@ absl::Status OccupancyMap::ValidateConfig(const OccupancyMapConfig& config) {
     return s;
   }
   if (!(config.clamping_min < config.clamping_max)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "clamping_min must be < clamping_max, got ", config.clamping_min,
-        " >= ", config.clamping_max));
+    return absl::InvalidArgumentError(
+        absl::StrCat("clamping_min must be < clamping_max, got ",
+                     config.clamping_min, " >= ", config.clamping_max));
   }
   if (auto s = CheckProbability("occupancy_threshold",
                                 config.occupancy_threshold, 0.0, 1.0);
@@ -806,8 +895,8 @@ absl::Status OccupancyMap::ValidateConfig(const OccupancyMapConfig& config) {
     return s;
   }
   if (!(std::isfinite(config.max_range_m) && config.max_range_m > 0.0)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "max_range_m must be > 0, got ", config.max_range_m));
+    return absl::InvalidArgumentError(
+        absl::StrCat("max_range_m must be > 0, got ", config.max_range_m));
   }
   if (!(std::isfinite(config.inflation_radius_m) &&
         config.inflation_radius_m >= 0.0)) {
@@ -848,6 +937,7 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
   w.size_ = WindowCells(config);
   w.origin_ = -w.size_ / 2;  // centred on the world origin
   w.cells_.assign(static_cast<size_t>(w.num_cells()), LocalWindow::Cell{});
+  w.scan_marks_.assign(static_cast<size_t>(w.num_cells()), 0);
 
   // Inflation sphere: offsets d with |d| * res <= inflation_radius_m, tested
   // in cell units with a rounding tolerance.
@@ -862,9 +952,8 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
         w.inflation_offsets_.emplace_back(dx, dy, dz);
         w.inflation_slot_offsets_.push_back(
             (int64_t{dz} * w.size_.y() + dy) * w.size_.x() + dx);
-        w.inflation_cells_ =
-            std::max({w.inflation_cells_, std::abs(dx), std::abs(dy),
-                      std::abs(dz)});
+        w.inflation_cells_ = std::max(
+            {w.inflation_cells_, std::abs(dx), std::abs(dy), std::abs(dz)});
       }
     }
   }
@@ -921,8 +1010,8 @@ absl::Status OccupancyMap::SaveBt(const std::string& path) {
   // writeBinaryConst: the non-const writeBinary would convert the map of
   // record to maximum likelihood.
   if (!tree_->writeBinaryConst(path)) {
-    return absl::InternalError(absl::StrCat("cannot write .bt file '", path,
-                                            "'"));
+    return absl::InternalError(
+        absl::StrCat("cannot write .bt file '", path, "'"));
   }
   return absl::OkStatus();
 }
@@ -1028,7 +1117,8 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
   }
   OccupancyMapImpl impl(config_, tree_.get(), window_.get());
   const Eigen::Vector3d origin = T_world_camera.translation();
-  if (absl::Status s = impl.CheckSensorOrigin(origin, "T_world_camera.translation");
+  if (absl::Status s =
+          impl.CheckSensorOrigin(origin, "T_world_camera.translation");
       !s.ok()) {
     return s;
   }
@@ -1046,9 +1136,15 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
   impl.BeginScan(origin, static_cast<size_t>(num_pixels), &scan);
   scan.stats.points_in = static_cast<int>(num_pixels);
   const double no_return_depth_m = kNoReturnDepthFactor * config_.max_range_m;
-  // Each pixel becomes exactly the world point a caller would compute:
-  // p_cam = ((u - cx) z / fx, (v - cy) z / fy, z), p = (T p_cam) as float.
+  // Each pixel becomes the world point p = R p_cam + t rounded to float,
+  // p_cam = ((u - cx) / fx * z, (v - cy) / fy * z, z), evaluated in the
+  // order tests/map/corridor_scene.h FrameToCloud uses, so a depth image and
+  // the equivalent point cloud give bit-identical maps.
+  std::vector<double> ray_x(static_cast<size_t>(k.width));
+  for (int u = 0; u < k.width; ++u) ray_x[u] = (u - k.cx) / k.fx;
+  const Eigen::Matrix3d r = T_world_camera.linear();
   for (int v = 0; v < k.height; ++v) {
+    const double ray_y = (v - k.cy) / k.fy;
     for (int u = 0; u < k.width; ++u) {
       const int64_t i = int64_t{v} * k.width + u;
       double z;
@@ -1058,10 +1154,12 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
         z = image.depth_m[i];
       }
       if (!(z > 0.0) || !std::isfinite(z)) z = no_return_depth_m;
-      const Eigen::Vector3d p_cam((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy,
-                                  z);
-      const Eigen::Vector3f p_world = (T_world_camera * p_cam).cast<float>();
-      const Eigen::Vector3d p = p_world.cast<double>();
+      const double xc = ray_x[u] * z, yc = ray_y * z;
+      // Written out so that the summation order is fixed (see above).
+      const Eigen::Vector3d p(
+          RoundToFloat(r(0, 0) * xc + r(0, 1) * yc + r(0, 2) * z + origin.x()),
+          RoundToFloat(r(1, 0) * xc + r(1, 1) * yc + r(1, 2) * z + origin.y()),
+          RoundToFloat(r(2, 0) * xc + r(2, 1) * yc + r(2, 2) * z + origin.z()));
       impl.CountPoint(p, &scan);
       impl.AddEndpoint(p, &scan);
     }
@@ -1124,14 +1222,16 @@ SegmentTraversal OccupancyMap::TraverseSegment(const Eigen::Vector3d& a_world,
   for (int k = 0;; ++k) {
     ++result.cells_visited;
     const CellState state = State(g);
-    const bool occupied = kind == kRaw ? state == CellState::kOccupied
-                                       : IsInflatedOccupied(g);
+    const bool occupied =
+        kind == kRaw ? state == CellState::kOccupied : IsInflatedOccupied(g);
     const double f = std::clamp(t, 0.0, 1.0);
     if (occupied && !result.first_occupied) {
-      result.first_occupied = SegmentHit{g, a_world + f * (b_world - a_world), f};
+      result.first_occupied =
+          SegmentHit{g, a_world + f * (b_world - a_world), f};
     }
     if (state == CellState::kUnknown && !result.first_unknown) {
-      result.first_unknown = SegmentHit{g, a_world + f * (b_world - a_world), f};
+      result.first_unknown =
+          SegmentHit{g, a_world + f * (b_world - a_world), f};
     }
     if ((result.first_occupied && result.first_unknown) || k == n) break;
     const int d = ray.Next(&t);

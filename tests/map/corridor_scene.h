@@ -9,16 +9,16 @@
 #ifndef BLINDSPOT_TESTS_MAP_CORRIDOR_SCENE_H_
 #define BLINDSPOT_TESTS_MAP_CORRIDOR_SCENE_H_
 
+#include <octomap/OcTree.h>
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <limits>
 #include <unordered_set>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
-#include <octomap/OcTree.h>
 
 #include "core/map/occupancy_map.h"
 
@@ -88,11 +88,10 @@ inline CorridorFrame MakeCorridorFrame(int i, int width = 320,
   r0.col(2) = Eigen::Vector3d(1, 0, 0);
   const double yaw = 0.25 * std::sin(0.9 * i);
   const double pitch = 0.1 * std::cos(1.3 * i);
-  const Eigen::Matrix3d r =
-      (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
-       Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()))
-          .toRotationMatrix() *
-      r0;
+  const Eigen::Matrix3d r = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
+                             Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()))
+                                .toRotationMatrix() *
+                            r0;
   f.T_world_camera.linear() = r;
   f.T_world_camera.translation() =
       Eigen::Vector3d(-1.0 + 0.25 * (i % 8), 0.3 * std::sin(0.7 * i), 1.4);
@@ -124,13 +123,17 @@ inline std::vector<Eigen::Vector3f> FrameToCloud(const CorridorFrame& f,
   std::vector<Eigen::Vector3f> cloud;
   cloud.reserve(f.depth_mm.size());
   const PinholeIntrinsics& k = f.intrinsics;
+  const Eigen::Matrix3d r = f.T_world_camera.linear();
+  const Eigen::Vector3d origin = f.T_world_camera.translation();
   for (int v = 0; v < k.height; ++v) {
     for (int u = 0; u < k.width; ++u) {
       const uint16_t mm = f.depth_mm[size_t(v) * k.width + u];
       const double z = mm > 0 ? mm / 1000.0 : 2.0 * max_range_m;
-      const Eigen::Vector3d p_cam((u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy,
-                                  z);
-      cloud.push_back((f.T_world_camera * p_cam).cast<float>());
+      const double xc = (u - k.cx) / k.fx * z, yc = (v - k.cy) / k.fy * z;
+      cloud.emplace_back(
+          float(r(0, 0) * xc + r(0, 1) * yc + r(0, 2) * z + origin.x()),
+          float(r(1, 0) * xc + r(1, 1) * yc + r(1, 2) * z + origin.y()),
+          float(r(2, 0) * xc + r(2, 1) * yc + r(2, 2) * z + origin.z()));
     }
   }
   return cloud;
@@ -164,9 +167,9 @@ inline void CollectCells(const octomap::OcTree& tree,
     const int n = static_cast<int>(std::lround(it.getSize() / res));
     const octomap::point3d c = it.getCoordinate();
     const double half = 0.5 * it.getSize();
-    const octomap::OcTreeKey k0 = tree.coordToKey(
-        c.x() - half + 0.5 * res, c.y() - half + 0.5 * res,
-        c.z() - half + 0.5 * res);
+    const octomap::OcTreeKey k0 =
+        tree.coordToKey(c.x() - half + 0.5 * res, c.y() - half + 0.5 * res,
+                        c.z() - half + 0.5 * res);
     for (int dz = 0; dz < n; ++dz)
       for (int dy = 0; dy < n; ++dy)
         for (int dx = 0; dx < n; ++dx)

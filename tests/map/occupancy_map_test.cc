@@ -1,34 +1,780 @@
+// Tests for OccupancyMap: fusion semantics against analytic expectations and
+// OctoMap, window/octree consistency across scrolls, inflation and queries
+// against brute force, input validation, .bt persistence.
 #include "core/map/occupancy_map.h"
+
 #include <gtest/gtest.h>
-#include <map>
+#include <octomap/OcTree.h>
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <limits>
+#include <random>
+#include <string>
+#include <vector>
+
 #include "tests/map/corridor_scene.h"
-namespace bm = blindspot::map;
-namespace bmt = blindspot::map::testing;
-TEST(Map, Diag) {
-  bm::OccupancyMapConfig config;
-  bm::OccupancyMap map(config);
-  map.MoveWindowTo(bmt::MakeCorridorFrame(0).T_world_camera.translation(), true);
-  auto peer = bmt::MakePeerTree(config);
-  for (int i = 0; i < 8; ++i) {
-    auto f = bmt::MakeCorridorFrame(i);
-    bm::DepthImageView v; v.intrinsics = f.intrinsics; v.depth_mm = f.depth_mm.data();
-    auto st = map.InsertDepthImage(v, f.T_world_camera);
-    ASSERT_TRUE(st.ok());
-    printf("rays %d noret %d occ %d free %d\n", st->rays, st->no_return, st->occupied_updates, st->free_updates);
-    auto cloud = bmt::ToOctomapCloud(bmt::FrameToCloud(f, 4.0));
-    auto o = f.T_world_camera.translation();
-    peer->insertPointCloud(cloud, octomap::point3d(o.x(), o.y(), o.z()), 4.0, false, true);
-  }
-  std::unordered_set<uint64_t> cells;
-  bmt::CollectCells(map.octree(), &cells);
-  bmt::CollectCells(*peer, &cells);
-  std::map<std::pair<int,int>, int> hist;
-  for (uint64_t packed : cells) {
-    octomap::OcTreeKey key(uint16_t(packed >> 32), uint16_t((packed >> 16) & 0xffff), uint16_t(packed & 0xffff));
-    bm::Index3 g(int(key[0]) - 32768, int(key[1]) - 32768, int(key[2]) - 32768);
-    auto* node = peer->search(key);
-    int ps = node == nullptr ? 0 : (peer->isNodeOccupied(node) ? 2 : 1);
-    hist[{int(map.State(g)), ps}]++;
-  }
-  for (auto& [k, n] : hist) printf("mine %d peer %d: %d\n", k.first, k.second, n);
+
+namespace blindspot::map {
+namespace {
+
+using Eigen::Vector3d;
+using Eigen::Vector3f;
+namespace mt = ::blindspot::map::testing;
+
+constexpr int kKeyOffset = 32768;
+
+// Every cell of the window, by global index.
+template <typename Fn>
+void ForEachWindowCell(const OccupancyMap& map, Fn fn) {
+  const Index3 o = map.window().origin();
+  const Index3 n = map.window().size();
+  for (int z = o.z(); z < o.z() + n.z(); ++z)
+    for (int y = o.y(); y < o.y() + n.y(); ++y)
+      for (int x = o.x(); x < o.x() + n.x(); ++x) fn(Index3(x, y, z));
 }
+
+CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
+  const octomap::OcTreeKey key(g.x() + kKeyOffset, g.y() + kKeyOffset,
+                               g.z() + kKeyOffset);
+  const octomap::OcTreeNode* node = tree.search(key);
+  if (node == nullptr) return CellState::kUnknown;
+  return tree.isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
+}
+
+bool BruteInflated(const OccupancyMap& map, const Index3& g) {
+  const double r = map.config().inflation_radius_m;
+  const int k = static_cast<int>(std::ceil(r / map.resolution())) + 1;
+  for (int dz = -k; dz <= k; ++dz)
+    for (int dy = -k; dy <= k; ++dy)
+      for (int dx = -k; dx <= k; ++dx) {
+        const Index3 q = g + Index3(dx, dy, dz);
+        if ((map.CenterOf(q) - map.CenterOf(g)).norm() <= r &&
+            map.State(q) == CellState::kOccupied) {
+          return true;
+        }
+      }
+  return false;
+}
+
+DepthImageView View(const mt::CorridorFrame& f) {
+  DepthImageView v;
+  v.intrinsics = f.intrinsics;
+  v.depth_mm = f.depth_mm.data();
+  return v;
+}
+
+// --- Grid
+// ----------------------------------------------------------------------
+
+TEST(MapGrid, IndexOfAndCenterOfAgreeWithOctomapKeys) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  octomap::OcTree tree(config.resolution_m);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(-50.0, 50.0);
+  for (int i = 0; i < 20000; ++i) {
+    Vector3d p(u(rng), u(rng), u(rng));
+    if (i % 4 == 0) p = (p * 10.0).array().round() / 10.0;  // on borders
+    const Index3 g = map.IndexOf(p);
+    const octomap::OcTreeKey key = tree.coordToKey(p.x(), p.y(), p.z());
+    for (int a = 0; a < 3; ++a) {
+      ASSERT_EQ(g[a] + kKeyOffset, int(key[a])) << p.transpose();
+      ASSERT_DOUBLE_EQ(map.CenterOf(g)[a], tree.keyToCoord(key[a]));
+    }
+  }
+  EXPECT_EQ(map.IndexOf(Vector3d(-0.05, 0.0, 0.15)), Index3(-1, 0, 1));
+}
+
+TEST(MapGrid, WindowStartsCentredAtOrigin) {
+  OccupancyMap map(OccupancyMapConfig{});
+  EXPECT_EQ(map.window().size(), Index3(120, 120, 40));
+  EXPECT_EQ(map.window().origin(), Index3(-60, -60, -20));
+  EXPECT_TRUE(map.WindowCenter().isZero(1e-12));
+  EXPECT_EQ(map.window().inflation_cells(), 2);
+}
+
+// --- Inserts
+// ----------------------------------------------------------------------
+
+TEST(MapInsert, RayFreesCellsUpToHitWhichIsOccupied) {
+  OccupancyMap map(OccupancyMapConfig{});
+  const Vector3d origin(0.05, 0.05, 0.05);
+  const auto stats =
+      map.InsertPointCloud({Vector3f(2.05f, 0.05f, 0.05f)}, origin);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_EQ(stats->rays, 1);
+  EXPECT_EQ(stats->occupied_updates, 1);
+  EXPECT_EQ(stats->free_updates, 20);
+  for (int x = 0; x < 20; ++x) {
+    EXPECT_EQ(map.State(Index3(x, 0, 0)), CellState::kFree) << x;
+  }
+  EXPECT_EQ(map.State(Index3(20, 0, 0)), CellState::kOccupied);
+  for (int x = 21; x < 40; ++x) {  // behind the hit
+    EXPECT_EQ(map.State(Index3(x, 0, 0)), CellState::kUnknown) << x;
+  }
+  for (int x = -2; x < 22; ++x) {  // beside the ray
+    EXPECT_EQ(map.State(Index3(x, 1, 0)), CellState::kUnknown);
+    EXPECT_EQ(map.State(Index3(x, 0, -1)), CellState::kUnknown);
+  }
+  // Log-odds: one miss / one hit of OctoMap's model.
+  const octomap::OcTree& tree = map.octree();
+  const auto* hit = tree.search(tree.coordToKey(2.05, 0.05, 0.05));
+  ASSERT_NE(hit, nullptr);
+  EXPECT_FLOAT_EQ(hit->getLogOdds(), float(std::log(0.7 / 0.3)));
+  const auto* miss = tree.search(tree.coordToKey(1.05, 0.05, 0.05));
+  ASSERT_NE(miss, nullptr);
+  EXPECT_FLOAT_EQ(miss->getLogOdds(), float(std::log(0.4 / 0.6)));
+}
+
+TEST(MapInsert, CellCrossedAndHitInOneScanGetsOnlyTheHit) {
+  OccupancyMap map(OccupancyMapConfig{});
+  const Vector3d origin(0.05, 0.05, 0.05);
+  // The second ray crosses the first endpoint's cell.
+  const auto stats = map.InsertPointCloud(
+      {Vector3f(1.05f, 0.05f, 0.05f), Vector3f(2.05f, 0.05f, 0.05f),
+       Vector3f(1.07f, 0.06f, 0.04f)},  // same voxel as the first: deduped
+      origin);
+  ASSERT_TRUE(stats.ok());
+  EXPECT_EQ(stats->rays, 2);
+  EXPECT_EQ(stats->occupied_updates, 2);
+  EXPECT_EQ(stats->free_updates, 19);
+  const octomap::OcTree& tree = map.octree();
+  EXPECT_FLOAT_EQ(tree.search(tree.coordToKey(1.05, 0.05, 0.05))->getLogOdds(),
+                  float(std::log(0.7 / 0.3)));
+  EXPECT_EQ(map.State(Index3(10, 0, 0)), CellState::kOccupied);
+}
+
+TEST(MapInsert, MaxRangeMarksFreeUpToRangeAndNothingBeyond) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  const Vector3d origin(0.05, 0.05, 0.05);
+  const auto stats =
+      map.InsertPointCloud({Vector3f(10.05f, 0.05f, 0.05f)}, origin);
+  ASSERT_TRUE(stats.ok());
+  EXPECT_EQ(stats->no_return, 1);
+  EXPECT_EQ(stats->occupied_updates, 0);
+  // Cut at 4.0 m: cells up to x = 4.0 are free (the cut point's own cell,
+  // like OctoMap's, is not), nothing beyond, nothing occupied.
+  for (int x = 0; x < 40; ++x) {
+    EXPECT_EQ(map.State(Index3(x, 0, 0)), CellState::kFree) << x;
+  }
+  for (int x = 40; x < 100; ++x) {
+    EXPECT_EQ(map.State(Index3(x, 0, 0)), CellState::kUnknown) << x;
+  }
+}
+
+TEST(MapInsert, NoReturnPixelsFreeUpToMaxRangeOnly) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  std::vector<float> depth(15 * 11, 0.0f);
+  depth[5] = std::numeric_limits<float>::quiet_NaN();
+  depth[6] = std::numeric_limits<float>::infinity();
+  DepthImageView view;
+  view.intrinsics = {15, 11, 10.0, 10.0, 7.0, 5.0};  // pixel (7, 5) on axis
+  view.depth_m = depth.data();
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() << 0, 0, 1, -1, 0, 0, 0, -1, 0;  // optical z -> world x
+  T.translation() = Vector3d(0.05, 0.05, 0.05);
+  const auto stats = map.InsertDepthImage(view, T);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_EQ(stats->points_in, 15 * 11);
+  EXPECT_EQ(stats->no_return, 15 * 11);
+  EXPECT_EQ(stats->occupied_updates, 0);
+  EXPECT_GT(stats->free_updates, 0);
+  int free = 0;
+  ForEachWindowCell(map, [&](const Index3& g) {
+    const CellState s = map.State(g);
+    ASSERT_NE(s, CellState::kOccupied);
+    if (s == CellState::kFree) {
+      ++free;
+      // Within max range (plus the cell's half diagonal) of the sensor.
+      ASSERT_LE((map.CenterOf(g) - T.translation()).norm(),
+                config.max_range_m + std::sqrt(3.0) * 0.05 + 1e-9);
+    }
+  });
+  EXPECT_EQ(free, stats->free_updates);
+  EXPECT_EQ(map.State(Vector3d(3.85, 0.05, 0.05)), CellState::kFree);
+  EXPECT_EQ(map.State(Vector3d(4.25, 0.05, 0.05)), CellState::kUnknown);
+}
+
+TEST(MapInsert, PointsOutsideBoundsAreNotOccupiedAndCellsOutsideUntouched) {
+  OccupancyMapConfig config;
+  config.bounds_m =
+      Eigen::AlignedBox3d(Vector3d(-1, -1, -1), Vector3d(1, 1, 1));
+  OccupancyMap map(config);
+  const auto stats =
+      map.InsertPointCloud({Vector3f(1.55f, 0.05f, 0.05f),   // outside
+                            Vector3f(0.55f, 0.55f, 0.05f)},  // inside
+                           Vector3d(0.05, 0.05, 0.05));
+  ASSERT_TRUE(stats.ok());
+  EXPECT_EQ(stats->outside_bounds, 1);
+  EXPECT_EQ(stats->occupied_updates, 1);
+  EXPECT_EQ(map.State(Vector3d(1.55, 0.05, 0.05)), CellState::kUnknown);
+  EXPECT_EQ(map.State(Vector3d(0.55, 0.55, 0.05)), CellState::kOccupied);
+  // The ray is clipped at the bounds: free inside, untouched outside.
+  EXPECT_EQ(map.State(Vector3d(0.95, 0.05, 0.05)), CellState::kFree);
+  for (double x = 1.05; x < 1.6; x += 0.1) {
+    EXPECT_EQ(map.State(Vector3d(x, 0.05, 0.05)), CellState::kUnknown) << x;
+  }
+  EXPECT_FALSE(map.InBounds(map.IndexOf(Vector3d(1.05, 0, 0))));
+  EXPECT_TRUE(map.InBounds(map.IndexOf(Vector3d(0.95, 0, 0))));
+}
+
+TEST(MapInsert, DepthImageEqualsEquivalentPointCloud) {
+  OccupancyMapConfig config;
+  OccupancyMap from_depth(config), from_cloud(config);
+  for (int i = 0; i < 3; ++i) {
+    const mt::CorridorFrame f = mt::MakeCorridorFrame(i, 160, 120);
+    const Vector3d o = f.T_world_camera.translation();
+    from_depth.MoveWindowTo(o);
+    from_cloud.MoveWindowTo(o);
+    const auto a = from_depth.InsertDepthImage(View(f), f.T_world_camera);
+    const auto b =
+        from_cloud.InsertPointCloud(mt::FrameToCloud(f, config.max_range_m), o);
+    ASSERT_TRUE(a.ok() && b.ok());
+    EXPECT_EQ(a->rays, b->rays);
+    EXPECT_EQ(a->no_return, b->no_return);
+    EXPECT_EQ(a->occupied_updates, b->occupied_updates);
+    EXPECT_EQ(a->free_updates, b->free_updates);
+    EXPECT_GT(a->no_return, 0);
+    EXPECT_GT(a->occupied_updates, 0);
+  }
+  int64_t touched = 0;
+  ForEachWindowCell(from_depth, [&](const Index3& g) {
+    ASSERT_EQ(from_depth.State(g), from_cloud.State(g)) << g.transpose();
+    touched += from_depth.State(g) != CellState::kUnknown;
+  });
+  EXPECT_GT(touched, 1000);
+  // Float depth in metres gives the same map as millimetres.
+  OccupancyMap from_float(config);
+  const mt::CorridorFrame f = mt::MakeCorridorFrame(0, 160, 120);
+  std::vector<float> metres(f.depth_mm.size());
+  for (size_t i = 0; i < metres.size(); ++i) {
+    metres[i] = f.depth_mm[i] == 0 ? 0.0f : float(f.depth_mm[i] / 1000.0);
+  }
+  OccupancyMap from_mm(config);
+  DepthImageView fv;
+  fv.intrinsics = f.intrinsics;
+  fv.depth_m = metres.data();
+  from_float.MoveWindowTo(f.T_world_camera.translation());
+  from_mm.MoveWindowTo(f.T_world_camera.translation());
+  ASSERT_TRUE(from_float.InsertDepthImage(fv, f.T_world_camera).ok());
+  ASSERT_TRUE(from_mm.InsertDepthImage(View(f), f.T_world_camera).ok());
+  int64_t differ = 0, known = 0;
+  ForEachWindowCell(from_mm, [&](const Index3& g) {
+    differ += from_mm.State(g) != from_float.State(g);
+    known += from_mm.State(g) != CellState::kUnknown;
+  });
+  // float(mm / 1000) differs from mm / 1000.0 by < 1e-7 m: a handful of
+  // cells on voxel borders at most.
+  EXPECT_LE(differ, known / 1000);
+}
+
+// The acceptance property of the benchmark: same frames into OctoMap's own
+// insertPointCloud(discretize=true) give the same map on >= 99% of the cells
+// either touched.
+TEST(MapInsert, AgreesWithOctomapOnCorridorFrames) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  auto peer = mt::MakePeerTree(config);
+  map.MoveWindowTo(mt::MakeCorridorFrame(0).T_world_camera.translation(), true);
+  for (int i = 0; i < 8; ++i) {
+    const mt::CorridorFrame f = mt::MakeCorridorFrame(i);
+    ASSERT_TRUE(map.InsertDepthImage(View(f), f.T_world_camera).ok());
+    const Vector3d o = f.T_world_camera.translation();
+    peer->insertPointCloud(
+        mt::ToOctomapCloud(mt::FrameToCloud(f, config.max_range_m)),
+        octomap::point3d(o.x(), o.y(), o.z()), config.max_range_m,
+        /*lazy_eval=*/false, /*discretize=*/true);
+  }
+  const mt::Agreement a = mt::CompareWithPeer(map, *peer);
+  EXPECT_GT(a.touched, 20000);
+  EXPECT_GE(a.percent(), 99.0) << a.agree << " of " << a.touched;
+}
+
+// --- Window and octree
+// -------------------------------------------------------------
+
+TEST(MapWindow, AfterRandomInsertsAndScrollsWindowAgreesWithOctree) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(4.0, 4.0, 2.0);  // small: many scrolls
+  config.window_recenter_distance_m = 0.5;
+  config.max_range_m = 2.5;
+  OccupancyMap map(config);
+  std::mt19937 rng(42);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  Vector3d vehicle(0.0, 0.0, 0.0);
+  int scrolls = 0;
+  // A patch observed first, far from the random walk, then revisited.
+  const Vector3d patch_origin(-12.0, 12.0, 0.0);
+  const Vector3d patch(-11.65, 12.25, 0.15);
+  map.MoveWindowTo(patch_origin, /*force=*/true);
+  ASSERT_TRUE(map.InsertPointCloud({patch.cast<float>()}, patch_origin).ok());
+  const Index3 patch_cell = map.IndexOf(patch);
+  ASSERT_EQ(map.State(patch_cell), CellState::kOccupied);
+  const Index3 patch_free = map.IndexOf(Vector3d(-11.85, 12.05, 0.05));
+  ASSERT_EQ(map.State(patch_free), CellState::kFree);
+  map.MoveWindowTo(vehicle, /*force=*/true);
+  for (int step = 0; step < 60; ++step) {
+    vehicle += Vector3d(0.3 * u(rng), 0.3 * u(rng), 0.1 * u(rng));
+    if (step == 30) vehicle = Vector3d(8.0, -6.0, 1.0);  // far away
+    const uint64_t rev = map.revision();
+    scrolls += map.MoveWindowTo(vehicle);
+    EXPECT_EQ(map.revision(), rev);  // scrolling is not a change
+    std::vector<Vector3f> points;
+    for (int i = 0; i < 300; ++i) {
+      points.push_back(
+          (vehicle + Vector3d(3.0 * u(rng), 3.0 * u(rng), 1.5 * u(rng)))
+              .cast<float>());
+    }
+    ASSERT_TRUE(map.InsertPointCloud(points, vehicle).ok());
+  }
+  EXPECT_GT(scrolls, 5);
+  map.SyncOctree();
+  const octomap::OcTree& tree = map.octree();
+  int64_t known = 0;
+  ForEachWindowCell(map, [&](const Index3& g) {
+    ASSERT_EQ(map.window().StateAt(g), OctreeState(tree, g)) << g.transpose();
+    known += map.window().StateAt(g) != CellState::kUnknown;
+  });
+  EXPECT_GT(known, 1000);
+  // Back to the patch: it was scrolled out (and written back), and comes
+  // back with its state.
+  ASSERT_FALSE(map.InWindow(patch_cell));
+  EXPECT_EQ(map.State(patch_cell), CellState::kOccupied);  // from the octree
+  map.MoveWindowTo(patch_origin, /*force=*/true);
+  ASSERT_TRUE(map.InWindow(patch_cell));
+  EXPECT_EQ(map.window().StateAt(patch_cell), CellState::kOccupied);
+  EXPECT_EQ(map.window().StateAt(patch_free), CellState::kFree);
+}
+
+TEST(MapWindow, MoveWindowHysteresis) {
+  OccupancyMap map(OccupancyMapConfig{});
+  EXPECT_FALSE(map.MoveWindowTo(Vector3d(0.9, -0.9, 0.9)));
+  EXPECT_TRUE(map.MoveWindowTo(Vector3d(1.2, 0.0, 0.0)));
+  EXPECT_NEAR(map.WindowCenter().x(), 1.2, 0.05 + 1e-9);
+  EXPECT_TRUE(map.MoveWindowTo(Vector3d(1.5, 0.0, 0.0), /*force=*/true));
+  const Eigen::AlignedBox3d b = map.WindowBounds();
+  EXPECT_NEAR(b.sizes().x(), 12.0, 1e-9);
+  EXPECT_NEAR(b.sizes().z(), 4.0, 1e-9);
+}
+
+// --- SetRegion and revision
+// ----------------------------------------------------------
+
+TEST(MapRegion, SetRegionInsideAndOutsideWindowAndRevision) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  uint64_t rev = map.revision();
+  const Eigen::AlignedBox3d box(Vector3d(0.0, 0.0, 0.0),
+                                Vector3d(0.3, 0.2, 0.1));
+  map.SetRegion(box, CellState::kOccupied);
+  EXPECT_EQ(map.revision(), ++rev);
+  // Centres in the box: x 0.05..0.25 (3), y 0.05, 0.15 (2), z 0.05 (1).
+  int occupied = 0;
+  ForEachWindowCell(map, [&](const Index3& g) {
+    occupied += map.State(g) == CellState::kOccupied;
+  });
+  EXPECT_EQ(occupied, 6);
+  const Eigen::AlignedBox3d far(Vector3d(20.0, 20.0, 0.0),
+                                Vector3d(20.3, 20.3, 0.3));
+  map.SetRegion(far, CellState::kFree);
+  EXPECT_EQ(map.State(Vector3d(20.15, 20.15, 0.15)), CellState::kFree);
+  EXPECT_EQ(map.revision(), ++rev);
+  map.SetRegion(box, CellState::kUnknown);
+  EXPECT_EQ(map.State(Vector3d(0.05, 0.05, 0.05)), CellState::kUnknown);
+  EXPECT_FALSE(map.IsInflatedOccupied(Vector3d(0.05, 0.05, 0.05)));
+  EXPECT_EQ(map.revision(), ++rev);
+  ASSERT_TRUE(map.InsertPointCloud({Vector3f(2.5f, 2.0f, 1.0f)},
+                                   Vector3d(2.0, 2.0, 1.0))
+                  .ok());
+  EXPECT_EQ(map.revision(), ++rev);
+  map.SyncOctree();
+  EXPECT_EQ(map.revision(), rev);
+  const octomap::OcTree& tree = map.octree();
+  const auto* node = tree.search(tree.coordToKey(20.15, 20.15, 0.15));
+  ASSERT_NE(node, nullptr);
+  EXPECT_FLOAT_EQ(node->getLogOdds(), tree.getClampingThresMinLog());
+  EXPECT_EQ(tree.search(tree.coordToKey(0.05, 0.05, 0.05)), nullptr);
+}
+
+// --- Inflation
+// -----------------------------------------------------------------------
+
+TEST(MapInflation, SingleCellInflatesExactlyTheSphere) {
+  OccupancyMapConfig config;
+  config.inflation_radius_m = 0.25;
+  OccupancyMap map(config);
+  const Index3 c(3, -4, 2);
+  map.SetRegion(Eigen::AlignedBox3d(map.CenterOf(c), map.CenterOf(c)),
+                CellState::kOccupied);
+  ASSERT_EQ(map.State(c), CellState::kOccupied);
+  int inflated = 0;
+  for (int dz = -4; dz <= 4; ++dz)
+    for (int dy = -4; dy <= 4; ++dy)
+      for (int dx = -4; dx <= 4; ++dx) {
+        const Index3 g = c + Index3(dx, dy, dz);
+        const bool expected =
+            (map.CenterOf(g) - map.CenterOf(c)).norm() <= 0.25;
+        ASSERT_EQ(map.IsInflatedOccupied(g), expected) << g.transpose();
+        ASSERT_EQ(map.window().InflatedAt(g), expected);
+        inflated += expected;
+      }
+  EXPECT_EQ(inflated, 81);  // |d|^2 <= 6.25 cells^2
+}
+
+TEST(MapInflation, CountersEqualBruteForceAfterRandomInsertsAndScroll) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(3.0, 3.0, 1.5);
+  config.inflation_radius_m = 0.22;
+  OccupancyMap map(config);
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(-1.4, 1.4);
+  for (int scan = 0; scan < 20; ++scan) {
+    std::vector<Vector3f> points;
+    for (int i = 0; i < 200; ++i) {
+      points.push_back(Vector3f(u(rng), u(rng), 0.5 * u(rng)));
+    }
+    ASSERT_TRUE(
+        map.InsertPointCloud(points, Vector3d(0.3 * u(rng), 0, 0)).ok());
+    if (scan == 10) map.MoveWindowTo(Vector3d(0.45, -0.3, 0.2), true);
+  }
+  const LocalWindow& w = map.window();
+  int checked_counter = 0, inflated = 0;
+  ForEachWindowCell(map, [&](const Index3& g) {
+    const bool brute = BruteInflated(map, g);
+    ASSERT_EQ(map.IsInflatedOccupied(g), brute) << g.transpose();
+    if (w.ContainsWithMargin(g, w.inflation_cells())) {
+      ASSERT_EQ(w.InflatedAt(g), brute) << g.transpose();
+      ++checked_counter;
+    }
+    inflated += brute;
+  });
+  EXPECT_GT(checked_counter, 1000);
+  EXPECT_GT(inflated, 100);
+  // Outside the window: octree-backed exact query.
+  for (int i = 0; i < 200; ++i) {
+    const Index3 g = map.IndexOf(Vector3d(2.0 * u(rng), 2.0 * u(rng), u(rng)));
+    ASSERT_EQ(map.IsInflatedOccupied(g), BruteInflated(map, g));
+  }
+}
+
+// --- Queries
+// ---------------------------------------------------------------------------
+
+TEST(MapQuery, TraverseSegmentAnalyticFractions) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  const Vector3d a(0.05, 0.05, 0.05), b(1.05, 0.05, 0.05);
+  // All unknown: the start cell is the first unknown.
+  SegmentTraversal t = map.TraverseSegment(a, b);
+  ASSERT_TRUE(t.first_unknown.has_value());
+  EXPECT_EQ(t.first_unknown->cell, Index3(0, 0, 0));
+  EXPECT_DOUBLE_EQ(t.first_unknown->fraction, 0.0);
+  EXPECT_FALSE(t.first_occupied.has_value());
+  EXPECT_EQ(t.cells_visited, 11);
+  // Free up to x = 0.8, occupied cell x in [0.5, 0.6) off the line by two
+  // cells (only inflated), and one on it at [0.6, 0.7).
+  map.SetRegion(
+      Eigen::AlignedBox3d(Vector3d(-0.5, -0.5, -0.5), Vector3d(0.8, 0.5, 0.5)),
+      CellState::kFree);
+  map.SetRegion(Eigen::AlignedBox3d(Vector3d(0.55, 0.25, 0.05),
+                                    Vector3d(0.55, 0.25, 0.05)),
+                CellState::kOccupied);
+  t = map.TraverseSegment(a, b, OccupancyMap::kRaw);
+  EXPECT_FALSE(t.first_occupied.has_value());
+  ASSERT_TRUE(t.first_unknown.has_value());
+  EXPECT_EQ(t.first_unknown->cell, Index3(8, 0, 0));
+  EXPECT_NEAR(t.first_unknown->fraction, 0.75, 1e-9);
+  EXPECT_TRUE(t.first_unknown->point.isApprox(Vector3d(0.8, 0.05, 0.05), 1e-9));
+  t = map.TraverseSegment(a, b, OccupancyMap::kInflated);
+  ASSERT_TRUE(t.first_occupied.has_value());
+  // Cells x = 4..6 on the line are within 0.25 m of cell (5, 2, 0).
+  EXPECT_EQ(t.first_occupied->cell, Index3(4, 0, 0));
+  EXPECT_NEAR(t.first_occupied->fraction, 0.35, 1e-9);
+  map.SetRegion(Eigen::AlignedBox3d(Vector3d(0.65, 0.05, 0.05),
+                                    Vector3d(0.65, 0.05, 0.05)),
+                CellState::kOccupied);
+  t = map.TraverseSegment(a, b, OccupancyMap::kRaw);
+  ASSERT_TRUE(t.first_occupied.has_value());
+  EXPECT_EQ(t.first_occupied->cell, Index3(6, 0, 0));
+  EXPECT_NEAR(t.first_occupied->fraction, 0.55, 1e-9);
+  EXPECT_NEAR(t.first_occupied->point.x(), 0.6, 1e-9);
+  // Stops once both are found: cell 8 is the last one visited.
+  EXPECT_EQ(t.cells_visited, 9);
+}
+
+TEST(MapQuery, TraverseSegmentVisitsEverySampledCell) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> u(-3.0, 3.0);
+  std::uniform_real_distribution<double> f(0.0, 1.0);
+  for (int trial = 0; trial < 300; ++trial) {
+    const Vector3d a(u(rng), u(rng), 0.5 * u(rng));
+    const Vector3d b(u(rng), u(rng), 0.5 * u(rng));
+    // No gaps and no detours: one cell per unit step.
+    const Index3 d = (map.IndexOf(b) - map.IndexOf(a)).cwiseAbs();
+    SegmentTraversal t = map.TraverseSegment(a, b);
+    EXPECT_EQ(t.cells_visited, d.sum() + 1);
+    // A cell at a sampled point of the segment is found, with an entry
+    // point on the segment inside that cell's closure.
+    const double s = f(rng);
+    const Vector3d p = a + s * (b - a);
+    const Index3 c = map.IndexOf(p);
+    map.SetRegion(Eigen::AlignedBox3d(map.CenterOf(c), map.CenterOf(c)),
+                  CellState::kOccupied);
+    t = map.TraverseSegment(a, b);
+    ASSERT_TRUE(t.first_occupied.has_value());
+    const Vector3d e = t.first_occupied->point;
+    EXPECT_LE(t.first_occupied->fraction, s + 1e-9);
+    EXPECT_TRUE(e.isApprox(a + t.first_occupied->fraction * (b - a), 1e-9));
+    const Eigen::Vector3d lo =
+        map.CenterOf(t.first_occupied->cell).array() - 0.05 - 1e-9;
+    const Eigen::Vector3d hi =
+        map.CenterOf(t.first_occupied->cell).array() + 0.05 + 1e-9;
+    EXPECT_TRUE((e.array() >= lo.array()).all() &&
+                (e.array() <= hi.array()).all());
+    if (t.first_occupied->cell == c) {
+      // Fine. Otherwise an earlier trial's cell lies on this segment too.
+    } else {
+      EXPECT_EQ(map.State(t.first_occupied->cell), CellState::kOccupied);
+    }
+    map.SetRegion(Eigen::AlignedBox3d(map.CenterOf(c), map.CenterOf(c)),
+                  CellState::kUnknown);
+  }
+}
+
+TEST(MapQuery, NearestOccupiedEqualsBruteForce) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(4.0, 4.0, 2.0);
+  OccupancyMap map(config);
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(-2.5, 2.5);  // some outside window
+  std::vector<Index3> occupied;
+  for (int i = 0; i < 150; ++i) {
+    const Vector3d p(u(rng), u(rng), 0.5 * u(rng));
+    map.SetRegion(Eigen::AlignedBox3d(map.CenterOf(map.IndexOf(p)),
+                                      map.CenterOf(map.IndexOf(p))),
+                  CellState::kOccupied);
+    occupied.push_back(map.IndexOf(p));
+  }
+  for (int q = 0; q < 300; ++q) {
+    const Vector3d p(u(rng), u(rng), 0.5 * u(rng));
+    const double radius = 0.1 + std::abs(u(rng)) * 0.4;
+    double best = std::numeric_limits<double>::infinity();
+    for (const Index3& g : occupied) {
+      best = std::min(best, (map.CenterOf(g) - p).norm());
+    }
+    const auto got = map.NearestOccupied(p, radius);
+    if (best > radius) {
+      EXPECT_FALSE(got.has_value()) << best << " " << radius;
+    } else {
+      ASSERT_TRUE(got.has_value());
+      EXPECT_NEAR((*got - p).norm(), best, 1e-12);
+      EXPECT_EQ(map.State(*got), CellState::kOccupied);
+    }
+  }
+  OccupancyMap empty(config);
+  EXPECT_FALSE(empty.NearestOccupied(Vector3d(0, 0, 0), 1.0).has_value());
+}
+
+// --- Bad inputs
+// ----------------------------------------------------------------------------
+
+TEST(MapValidation, NanPointRejectedAndNothingChanged) {
+  OccupancyMap map(OccupancyMapConfig{});
+  ASSERT_TRUE(map.InsertPointCloud({Vector3f(1, 0, 0)}, Vector3d::Zero()).ok());
+  const uint64_t rev = map.revision();
+  const auto s = map.InsertPointCloud(
+      {Vector3f(2, 0, 0), Vector3f(std::nanf(""), 0, 0)}, Vector3d::Zero());
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.status().message().find("points_world[1]"), std::string::npos);
+  EXPECT_EQ(map.revision(), rev);
+  EXPECT_EQ(map.State(Vector3d(1.5, 0.05, 0.05)), CellState::kUnknown);
+  EXPECT_EQ(map.State(Vector3d(2.05, 0.05, 0.05)), CellState::kUnknown);
+  const auto o =
+      map.InsertPointCloud({Vector3f(2, 0, 0)}, Vector3d(0, std::nan(""), 0));
+  EXPECT_EQ(o.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(o.status().message().find("sensor_origin_world"),
+            std::string::npos);
+  EXPECT_EQ(map.revision(), rev);
+}
+
+TEST(MapValidation, BadDepthImagesNameTheField) {
+  OccupancyMap map(OccupancyMapConfig{});
+  std::vector<uint16_t> mm(4 * 3, 1000);
+  std::vector<float> m(4 * 3, 1.0f);
+  const Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  auto expect_bad = [&](DepthImageView v, const std::string& field) {
+    const auto s = map.InsertDepthImage(v, T);
+    EXPECT_EQ(s.status().code(), absl::StatusCode::kInvalidArgument) << field;
+    EXPECT_NE(s.status().message().find(field), std::string::npos)
+        << s.status().message();
+  };
+  DepthImageView good;
+  good.intrinsics = {4, 3, 2.0, 2.0, 1.5, 1.0};
+  good.depth_mm = mm.data();
+  DepthImageView v = good;
+  v.intrinsics.width = 0;
+  expect_bad(v, "width");
+  v = good;
+  v.intrinsics.height = -1;
+  expect_bad(v, "height");
+  v = good;
+  v.intrinsics.fx = 0.0;
+  expect_bad(v, "fx");
+  v = good;
+  v.intrinsics.fy = std::nan("");
+  expect_bad(v, "fy");
+  v = good;
+  v.depth_m = m.data();
+  expect_bad(v, "depth_m");
+  v = good;
+  v.depth_mm = nullptr;
+  expect_bad(v, "depth_mm");
+  v = good;
+  v.depth_mm = nullptr;
+  m[7] = -1.0f;
+  v.depth_m = m.data();
+  expect_bad(v, "depth_m[7]");
+  Eigen::Isometry3d bad_pose = T;
+  bad_pose.translation().x() = std::numeric_limits<double>::infinity();
+  EXPECT_EQ(map.InsertDepthImage(good, bad_pose).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(map.revision(), 0u);
+  EXPECT_TRUE(map.InsertDepthImage(good, T).ok());
+  EXPECT_EQ(map.revision(), 1u);
+}
+
+TEST(MapValidation, BadConfigNamesTheField) {
+  EXPECT_TRUE(OccupancyMap::ValidateConfig(OccupancyMapConfig{}).ok());
+  auto expect_bad = [](OccupancyMapConfig c, const std::string& text) {
+    const absl::Status s = OccupancyMap::ValidateConfig(c);
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << text;
+    EXPECT_NE(s.message().find(text), std::string::npos) << s.message();
+    EXPECT_EQ(OccupancyMap::Create(c).status().code(),
+              absl::StatusCode::kInvalidArgument);
+  };
+  OccupancyMapConfig c;
+  c.resolution_m = -1;
+  expect_bad(c, "resolution_m must be > 0, got -1");
+  c = {};
+  c.window_size_m.y() = 0;
+  expect_bad(c, "window_size_m.y");
+  c = {};
+  c.prob_hit = 1.2;
+  expect_bad(c, "prob_hit");
+  c = {};
+  c.prob_miss = 0.0;
+  expect_bad(c, "prob_miss");
+  c = {};
+  c.clamping_min = 0.98;
+  expect_bad(c, "clamping_min must be < clamping_max");
+  c = {};
+  c.occupancy_threshold = 1.0;
+  expect_bad(c, "occupancy_threshold");
+  c = {};
+  c.max_range_m = 0;
+  expect_bad(c, "max_range_m");
+  c = {};
+  c.inflation_radius_m = -0.1;
+  expect_bad(c, "inflation_radius_m");
+  c = {};
+  c.window_recenter_distance_m = std::nan("");
+  expect_bad(c, "window_recenter_distance_m");
+  EXPECT_TRUE(OccupancyMap::Create(OccupancyMapConfig{}).ok());
+}
+
+TEST(MapValidationDeathTest, ConstructorAbortsOnInvalidConfig) {
+  OccupancyMapConfig c;
+  c.resolution_m = 0;
+  EXPECT_DEATH({ OccupancyMap map(c); }, "resolution_m");
+}
+
+// --- .bt files
+// ---------------------------------------------------------------------------
+
+std::string TempPath(const std::string& name) {
+  return ::testing::TempDir() + "/" + name;
+}
+
+TEST(MapBt, SaveThenLoadGivesSameCellStates) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  const mt::CorridorFrame f = mt::MakeCorridorFrame(2, 160, 120);
+  map.MoveWindowTo(f.T_world_camera.translation());
+  ASSERT_TRUE(map.InsertDepthImage(View(f), f.T_world_camera).ok());
+  map.SetRegion(
+      Eigen::AlignedBox3d(Vector3d(30, 30, 0), Vector3d(30.5, 30.5, 0.5)),
+      CellState::kOccupied);
+  const std::string path = TempPath("roundtrip.bt");
+  ASSERT_TRUE(map.SaveBt(path).ok());
+  auto loaded = OccupancyMap::FromBtFile(path, config);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  EXPECT_GT(loaded->revision(), 0u);
+  loaded->MoveWindowTo(f.T_world_camera.translation());
+  int64_t known = 0;
+  ForEachWindowCell(map, [&](const Index3& g) {
+    ASSERT_EQ(map.State(g), loaded->State(g)) << g.transpose();
+    known += map.State(g) != CellState::kUnknown;
+  });
+  EXPECT_GT(known, 1000);
+  EXPECT_EQ(loaded->State(Vector3d(30.25, 30.25, 0.25)), CellState::kOccupied);
+  std::remove(path.c_str());
+}
+
+TEST(MapBt, MissingFileIsNotFoundNamingThePath) {
+  const std::string path = "/nonexistent/dir/map.bt";
+  const auto s = OccupancyMap::FromBtFile(path, OccupancyMapConfig{});
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_NE(s.status().message().find(path), std::string::npos);
+}
+
+// Spot check of a resampled real map: every occupied source leaf lands in an
+// occupied cell of the 0.1 m grid.
+void CheckResampledRealMap(const std::string& path, double expect_source_res) {
+  std::ifstream probe(path);
+  ASSERT_TRUE(probe.good()) << "required map file missing: " << path;
+  octomap::OcTree source(0.1);
+  ASSERT_TRUE(source.readBinary(path));
+  ASSERT_NEAR(source.getResolution(), expect_source_res, 1e-9);
+  OccupancyMapConfig config;  // 0.1 m
+  auto map = OccupancyMap::FromBtFile(path, config);
+  ASSERT_TRUE(map.ok()) << map.status();
+  int checked = 0, occupied_leaves = 0;
+  for (auto it = source.begin_leafs(); it != source.end_leafs(); ++it) {
+    if (!source.isNodeOccupied(*it)) continue;
+    if (++occupied_leaves % 37 != 0) continue;
+    const octomap::point3d c = it.getCoordinate();
+    ASSERT_EQ(map->State(Vector3d(c.x(), c.y(), c.z())), CellState::kOccupied)
+        << c;
+    ++checked;
+  }
+  EXPECT_GT(checked, 100);
+  // A free leaf far from obstacles is free or occupied (max over overlapping
+  // leaves), never unknown.
+  int free_checked = 0;
+  for (auto it = source.begin_leafs();
+       it != source.end_leafs() && free_checked < 200; ++it) {
+    if (source.isNodeOccupied(*it)) continue;
+    const octomap::point3d c = it.getCoordinate();
+    ASSERT_NE(map->State(Vector3d(c.x(), c.y(), c.z())), CellState::kUnknown);
+    ++free_checked;
+  }
+}
+
+TEST(MapBt, LoadsFr079ResampledTo10cm) {
+  CheckResampledRealMap(std::string(BLINDSPOT_SHARED_DIR) + "/maps/fr_079.bt",
+                        0.05);
+}
+
+TEST(MapBt, LoadsGeb079ResampledTo10cm) {
+  CheckResampledRealMap("/usr/share/doc/liboctomap-dev/examples/data/geb079.bt",
+                        0.08);
+}
+
+}  // namespace
+}  // namespace blindspot::map
