@@ -5,6 +5,8 @@
 // tests/map/corridor_scene.h), 0.1 m resolution. Both cycle through the same
 // frames so each iteration inserts into an evolving map.
 //
+// BM_WindowScroll: one 1 m window scroll (see there).
+//
 // Counters: points per frame; for BM_UpdateMapDepth also agreement_pct, the
 // share of cells touched by either map on which both agree after one pass
 // over the frames (the target is >= 99 %; tests/map checks it too).
@@ -105,5 +107,25 @@ void BM_OctomapInsertPointCloud(benchmark::State& state) {
 BENCHMARK(BM_OctomapInsertPointCloud)
     ->Name("BM_OctomapInsertPointCloud/320x240")
     ->Unit(benchmark::kMillisecond);
+
+// Scrolling the window by 1 m along x (alternately forward and back, so the
+// map stays near the inserted frames): write-back of the slab that leaves,
+// load of the slab that enters, inflation upkeep. Default 12 x 12 x 4 m
+// window, after one pass over the corridor frames.
+void BM_WindowScroll(benchmark::State& state) {
+  const bm::OccupancyMapConfig config;
+  bm::OccupancyMap map = MakeMap(config);
+  for (const bmt::CorridorFrame& f : Frames()) {
+    (void)map.InsertDepthImage(View(f), f.T_world_camera);
+  }
+  const Eigen::Vector3d a = map.WindowCenter();
+  const Eigen::Vector3d b = a + Eigen::Vector3d(1.0, 0.0, 0.0);
+  bool forward = true;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(map.MoveWindowTo(forward ? b : a, /*force=*/true));
+    forward = !forward;
+  }
+}
+BENCHMARK(BM_WindowScroll)->Unit(benchmark::kMillisecond);
 
 }  // namespace

@@ -576,6 +576,12 @@ class OccupancyMapImpl {
     const Index3 cell = IndexOf(p);
     if (cell == scan->last_cell) return;  // neighbouring pixels, same voxel
     scan->last_cell = cell;
+    AddEndpointCell(p, cell, scan);
+  }
+  // AddEndpoint after the cheap same-as-previous test; `cell` is
+  // IndexOf(p).
+  void AddEndpointCell(const Eigen::Vector3d& p, const Index3& cell,
+                       Scan* scan) {
     const Eigen::Vector3d& o = scan->origin;
     uint8_t* window_mark = nullptr;
     if (!KeyInRange(cell)) {
@@ -589,13 +595,7 @@ class OccupancyMapImpl {
     if (static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
         static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
         static_cast<unsigned>(local.z()) < unsigned(w_.size_.z())) {
-      int64_t slot = 0;
-      for (int i = 2; i >= 0; --i) {
-        int wi = local[i] + scan->window_wrap[i];
-        if (wi >= w_.size_[i]) wi -= w_.size_[i];
-        slot = slot * w_.size_[i] + wi;
-      }
-      window_mark = &w_.scan_marks_[slot];
+      window_mark = &w_.scan_marks_[MarkIndex(local)];
       const uint8_t mark = std::max(*window_mark, scan->mark_base);
       if (mark & kMarkEndpoint) return;
       *window_mark = mark | kMarkEndpoint;
@@ -643,6 +643,7 @@ class OccupancyMapImpl {
     // Cells after the origin cell to visit (the target cell is excluded).
     const int n_cells = ray.num_steps() - 1;
     if (n_cells < 0) return;
+    if (CastRayFast(ray, t.cell, n_cells, scan)) return;
 
     const int nx = w_.size_.x(), ny = w_.size_.y(), nz = w_.size_.z();
     const int* lo = scan->fast_lo;
@@ -692,14 +693,120 @@ class OccupancyMapImpl {
       if (static_cast<unsigned>(gx - lo[0]) < extent[0] &&
           static_cast<unsigned>(gy - lo[1]) < extent[1] &&
           static_cast<unsigned>(gz - lo[2]) < extent[2]) {
-        const uint8_t mark = std::max(marks[slot], base);
-        if (mark & (kMarkHit | kMarkMiss)) continue;  // most steps end here
-        marks[slot] = mark | kMarkMiss;
+        uint8_t& mark_ref = marks[MarkIndex(Index3(gx, gy, gz) - w_.origin_)];
+        const uint8_t mark = std::max(mark_ref, base);
+        if (mark & (kMarkHit | kMarkMiss)) continue;
+        mark_ref = mark | kMarkMiss;
         MissWindowCell(gx, gy, gz, slot, scan);
       } else {
         MissOutsideFastBox(gx, gy, gz, scan);
       }
     }
+  }
+
+  // Index of a window cell (local = g - window origin) in the per-scan
+  // marks. The marks are scratch of one scan, during which the window does
+  // not move, so they are laid out by local index without the ring-buffer
+  // wrap: a ray's walk then steps through them by constant strides.
+  int64_t MarkIndex(const Index3& local) const {
+    return local.x() + int64_t{w_.size_.x()} *
+                           (local.y() + int64_t{w_.size_.y()} * local.z());
+  }
+  // Ring-buffer slot of a window cell from its local index, without
+  // divisions (scan->window_wrap = Wrap(window origin)).
+  int64_t SlotOfLocal(int lx, int ly, int lz, const Scan& scan) const {
+    int w[3] = {lx + scan.window_wrap[0], ly + scan.window_wrap[1],
+                lz + scan.window_wrap[2]};
+    for (int i = 0; i < 3; ++i) {
+      if (w[i] >= w_.size_[i]) w[i] -= w_.size_[i];
+    }
+    return w[0] + int64_t{w_.size_.x()} * (w[1] + int64_t{w_.size_.y()} * w[2]);
+  }
+
+  // CastRay's common case, the same walk with less work per step. Applies
+  // when (1) every cell of the walk is in the window and in bounds: the walk
+  // is monotone per axis from the origin cell to the target cell, so this
+  // holds when both are in window ∩ bounds; and (2) no axis can take more
+  // crossings than it has steps: each axis' first crossing beyond its count
+  // comes after every allowed crossing of every axis (with rounding, a
+  // crossing can fall just short of the segment end; then this returns false
+  // and the checked walk runs). Under (2) GridRay's per-axis step counting
+  // never triggers, so the walk is the argmin over the three crossing
+  // parameters alone; under (1) it needs no bounds or wrap tests. The walk
+  // tracks the marks index and the packed local cell (x | y << 21 | z << 42)
+  // by per-axis strides; the ring-buffer slot is computed only for the
+  // cells that get a miss (about 5 % of the steps). Returns false (having
+  // touched nothing) when it does not apply.
+  static constexpr int64_t kFastDdaMaxT = int64_t{1} << 52;
+  static constexpr int kFastDdaMaxSteps = 1 << 9;
+  bool CastRayFast(const GridRay& ray, const Index3& target, int n_cells,
+                   Scan* scan) {
+    const Index3& oc = scan->origin_cell;
+    for (int i = 0; i < 3; ++i) {
+      if (static_cast<unsigned>(oc[i] - scan->fast_lo[i]) >=
+              scan->fast_extent[i] ||
+          static_cast<unsigned>(target[i] - scan->fast_lo[i]) >=
+              scan->fast_extent[i]) {
+        return false;
+      }
+    }
+    int64_t t_last = std::numeric_limits<int64_t>::min();
+    for (int i = 0; i < 3; ++i) {
+      if (ray.left(i) == 0) continue;
+      // Keeps the sums below in int64 (normal rays: t <= 2^40).
+      if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
+          ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
+        return false;
+      }
+      t_last =
+          std::max(t_last, ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i));
+    }
+    for (int i = 0; i < 3; ++i) {
+      if (ray.left(i) == 0) continue;  // t_max is kNever
+      if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
+    }
+    constexpr int kPackShift = 21;  // window axes are < 2^15 cells
+    const Index3 local0 = oc - w_.origin_;
+    const int64_t nx = w_.size_.x(), nxy = nx * w_.size_.y();
+    const int64_t mark_step[3] = {ray.step(0), ray.step(1) * nx,
+                                  ray.step(2) * nxy};
+    const int64_t pack_step[3] = {int64_t{ray.step(0)},
+                                  int64_t{ray.step(1)} << kPackShift,
+                                  int64_t{ray.step(2)} << (2 * kPackShift)};
+    int64_t idx = MarkIndex(local0);
+    int64_t packed = int64_t{local0.x()} + (int64_t{local0.y()} << kPackShift) +
+                     (int64_t{local0.z()} << (2 * kPackShift));
+    int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
+    const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
+    uint8_t* const marks = w_.scan_marks_.data();
+    const uint8_t base = scan->mark_base;
+    for (int k = 0;; ++k) {
+      const uint8_t mark = std::max(marks[idx], base);
+      if (!(mark & (kMarkHit | kMarkMiss))) {  // rare: a new free cell
+        marks[idx] = mark | kMarkMiss;
+        constexpr int64_t kMask = (int64_t{1} << kPackShift) - 1;
+        const int lx = static_cast<int>(packed & kMask);
+        const int ly = static_cast<int>((packed >> kPackShift) & kMask);
+        const int lz = static_cast<int>(packed >> (2 * kPackShift));
+        MissWindowCell(lx + w_.origin_.x(), ly + w_.origin_.y(),
+                       lz + w_.origin_.z(), SlotOfLocal(lx, ly, lz, *scan),
+                       scan);
+      }
+      if (k == n_cells) break;
+      // GridRay::MinAxis with its tie-breaking. (Written with all-ones
+      // masks instead of ?: the compiler emits no branches but spills; the
+      // branchy form measured at least as fast.)
+      const bool x_lt_y = tx < ty;
+      const int64_t m = x_lt_y ? tx : ty;
+      const bool xy_lt_z = m < tz;
+      const int dim = xy_lt_z ? (x_lt_y ? 0 : 1) : 2;
+      idx += mark_step[dim];
+      packed += pack_step[dim];
+      tx += dim == 0 ? dx : 0;
+      ty += dim == 1 ? dy : 0;
+      tz += dim == 2 ? dz : 0;
+    }
+    return true;
   }
 
   // The rare parts of CastRay, kept out of its loop.
@@ -1143,25 +1250,95 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
   std::vector<double> ray_x(static_cast<size_t>(k.width));
   for (int u = 0; u < k.width; ++u) ray_x[u] = (u - k.cx) / k.fx;
   const Eigen::Matrix3d r = T_world_camera.linear();
+  // Three passes per row. The first two are branch-free loops over the
+  // pixels that only do arithmetic into row arrays (world point rounded to
+  // float; its cell and the range count), which the compiler vectorizes;
+  // the third deduplicates and hands new cells to AddEndpointCell.
+  //
+  // Image-space deduplication: neighbouring pixels mostly fall in the same
+  // voxel (a 0.1 m voxel at 2 m spans about 8 x 8 pixels here), so before
+  // the per-scan marks (a random access into the window) a pixel's cell is
+  // compared with the cell of the pixel to its left and of the pixel above
+  // it. Both were handed to AddEndpointCell earlier in this scan (or equal
+  // one that was), which deduplicates exactly, so skipping them changes
+  // nothing. Cells off the octree's key range are not deduplicated by
+  // AddEndpointCell and never enter `above` (kNoCell instead); `left` is
+  // AddEndpoint's last_cell (kept across rows, as for a point cloud).
+  const size_t width = static_cast<size_t>(k.width);
+  const Index3 kNoCell = Index3::Constant(std::numeric_limits<int>::min());
+  std::vector<Index3> above(width, kNoCell);
+  // Row scratch, structure of arrays: x, y, z of the float points, then of
+  // the cells.
+  std::vector<float> row_p(3 * width);
+  std::vector<int> row_cell(3 * width);
+  float* const px = row_p.data();
+  float* const py = px + width;
+  float* const pz = py + width;
+  int* const cx = row_cell.data();
+  int* const cy = cx + width;
+  int* const cz = cy + width;
+  const double max_range2 = config_.max_range_m * config_.max_range_m;
+  const double inv_res = 1.0 / config_.resolution_m;
+  const double ox = origin.x(), oy = origin.y(), oz = origin.z();
+  const double r00 = r(0, 0), r01 = r(0, 1), r02 = r(0, 2);
+  const double r10 = r(1, 0), r11 = r(1, 1), r12 = r(1, 2);
+  const double r20 = r(2, 0), r21 = r(2, 1), r22 = r(2, 2);
+  // ToIndex without branches (vectorizable): clamp (NaN -> low), truncate,
+  // step down when truncation rounded up.
+  auto floor_index = [](double scaled) {
+    scaled = std::max(-kIndexClamp, scaled);  // NaN -> -kIndexClamp
+    scaled = std::min(kIndexClamp, scaled);
+    const int truncated = static_cast<int>(scaled);
+    return truncated - (scaled < truncated ? 1 : 0);
+  };
+  Index3 left = kNoCell;
   for (int v = 0; v < k.height; ++v) {
     const double ray_y = (v - k.cy) / k.fy;
-    for (int u = 0; u < k.width; ++u) {
-      const int64_t i = int64_t{v} * k.width + u;
-      double z;
-      if (image.depth_mm != nullptr) {
-        z = image.depth_mm[i] / kMillimetresPerMetre;
-      } else {
-        z = image.depth_m[i];
+    const int64_t row = int64_t{v} * k.width;
+    if (image.depth_mm != nullptr) {
+      const uint16_t* row_mm = image.depth_mm + row;
+      for (size_t u = 0; u < width; ++u) {
+        double z = row_mm[u] / kMillimetresPerMetre;
+        z = z > 0.0 ? z : no_return_depth_m;
+        const double xc = ray_x[u] * z, yc = ray_y * z;
+        // Written out so that the summation order is fixed (see above);
+        // the float stores are the rounding.
+        px[u] = static_cast<float>(r00 * xc + r01 * yc + r02 * z + ox);
+        py[u] = static_cast<float>(r10 * xc + r11 * yc + r12 * z + oy);
+        pz[u] = static_cast<float>(r20 * xc + r21 * yc + r22 * z + oz);
       }
-      if (!(z > 0.0) || !std::isfinite(z)) z = no_return_depth_m;
-      const double xc = ray_x[u] * z, yc = ray_y * z;
-      // Written out so that the summation order is fixed (see above).
-      const Eigen::Vector3d p(
-          RoundToFloat(r(0, 0) * xc + r(0, 1) * yc + r(0, 2) * z + origin.x()),
-          RoundToFloat(r(1, 0) * xc + r(1, 1) * yc + r(1, 2) * z + origin.y()),
-          RoundToFloat(r(2, 0) * xc + r(2, 1) * yc + r(2, 2) * z + origin.z()));
-      impl.CountPoint(p, &scan);
-      impl.AddEndpoint(p, &scan);
+    } else {
+      const float* row_m = image.depth_m + row;
+      for (size_t u = 0; u < width; ++u) {
+        double z = row_m[u];
+        // 0, NaN, +inf: no return.
+        z = (z > 0.0 && z <= std::numeric_limits<double>::max())
+                ? z
+                : no_return_depth_m;
+        const double xc = ray_x[u] * z, yc = ray_y * z;
+        px[u] = static_cast<float>(r00 * xc + r01 * yc + r02 * z + ox);
+        py[u] = static_cast<float>(r10 * xc + r11 * yc + r12 * z + oy);
+        pz[u] = static_cast<float>(r20 * xc + r21 * yc + r22 * z + oz);
+      }
+    }
+    int no_return = 0;
+    for (size_t u = 0; u < width; ++u) {
+      const double x = px[u], y = py[u], z = pz[u];
+      const double dx = x - ox, dy = y - oy, dz = z - oz;
+      no_return += dx * dx + dy * dy + dz * dz > max_range2;  // CountPoint
+      cx[u] = floor_index(inv_res * x);                       // IndexOf
+      cy[u] = floor_index(inv_res * y);
+      cz[u] = floor_index(inv_res * z);
+    }
+    scan.stats.no_return += no_return;
+    for (size_t u = 0; u < width; ++u) {
+      const Index3 cell(cx[u], cy[u], cz[u]);
+      Index3& up = above[u];
+      const bool seen = cell == left || cell == up;
+      left = cell;
+      up = KeyInRange(cell) ? cell : kNoCell;
+      if (seen) continue;
+      impl.AddEndpointCell(Eigen::Vector3d(px[u], py[u], pz[u]), cell, &scan);
     }
   }
   impl.FinishScan(&scan);
@@ -1250,25 +1427,70 @@ std::optional<Eigen::Vector3d> OccupancyMap::NearestOccupied(
   const int max_shell = static_cast<int>(std::ceil(radius_m / res + 0.5));
   double best_d2 = radius_m * radius_m;
   std::optional<Index3> best;
-  auto consider = [&](const Index3& g) {
-    if (State(g) != CellState::kOccupied) return;
-    const double d2 = (CenterOf(g) - p_world).squaredNorm();
+  // Per axis, for offsets -max_shell..max_shell: the offset from p to the
+  // cell centre (the terms of CenterOf(g) - p, same arithmetic), and the
+  // cell's ring-buffer stride contribution or -1 outside the window. A cell
+  // whose three contributions are >= 0 is read straight from the window's
+  // storage; others go through State() (the octree).
+  const LocalWindow& w = *window_;
+  const int span = 2 * max_shell + 1;
+  std::vector<double> e[3];
+  std::vector<int64_t> part[3];
+  const int64_t stride[3] = {1, w.size_.x(),
+                             int64_t{w.size_.x()} * w.size_.y()};
+  for (int i = 0; i < 3; ++i) {
+    e[i].resize(span);
+    part[i].resize(span);
+    for (int d = -max_shell; d <= max_shell; ++d) {
+      const int g = c[i] + d;
+      e[i][d + max_shell] = (double(g) + 0.5) * res - p_world[i];
+      const int local = g - w.origin_[i];
+      part[i][d + max_shell] =
+          local >= 0 && local < w.size_[i]
+              ? LocalWindow::Wrap(g, w.size_[i]) * stride[i]
+              : -1;
+    }
+  }
+  const LocalWindow::Cell* cells = w.cells_.data();
+  constexpr uint8_t kOcc = static_cast<uint8_t>(CellState::kOccupied);
+  // Lower bounds of d2 are compared with this slack so that rounding can
+  // never skip a cell the exact comparison would take.
+  constexpr double kSkipSlack = 1.0 + 1e-9;
+  auto consider = [&](int dx, int dy, int dz) {
+    const int ix = dx + max_shell, iy = dy + max_shell, iz = dz + max_shell;
+    const int64_t px = part[0][ix], py = part[1][iy], pz = part[2][iz];
+    bool occupied;
+    if ((px | py | pz) >= 0) {
+      occupied = cells[px + py + pz].state == kOcc;
+    } else {
+      occupied = State(Index3(c.x() + dx, c.y() + dy, c.z() + dz)) ==
+                 CellState::kOccupied;
+    }
+    if (!occupied) return;
+    const double d2 =
+        Eigen::Vector3d(e[0][ix], e[1][iy], e[2][iz]).squaredNorm();
     if (d2 <= best_d2 && (!best || d2 < best_d2)) {
       best_d2 = d2;
-      best = g;
+      best = Index3(c.x() + dx, c.y() + dy, c.z() + dz);
     }
   };
+  // Same visiting order as the plain shell scan (ties keep the first cell
+  // found), with rows skipped whose y-z distance alone exceeds the best.
   for (int k = 0; k <= max_shell; ++k) {
     const double min_d = std::max(0.0, (k - 0.5) * res);
     if (min_d * min_d > best_d2) break;
     for (int dz = -k; dz <= k; ++dz) {
+      const double ez = e[2][dz + max_shell];
+      if (ez * ez > best_d2 * kSkipSlack) continue;
       for (int dy = -k; dy <= k; ++dy) {
+        const double ey = e[1][dy + max_shell];
+        if (ey * ey + ez * ez > best_d2 * kSkipSlack) continue;
         const bool face = std::abs(dz) == k || std::abs(dy) == k;
         if (face) {
-          for (int dx = -k; dx <= k; ++dx) consider(c + Index3(dx, dy, dz));
+          for (int dx = -k; dx <= k; ++dx) consider(dx, dy, dz);
         } else {
-          consider(c + Index3(-k, dy, dz));
-          if (k != 0) consider(c + Index3(k, dy, dz));
+          consider(-k, dy, dz);
+          if (k != 0) consider(k, dy, dz);
         }
       }
     }

@@ -34,14 +34,13 @@
 #ifndef BLINDSPOT_CORE_MAP_OCCUPANCY_MAP_H_
 #define BLINDSPOT_CORE_MAP_OCCUPANCY_MAP_H_
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <cstdint>
 #include <memory>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -168,12 +167,13 @@ class OccupancyMap {
   Eigen::Vector3d WindowCenter() const;
   Eigen::AlignedBox3d WindowBounds() const;  // metres, world frame
 
-  // --- Inserts ----------------------------------------------------------------
-  // Fuses one scan: every cell a ray crosses gets a miss, the cell of each
-  // endpoint gets a hit (a cell both crossed and hit in one scan gets only
-  // the hit, as OctoMap's insertPointCloud). Endpoints are deduplicated per
-  // voxel first (OctoMap's discretize=true). Rays are cut at max_range_m.
-  // InvalidArgument when a coordinate is not finite (nothing is changed).
+  // --- Inserts
+  // ---------------------------------------------------------------- Fuses one
+  // scan: every cell a ray crosses gets a miss, the cell of each endpoint gets
+  // a hit (a cell both crossed and hit in one scan gets only the hit, as
+  // OctoMap's insertPointCloud). Endpoints are deduplicated per voxel first
+  // (OctoMap's discretize=true). Rays are cut at max_range_m. InvalidArgument
+  // when a coordinate is not finite (nothing is changed).
   absl::StatusOr<InsertStats> InsertPointCloud(
       const std::vector<Eigen::Vector3f>& points_world,
       const Eigen::Vector3d& sensor_origin_world);
@@ -187,7 +187,8 @@ class OccupancyMap {
   // demos and ground-truth seeding.
   void SetRegion(const Eigen::AlignedBox3d& box_world, CellState state);
 
-  // --- Queries (window first, octree outside it) -------------------------------
+  // --- Queries (window first, octree outside it)
+  // -------------------------------
   Index3 IndexOf(const Eigen::Vector3d& p_world) const;
   Eigen::Vector3d CenterOf(const Index3& cell) const;
   bool InWindow(const Index3& cell) const;
@@ -223,8 +224,9 @@ class OccupancyMap {
   // (A*, candidate sampling). Valid until the next non-const call.
   const LocalWindow& window() const { return *window_; }
 
-  // --- Map of record -------------------------------------------------------------
-  // Writes dirty window cells back to the octree.
+  // --- Map of record
+  // ------------------------------------------------------------- Writes dirty
+  // window cells back to the octree.
   void SyncOctree();
   // The octree, synced first.
   const octomap::OcTree& octree();
