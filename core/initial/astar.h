@@ -32,7 +32,7 @@ struct AstarConfig {
   // Expansions before giving up with PlanError::kSearchLimit.
   int max_expansions = 100000;
   // The search volume: box around start and goal grown by this, metres.
-  double search_margin_m = 4.0;
+  double search_margin_m = 6.0;
   // Heuristic multiplier (weighted A*): the path found costs at most this
   // many times the optimum, and far fewer cells are expanded in 3D
   // corridors, where an admissible heuristic (1.0) ties over the whole

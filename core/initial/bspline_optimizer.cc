@@ -144,7 +144,7 @@ Eigen::Vector3d NearestOnPolyline(const std::vector<Eigen::Vector3d>& line,
 bool Blocked(const map::OccupancyMap& map, const Eigen::Vector3d& p,
              bool unknown_is_occupied) {
   const map::Index3 cell = map.IndexOf(p);
-  if (map.IsInflatedOccupied(cell)) return true;
+  if (!map.InBounds(cell) || map.IsInflatedOccupied(cell)) return true;
   return unknown_is_occupied && map.State(cell) == map::CellState::kUnknown;
 }
 
@@ -182,8 +182,10 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
     }
     const map::SegmentTraversal tr =
         map.TraverseSegment(a, b, map::OccupancyMap::kInflated);
+    // Leaving the map bounds (the flyable volume) counts as a collision.
     const bool hit = tr.first_occupied.has_value() ||
-                     (unknown_is_occupied && tr.first_unknown.has_value());
+                     (unknown_is_occupied && tr.first_unknown.has_value()) ||
+                     !map.InBounds(map.IndexOf(b));
     if (hit) {
       if (first < 0.0) first = t;
       if (!all_times) return first;

@@ -197,12 +197,31 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
   }
 
   // 1. Local goal on the straight line, within the horizon and the window,
-  // moved back toward the start until passable.
+  // moved back toward the start out of (inflated) obstacles.
+  // The A* target is the goal itself when it lies in the window, else the
+  // last point of the straight line to it inside the window; the local goal
+  // is then the point planning_horizon_m along the A* path (ALGORITHM.md
+  // section 1: "the point of ... the previous global path at the horizon
+  // distance", with A* on the window as the global path), so the horizon
+  // follows corridors instead of cutting through their walls.
   const Vector3d to_goal = goal_world - start.p;
   const double goal_dist = to_goal.norm();
   Vector3d local_goal = goal_world;
-  if (goal_dist > config_.planning_horizon_m) {
-    local_goal = start.p + to_goal * (config_.planning_horizon_m / goal_dist);
+  {
+    const int margin = map.window().inflation_cells() + 1;
+    const double step = 0.5 * map.resolution();
+    double last_inside = 0.0;
+    for (double s = 0.0; s <= goal_dist; s += step) {
+      const map::Index3 c = map.IndexOf(start.p + to_goal * (s / goal_dist));
+      if (!map.window().ContainsWithMargin(c, margin) || !map.InBounds(c)) {
+        break;
+      }
+      last_inside = s;
+    }
+    if (goal_dist > 0.0 &&
+        !map.window().ContainsWithMargin(map.IndexOf(goal_world), margin)) {
+      local_goal = start.p + to_goal * (last_inside / goal_dist);
+    }
   }
   {
     const double line_len = (local_goal - start.p).norm();
@@ -217,8 +236,11 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
               ? Vector3d(start.p + (local_goal - start.p) * (s / line_len))
               : start.p;
       const map::Index3 cell = map.IndexOf(candidate);
-      if (map.window().ContainsWithMargin(cell, 0) &&
-          astar_.Passable(map, cell)) {
+      // Moved back out of obstacles only: an unknown local goal in
+      // conservative mode stays, and A* below aims at it partially (it
+      // ends at the known free cell nearest to it).
+      if (map.window().Contains(cell) && map.InBounds(cell) &&
+          !map.IsInflatedOccupied(cell)) {
         found = true;
         break;
       }
@@ -243,8 +265,11 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
   // 2. A* and pruning.
   // When the local goal is only a point on the line to a farther goal, it
   // may lie in a pocket the vehicle cannot reach: then aim for the reachable
-  // cell nearest to it. A requested goal within the horizon must be reached.
-  const bool allow_partial = !plan.reached_final_goal;
+  // cell nearest to it. So also for a goal the planner may not enter yet
+  // (unknown, in conservative mode). A passable goal within the horizon
+  // must be reached.
+  const bool allow_partial = !plan.reached_final_goal ||
+                             !astar_.Passable(map, map.IndexOf(local_goal));
   absl::StatusOr<AstarResult> astar =
       astar_.Search(map, start.p, local_goal, allow_partial);
   if (!astar.ok()) return astar.status();
@@ -254,6 +279,24 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
   }
   plan.astar_expansions = astar->expansions;
   plan.astar_path = std::move(astar->path_world);
+  // Cut the path at the horizon.
+  {
+    std::vector<Vector3d>& path = plan.astar_path;
+    double walked = 0.0;
+    for (size_t i = 1; i < path.size(); ++i) {
+      const double len = (path[i] - path[i - 1]).norm();
+      if (walked + len > config_.planning_horizon_m) {
+        const double f = (config_.planning_horizon_m - walked) / len;
+        path[i] = path[i - 1] + f * (path[i] - path[i - 1]);
+        path.resize(i + 1);
+        plan.local_goal = local_goal = path.back();
+        plan.local_goal_moved = true;
+        plan.reached_final_goal = false;
+        break;
+      }
+      walked += len;
+    }
+  }
   plan.guide_path = PrunePath(map, plan.astar_path, conservative);
 
   // 3. Time allocation and control points.
@@ -294,6 +337,16 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
           optimizer_.Optimize(map, plan.guide_path, q, dt, limits);
       plan.optimizer_iterations += opt.iterations;
       plan.rebound_rounds += opt.rounds;
+      if (!opt.collision_free &&
+          BsplineOptimizer::FirstCollision(map, q, dt, conservative,
+                                           limits.collision_sample_dt_s) < 0) {
+        // The rebound could not clear the optimized spline, but the seed
+        // (control points on the collision-free guide) is clear: fly it
+        // unsmoothed rather than fail; re-timing still applies.
+        opt.control_points = q;
+        opt.collision_free = true;
+        ++plan.unoptimized_fallbacks;
+      }
       if (!opt.collision_free) {
         return MakePlanError(
             PlanError::kOptimizerFailed,

@@ -6,12 +6,14 @@
 // trajectory"), so this stage can be swapped.
 //
 // Steps of AstarBsplinePlanner::Plan:
-//  1. Local goal: the goal, or the point at planning_horizon_m on the
-//     straight line to it; then clipped to the window; a local goal in an
-//     (inflated) obstacle, or unknown in conservative mode, moves back
-//     along the line toward the start to the nearest passable cell.
-//  2. A* (astar.h), then line-of-sight pruning of the path on the inflated
-//     map (the guide polyline).
+//  1. A* target: the goal, or where the straight line to it leaves the
+//     window; a target in an (inflated) obstacle moves back along the line
+//     toward the start to the nearest cell outside it.
+//  2. A* (astar.h) to the target; when the target cannot be reached (a
+//     closed pocket, or unknown in conservative mode) and is not a
+//     reachable goal, the path to the expanded cell nearest to it. The path
+//     is cut at planning_horizon_m of length: its end is the local goal.
+//     Then line-of-sight pruning on the inflated map (the guide polyline).
 //  3. Time allocation: a trapezoidal speed profile along the guide (from the
 //     start speed along it, to rest at the local goal, at max speed and max
 //     acceleration), sampled every knot span (control_point_spacing_m /
@@ -49,7 +51,8 @@ struct InitialPlannerConfig {
   double max_speed_mps = 5.0;
   // Per-axis acceleration limit, m/s^2 (ALGORITHM.md section 0: 4).
   double max_accel_mps2 = 4.0;
-  // Distance to the local goal when the goal is farther, metres (EGO: 7.5).
+  // Path length to the local goal when the goal is farther, metres
+  // (EGO: 7.5).
   double planning_horizon_m = 7.5;
   // Spacing of control points at max speed, metres; the knot span is
   // control_point_spacing_m / max_speed_mps (EGO-Planner: 0.4 m).
@@ -84,6 +87,9 @@ struct InitialPlan {
   int optimizer_iterations = 0;
   int rebound_rounds = 0;
   int time_reallocations = 0;
+  // Rounds in which the optimized spline still collided and the
+  // collision-free seed spline was kept instead.
+  int unoptimized_fallbacks = 0;
 };
 
 class InitialPlanner {

@@ -47,10 +47,11 @@ TEST(InitialPlannerTest, CorridorCornerIsFlyable) {
   map::OccupancyMap m =
       MakeKnownWorld(bounds, CornerCorridorWalls(), Vector3d(2.5, 2.5, 1.5));
   InitialPlannerConfig config;
+  config.planning_horizon_m = 12.0;  // the path round the corner is ~9 m
   AstarBsplinePlanner planner(config);
   const BoundaryState start{Vector3d(0, 0, 1), Vector3d::Zero(),
                             Vector3d::Zero()};
-  const Vector3d goal(5, 5, 1);  // 7.07 m away: within the horizon
+  const Vector3d goal(5, 5, 1);
   absl::StatusOr<InitialPlan> plan = planner.Plan(m, start, goal);
   ASSERT_TRUE(plan.ok()) << plan.status();
   EXPECT_TRUE(plan->reached_final_goal);
@@ -104,7 +105,14 @@ TEST(InitialPlannerTest, FarGoalGivesLocalGoalAtHorizon) {
   absl::StatusOr<InitialPlan> plan = planner.Plan(m, start, Vector3d(15, 0, 1));
   ASSERT_TRUE(plan.ok()) << plan.status();
   EXPECT_FALSE(plan->reached_final_goal);
-  EXPECT_LT((plan->local_goal - Vector3d(4, 0, 1)).norm(), 1e-9);
+  // planning_horizon_m along the A* path, which runs through cell centres
+  // (y = 0.05, z = 1.05) from the exact start.
+  EXPECT_LT((plan->local_goal - Vector3d(4, 0, 1)).norm(), 0.1);
+  double length = 0.0;
+  for (size_t i = 1; i < plan->astar_path.size(); ++i) {
+    length += (plan->astar_path[i] - plan->astar_path[i - 1]).norm();
+  }
+  EXPECT_NEAR(length, 4.0, 1e-9);
   ExpectFlyable(m, *plan, start, config);
 }
 
