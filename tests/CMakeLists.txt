@@ -40,3 +40,11 @@ blindspot_add_test(switching_test
 blindspot_add_test(session_test
   SOURCES session/vehicle_session_test.cc
   LIBS blindspot_session)
+
+blindspot_add_test(sim_test
+  SOURCES sim/world_test.cc sim/depth_camera_test.cc sim/svg_plot_test.cc
+  LIBS blindspot_sim)
+
+blindspot_add_test(flight_test
+  SOURCES sim/flight_test.cc
+  LIBS blindspot_sim)

@@ -3,3 +3,8 @@
 add_executable(blindspot-plan plan_demo.cc)
 target_link_libraries(blindspot-plan PRIVATE
   blindspot_sim blindspot_initial absl::flags absl::flags_parse)
+
+# build/bin/blindspot-sim: the closed-loop simulator (docs/SCENARIOS.md).
+add_executable(blindspot-sim sim_main.cc)
+target_link_libraries(blindspot-sim PRIVATE blindspot_sim absl::flags
+  absl::flags_parse absl::strings)

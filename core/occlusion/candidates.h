@@ -28,10 +28,9 @@
 #ifndef BLINDSPOT_CORE_OCCLUSION_CANDIDATES_H_
 #define BLINDSPOT_CORE_OCCLUSION_CANDIDATES_H_
 
+#include <Eigen/Core>
 #include <optional>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "absl/status/statusor.h"
 #include "core/map/occupancy_map.h"
@@ -54,22 +53,22 @@ const char* CandidateStateName(CandidateState s);
 // Why a candidate was dropped.
 enum class DropReason {
   kNone = 0,
-  kOutOfBounds,     // terminal point or a sample outside the map bounds
-  kAboveAltitude,   // a sample above max_altitude_m
-  kCollision,       // PARTIAL rules: an occupied sample
-  kNoBrakingRoom,   // FULL rules: occupied sample without room to brake
+  kOutOfBounds,    // terminal point or a sample outside the map bounds
+  kAboveAltitude,  // a sample above max_altitude_m
+  kCollision,      // PARTIAL rules: an occupied sample
+  kNoBrakingRoom,  // FULL rules: occupied sample without room to brake
 };
 
 // The score terms of one candidate (ALGORITHM.md section 4), all in [0, 1].
 struct CandidateScore {
-  double t_u_s = 0.0;          // safety time (first unknown, end, or t_c,ij)
-  double f_t = 0.0;            // safety t_u / T_d
-  double f_g = 0.0;            // efficiency, PARTIAL rules
-  double f_e = 0.0;            // efficiency, FULL rules (eq. 13)
-  double f_s = 0.0;            // smoothness 1 / (1 + J / t_u)
-  double jerk_integral = 0.0;  // J = integral_0^{t_u} |jerk|^2 dt
+  double t_u_s = 0.0;            // safety time (first unknown, end, or t_c,ij)
+  double f_t = 0.0;              // safety t_u / T_d
+  double f_g = 0.0;              // efficiency, PARTIAL rules
+  double f_e = 0.0;              // efficiency, FULL rules (eq. 13)
+  double f_s = 0.0;              // smoothness 1 / (1 + J / t_u)
+  double jerk_integral = 0.0;    // J = integral_0^{t_u} |jerk|^2 dt
   double goal_distance_m = 0.0;  // d_ij = |P_ij(T_d) - p_goal|
-  double total = 0.0;          // F, eq. 11 or eq. 14
+  double total = 0.0;            // F, eq. 11 or eq. 14
 };
 
 struct Candidate {
@@ -102,8 +101,8 @@ struct CandidateSet {
   double heading_rad = 0.0;  // yaw the angles are relative to
   Eigen::Vector3d p_goal = Eigen::Vector3d::Zero();
   Eigen::Vector3d p_unk = Eigen::Vector3d::Zero();
-  double radius_m = 0.0;     // r, eq. 5
-  double v_avg_mps = 0.0;    // mean speed of T from p_e to the goal
+  double radius_m = 0.0;   // r, eq. 5
+  double v_avg_mps = 0.0;  // mean speed of T from p_e to the goal
   // FULL rules: the exploration vector used by f_e.
   std::optional<Eigen::Vector3d> v_exp;
   std::vector<Candidate> candidates;

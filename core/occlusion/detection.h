@@ -16,9 +16,8 @@
 #ifndef BLINDSPOT_CORE_OCCLUSION_DETECTION_H_
 #define BLINDSPOT_CORE_OCCLUSION_DETECTION_H_
 
-#include <optional>
-
 #include <Eigen/Core>
+#include <optional>
 
 #include "core/map/occupancy_map.h"
 #include "core/occlusion/occlusion_config.h"
@@ -31,15 +30,15 @@ const char* OcclusionClassName(OcclusionClass c);
 
 // Which test decided the class (for FREE: why it fell back to FREE).
 enum class DetectionReason {
-  kNoUnknownAhead = 0,     // T has no unknown sample ahead: nothing runs
-  kGoalLineClear,          // lines 2-4: no occupied cell on L_cg
-  kPartialDetected,        // lines 6-12: tangent distance and K_t passed
-  kMildCurvature,          // partial branch: mean curvature <= K_t
-  kTangentNeverDiverges,   // partial branch: no t_i with d_i > phi_min
-  kFullDetected,           // lines 15-20: C_t and R_t tests passed
-  kDirectionMismatch,      // full branch: cosine distance >= C_t (eq. 2)
-  kObstacleSmall,          // full branch: size ratio <= R_t (eq. 3)
-  kNoBoundary,             // full branch: no occupied cell near p_unk
+  kNoUnknownAhead = 0,    // T has no unknown sample ahead: nothing runs
+  kGoalLineClear,         // lines 2-4: no occupied cell on L_cg
+  kPartialDetected,       // lines 6-12: tangent distance and K_t passed
+  kMildCurvature,         // partial branch: mean curvature <= K_t
+  kTangentNeverDiverges,  // partial branch: no t_i with d_i > phi_min
+  kFullDetected,          // lines 15-20: C_t and R_t tests passed
+  kDirectionMismatch,     // full branch: cosine distance >= C_t (eq. 2)
+  kObstacleSmall,         // full branch: size ratio <= R_t (eq. 3)
+  kNoBoundary,            // full branch: no occupied cell near p_unk
 };
 const char* DetectionReasonName(DetectionReason r);
 

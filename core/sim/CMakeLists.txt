@@ -1,7 +1,13 @@
 add_library(blindspot_sim
+  depth_camera.cc
+  flight.cc
+  report.cc
   scenario.cc
+  svg_plot.cc
+  world.cc
 )
 target_include_directories(blindspot_sim PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(blindspot_sim
-  PUBLIC blindspot_sim_proto blindspot_map blindspot_trajectory Eigen3::Eigen
-         absl::status absl::statusor absl::strings)
+  PUBLIC blindspot_sim_proto blindspot_session blindspot_map
+         blindspot_trajectory blindspot_octomap Eigen3::Eigen absl::status
+         absl::statusor absl::strings absl::str_format)

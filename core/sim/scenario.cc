@@ -1,6 +1,7 @@
 #include "core/sim/scenario.h"
 
 #include <cmath>
+#include <cstdint>
 #include <fstream>
 #include <sstream>
 
@@ -95,6 +96,9 @@ absl::Status ValidateScenario(const v1::Scenario& s) {
     return Invalid("sensor.depth_noise_std", "must be >= 0");
   }
   if (s.trials() <= 0) return Invalid("trials", "must be > 0");
+  if (static_cast<int64_t>(s.seed()) + s.trials() > INT32_MAX) {
+    return Invalid("seed", "seed + trials must fit in 32 bits");
+  }
   if (s.start_jitter_m() < 0.0)
     return Invalid("start_jitter_m", "must be >= 0");
   return absl::OkStatus();

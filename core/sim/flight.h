@@ -1,0 +1,59 @@
+// The closed-loop flight of one trial on simulated time (docs/SCENARIOS.md):
+// the vehicle flies the trajectory the planner hands out, the occluding
+// depth camera renders at the sensor rate and its frames go to the
+// planner's map exactly as a client would send them, the planner cycle runs
+// at the replanning rate, and the trial ends with SUCCESS, COLLISION,
+// TIMEOUT or PLANNING_FAILURE.
+//
+// The planner is reached through PlannerBackend, so the same loop flies the
+// in-process session or (later) a remote server.
+//
+// Usage:
+//   FlightOptions options;
+//   options.mode = session::PlannerMode::kFramework;
+//   TrialResult r = FlyTrial(scenario, world, options, /*seed=*/1);
+#ifndef BLINDSPOT_CORE_SIM_FLIGHT_H_
+#define BLINDSPOT_CORE_SIM_FLIGHT_H_
+
+#include <cstdint>
+
+#include "absl/status/statusor.h"
+#include "blindspot/sim/v1/scenario.pb.h"
+#include "core/session/vehicle_session.h"
+#include "core/sim/trial.h"
+#include "core/sim/world.h"
+
+namespace blindspot::sim {
+
+struct FlightOptions {
+  session::PlannerMode mode = session::PlannerMode::kFramework;
+  // Planner cycles (Step) per simulated second.
+  double replan_rate_hz = 30.0;
+  // Vehicle state sampling and collision checking step, simulated seconds.
+  double control_dt_s = 0.01;
+  // Added to the vehicle radius for the planner's map inflation, metres.
+  double safety_margin_m = 0.1;
+  // The trial is a PLANNING_FAILURE when the vehicle has been at the end of
+  // its trajectory, short of the goal, this long (simulated seconds).
+  double stuck_timeout_s = 3.0;
+  // Step between recorded path samples, simulated seconds.
+  double trace_dt_s = 0.05;
+  // Record the plot trace (path, fans, known map).
+  bool record_trace = true;
+};
+
+// The session configuration a scenario implies: limits, sensor, vehicle
+// radius + safety margin, bounds capped at the altitude limit.
+session::SessionConfig SessionConfigFor(const v1::Scenario& scenario,
+                                        const FlightOptions& options);
+
+// Flies trial `seed` (start jitter and depth noise drawn from it).
+// InvalidArgument when the scenario or options are inconsistent.
+absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
+                                     const World& world,
+                                     const FlightOptions& options,
+                                     int32_t seed);
+
+}  // namespace blindspot::sim
+
+#endif  // BLINDSPOT_CORE_SIM_FLIGHT_H_

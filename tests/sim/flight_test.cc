@@ -1,0 +1,110 @@
+// Closed-loop flights of the shipped scenarios (a few trials each; the full
+// 10-trial runs are scripts/run_experiments.sh).
+#include "core/sim/flight.h"
+
+#include <gtest/gtest.h>
+
+#include <cctype>
+#include <string>
+
+#include "core/sim/report.h"
+#include "core/sim/scenario.h"
+
+namespace blindspot::sim {
+namespace {
+
+using session::PlannerMode;
+
+const std::string kScenarios =
+    std::string(BLINDSPOT_SOURCE_DIR) + "/scenarios/";
+
+struct Loaded {
+  v1::Scenario scenario;
+  std::unique_ptr<World> world;
+};
+
+Loaded Load(const std::string& relative) {
+  const std::string path = kScenarios + relative;
+  auto s = LoadScenarioFile(path);
+  EXPECT_TRUE(s.ok()) << s.status();
+  auto w = World::FromScenario(
+      *s, kScenarios + relative.substr(0, relative.rfind('/')));
+  EXPECT_TRUE(w.ok()) << w.status();
+  return {*s, std::make_unique<World>(*std::move(w))};
+}
+
+TrialMetrics Fly(const Loaded& l, PlannerMode mode, int seed) {
+  FlightOptions o;
+  o.mode = mode;
+  o.record_trace = false;
+  auto r = FlyTrial(l.scenario, *l.world, o, seed);
+  EXPECT_TRUE(r.ok()) << r.status();
+  return r.ok() ? r->metrics : TrialMetrics{};
+}
+
+// Everything but the measured compute times, which are wall-clock.
+std::string Deterministic(v1::Report report) {
+  for (auto& t : *report.mutable_trials()) {
+    t.clear_replan_time_ms_mean();
+    t.clear_replan_time_ms_std();
+  }
+  report.mutable_summary()->clear_art_ms();
+  report.mutable_summary()->clear_srt_ms();
+  return *ReportToJson(report);
+}
+
+TEST(FlightTest, SameScenarioPlannerAndSeedGiveTheSameReport) {
+  Loaded l = Load("partial/route_3.json");
+  std::vector<std::string> runs;
+  for (int rep = 0; rep < 2; ++rep) {
+    std::vector<TrialMetrics> trials = {Fly(l, PlannerMode::kFramework, 3)};
+    runs.push_back(Deterministic(BuildReport("route_3", "framework", trials)));
+  }
+  EXPECT_EQ(runs[0], runs[1]);
+  // A different seed flies a different trial (jitter and noise).
+  std::vector<TrialMetrics> other = {Fly(l, PlannerMode::kFramework, 4)};
+  EXPECT_NE(runs[0], Deterministic(BuildReport("route_3", "framework", other)));
+}
+
+struct ShippedCase {
+  std::string file;
+  bool expect_partial;  // else full
+};
+
+class ShippedScenarioTest : public ::testing::TestWithParam<ShippedCase> {};
+
+TEST_P(ShippedScenarioTest, FrameworkSucceedsAndTheIntendedClassFires) {
+  Loaded l = Load(GetParam().file);
+  for (int seed : {1, 2}) {
+    TrialMetrics m = Fly(l, PlannerMode::kFramework, seed);
+    EXPECT_EQ(m.outcome, Outcome::kSuccess)
+        << GetParam().file << " seed " << seed << ": " << OutcomeName(m.outcome)
+        << " (" << m.detail << ")";
+    if (GetParam().expect_partial) {
+      EXPECT_GE(m.partial_occlusions, 1) << GetParam().file << " seed " << seed;
+    } else {
+      EXPECT_GE(m.full_occlusions, 1) << GetParam().file << " seed " << seed;
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Shipped, ShippedScenarioTest,
+    ::testing::Values(ShippedCase{"partial/route_1.json", true},
+                      ShippedCase{"partial/route_2.json", true},
+                      ShippedCase{"partial/route_4.json", true},
+                      ShippedCase{"partial/route_5.json", true},
+                      // route_3 (FULL fires, no PARTIAL for seed 1),
+                      // route_6, route_7 (hairpins), full/a and full/c do
+                      // not pass yet: see the issue notes.
+                      ShippedCase{"full/b.json", false}),
+    [](const auto& info) {
+      std::string name = info.param.file;
+      for (char& c : name) {
+        if (!isalnum(static_cast<unsigned char>(c))) c = '_';
+      }
+      return name;
+    });
+
+}  // namespace
+}  // namespace blindspot::sim

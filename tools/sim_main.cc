@@ -1,0 +1,192 @@
+// blindspot-sim: flies a scenario's trials with one or all planner modes in
+// the closed-loop simulator and prints a table like the paper's Table 1/6
+// (docs/SCENARIOS.md is the contract for flags, report and outcomes).
+//
+//   build/bin/blindspot-sim --scenario=scenarios/partial/route_1.json
+//       --planner=all --trials=3 --report=out.json --plot=out.svg
+//
+// Exit status: 0 when the simulation ran (whatever the outcomes), 2 for a bad
+// scenario file or flag (the message names the field), 1 for an internal
+// failure.
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_split.h"
+#include "core/sim/flight.h"
+#include "core/sim/report.h"
+#include "core/sim/scenario.h"
+#include "core/sim/svg_plot.h"
+#include "core/sim/world.h"
+
+ABSL_FLAG(std::string, scenario, "", "scenario file (JSON), required");
+ABSL_FLAG(std::string, planner, "framework",
+          "framework, optimistic, conservative, a comma-separated list, or "
+          "all (the three side by side)");
+ABSL_FLAG(int, trials, 0, "number of trials (0: the scenario's)");
+ABSL_FLAG(int, seed, -1, "seed of trial 0 (-1: the scenario's)");
+ABSL_FLAG(std::string, server, "",
+          "HOST:PORT of a blindspot server to fly through (not available "
+          "yet: the service lands with the gRPC API)");
+ABSL_FLAG(std::string, report, "",
+          "write the JSON report here; with several planners one file per "
+          "planner, NAME.PLANNER.json");
+ABSL_FLAG(std::string, plot, "",
+          "write an SVG plot of one trial here (several planners: overlaid)");
+ABSL_FLAG(int, plot_trial, 0, "which trial the plot shows (0-based)");
+ABSL_FLAG(double, replan_rate_hz, 30.0, "planner cycles per simulated second");
+ABSL_FLAG(double, safety_margin_m, 0.1,
+          "added to the vehicle radius for the planner's inflation, metres");
+ABSL_FLAG(bool, progress, true, "print one line per trial on stderr");
+ABSL_FLAG(bool, verbose, false,
+          "also print each trial's last planner decisions on stderr");
+
+namespace {
+
+using blindspot::sim::FlightOptions;
+using blindspot::sim::TrialResult;
+namespace session = blindspot::session;
+
+int Fail(int code, const std::string& message) {
+  std::fprintf(stderr, "blindspot-sim: %s\n", message.c_str());
+  return code;
+}
+
+std::string ReportPath(const std::string& base, const std::string& planner,
+                       bool several) {
+  if (!several) return base;
+  std::filesystem::path p(base);
+  const std::string ext = p.has_extension() ? p.extension().string() : ".json";
+  p.replace_extension();
+  return p.string() + "." + planner + ext;
+}
+
+bool WriteFile(const std::string& path, const std::string& text) {
+  std::ofstream out(path, std::ios::binary);
+  out << text;
+  return static_cast<bool>(out);
+}
+
+int Run() {
+  const std::string path = absl::GetFlag(FLAGS_scenario);
+  if (path.empty()) return Fail(2, "--scenario is required");
+  if (!absl::GetFlag(FLAGS_server).empty()) {
+    return Fail(2,
+                "--server: flying through a server needs the gRPC service, "
+                "which is not built yet; run without --server");
+  }
+  auto scenario = blindspot::sim::LoadScenarioFile(path);
+  if (!scenario.ok()) return Fail(2, std::string(scenario.status().message()));
+  if (absl::GetFlag(FLAGS_trials) < 0) return Fail(2, "--trials must be >= 0");
+  if (absl::GetFlag(FLAGS_trials) > 0)
+    scenario->set_trials(absl::GetFlag(FLAGS_trials));
+  if (absl::GetFlag(FLAGS_seed) >= 0)
+    scenario->set_seed(absl::GetFlag(FLAGS_seed));
+
+  std::vector<session::PlannerMode> modes;
+  const std::string planners = absl::GetFlag(FLAGS_planner);
+  if (planners == "all") {
+    modes = {session::PlannerMode::kFramework,
+             session::PlannerMode::kOptimistic,
+             session::PlannerMode::kConservative};
+  } else {
+    for (absl::string_view name : absl::StrSplit(planners, ',')) {
+      auto mode = session::ParsePlannerMode(std::string(name));
+      if (!mode.ok())
+        return Fail(2, "--planner: " + std::string(mode.status().message()));
+      modes.push_back(*mode);
+    }
+  }
+  const int plot_trial = absl::GetFlag(FLAGS_plot_trial);
+  if (plot_trial < 0 || plot_trial >= scenario->trials()) {
+    return Fail(2, "--plot_trial must be in [0, trials)");
+  }
+
+  const std::string dir = std::filesystem::path(path).parent_path().string();
+  auto world =
+      blindspot::sim::World::FromScenario(*scenario, dir.empty() ? "." : dir);
+  if (!world.ok()) return Fail(2, std::string(world.status().message()));
+
+  FlightOptions options;
+  options.replan_rate_hz = absl::GetFlag(FLAGS_replan_rate_hz);
+  options.safety_margin_m = absl::GetFlag(FLAGS_safety_margin_m);
+  const bool progress = absl::GetFlag(FLAGS_progress);
+
+  std::vector<blindspot::sim::v1::Report> reports;
+  std::vector<TrialResult> plotted;  // trial plot_trial of each mode
+  for (session::PlannerMode mode : modes) {
+    options.mode = mode;
+    options.record_trace = !absl::GetFlag(FLAGS_plot).empty();
+    std::vector<blindspot::sim::TrialMetrics> metrics;
+    for (int k = 0; k < scenario->trials(); ++k) {
+      const int seed = scenario->seed() + k;
+      options.record_trace =
+          !absl::GetFlag(FLAGS_plot).empty() && k == plot_trial;
+      auto trial = blindspot::sim::FlyTrial(*scenario, *world, options, seed);
+      if (!trial.ok()) {
+        return Fail(1, std::string(session::PlannerModeName(mode)) + " trial " +
+                           std::to_string(k) + ": " +
+                           std::string(trial.status().message()));
+      }
+      const auto& t = trial->metrics;
+      if (progress) {
+        std::fprintf(stderr,
+                     "[%s] trial %d/%d seed %d: %s in %.2f s, %.2f m, %d "
+                     "replans, %d switches, occlusions P/F %d/%d (%s)\n",
+                     session::PlannerModeName(mode), k + 1, scenario->trials(),
+                     seed, blindspot::sim::OutcomeName(t.outcome),
+                     t.flight_time_s, t.trajectory_length_m, t.replans,
+                     t.switches, t.partial_occlusions, t.full_occlusions,
+                     t.detail.c_str());
+      }
+      if (absl::GetFlag(FLAGS_verbose)) {
+        for (const std::string& line : trial->last_decisions) {
+          std::fprintf(stderr, "    %s\n", line.c_str());
+        }
+      }
+      metrics.push_back(t);
+      if (k == plot_trial) plotted.push_back(*std::move(trial));
+    }
+    reports.push_back(blindspot::sim::BuildReport(
+        scenario->name(), session::PlannerModeName(mode), metrics));
+  }
+
+  std::printf("%s",
+              blindspot::sim::FormatTable(scenario->name(), reports).c_str());
+  if (const std::string base = absl::GetFlag(FLAGS_report); !base.empty()) {
+    for (const auto& r : reports) {
+      auto json = blindspot::sim::ReportToJson(r);
+      if (!json.ok()) return Fail(1, std::string(json.status().message()));
+      const std::string out = ReportPath(base, r.planner(), reports.size() > 1);
+      if (!WriteFile(out, *json)) return Fail(1, "cannot write " + out);
+      std::printf("report     %s\n", out.c_str());
+    }
+  }
+  if (const std::string out = absl::GetFlag(FLAGS_plot); !out.empty()) {
+    std::vector<blindspot::sim::PlotRun> runs;
+    for (size_t i = 0; i < plotted.size(); ++i) {
+      runs.push_back({session::PlannerModeName(modes[i]), &plotted[i]});
+    }
+    if (!WriteFile(out, blindspot::sim::RenderSvg(*world, *scenario, runs))) {
+      return Fail(1, "cannot write " + out);
+    }
+    std::printf("plot       %s\n", out.c_str());
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "Flies a scenario in the closed-loop simulator.\nUsage: blindspot-sim "
+      "--scenario=FILE --planner=framework|optimistic|conservative|all "
+      "[--trials=N] [--seed=S] [--report=out.json] [--plot=out.svg]");
+  absl::ParseCommandLine(argc, argv);
+  return Run();
+}
