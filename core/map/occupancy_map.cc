@@ -28,7 +28,7 @@
 // Inflation counters: every window cell counts the occupied window cells
 // whose centres lie within inflation_radius_m of its centre. They are
 // updated incrementally when a cell enters or leaves the occupied state and
-// fully recomputed after a scroll. They are exact for cells at least
+// updated incrementally on a scroll (MoveOrigin). They are exact for cells at least
 // inflation_cells() from the window border; elsewhere IsInflatedOccupied
 // brute-forces the sphere (window where inside, octree outside).
 #include "core/map/occupancy_map.h"
@@ -414,22 +414,146 @@ class OccupancyMapImpl {
     });
   }
 
+  // Calls fn(g, slot) for every cell of the box [lo, hi) (global indices,
+  // inside the window), x fastest.
+  template <typename Fn>
+  void ForEachInBox(const Index3& lo, const Index3& hi, Fn fn) {
+    const Index3& n = w_.size_;
+    for (int z = lo.z(); z < hi.z(); ++z) {
+      for (int y = lo.y(); y < hi.y(); ++y) {
+        const int64_t row = (int64_t{LocalWindow::Wrap(z, n.z())} * n.y() +
+                             LocalWindow::Wrap(y, n.y())) *
+                            n.x();
+        int wx = LocalWindow::Wrap(lo.x(), n.x());
+        for (int x = lo.x(); x < hi.x(); ++x) {
+          fn(Index3(x, y, z), row + wx);
+          if (++wx == n.x()) wx = 0;
+        }
+      }
+    }
+  }
+
+  // The cells of window `a` (origin a, size n) that are not in window `b`
+  // (origin b), as up to three disjoint boxes [lo, hi): per axis i, the
+  // cells whose index on axis i is outside b's range while the axes before
+  // i are inside it. Precondition: the windows overlap.
+  struct Box {
+    Index3 lo, hi;
+  };
+  static int DifferenceBoxes(const Index3& a, const Index3& b, const Index3& n,
+                             Box out[3]) {
+    int count = 0;
+    Index3 lo = a, hi = a + n;  // axes < i: overlap; axes > i: all of a
+    for (int i = 0; i < 3; ++i) {
+      const int a_lo = a[i], a_hi = a[i] + n[i];
+      const int b_lo = b[i], b_hi = b[i] + n[i];
+      Box box{lo, hi};
+      if (a_lo < b_lo) {
+        box.lo[i] = a_lo;
+        box.hi[i] = b_lo;
+        out[count++] = box;
+      } else if (a_hi > b_hi) {
+        box.lo[i] = b_hi;
+        box.hi[i] = a_hi;
+        out[count++] = box;
+      }
+      lo[i] = std::max(a_lo, b_lo);
+      hi[i] = std::min(a_hi, b_hi);
+    }
+    return count;
+  }
+  static bool InBox(const Index3& g, const Box& box) {
+    return (g.array() >= box.lo.array()).all() &&
+           (g.array() < box.hi.array()).all();
+  }
+
+  // Scrolls the window. Cost proportional to the cells that leave and enter
+  // (plus the occupied cells within the inflation radius of the entering
+  // ones), not to the window: only the slabs that change are visited, and
+  // the inflation counters are updated incrementally to exactly the values
+  // RecomputeInflation() would give:
+  //  1. occupied cells leaving: -1 around them (the cells that stay lose
+  //     them; leaving cells are reset on load anyway);
+  //  2. leaving cells are written back, the origin moves, entering cells
+  //     are loaded (counter 0);
+  //  3. occupied cells entering: +1 around them (staying and entering);
+  //  4. occupied staying cells within the radius of an entering cell: +1
+  //     on the entering cells around them only.
+  // A move by a window size or more on any axis reloads everything.
   void MoveOrigin(const Index3& new_origin) {
     const Index3 old_origin = w_.origin_;
     const Index3& n = w_.size_;
-    auto in_box = [&n](const Index3& g, const Index3& lo) {
-      const Index3 d = g - lo;
-      return (d.array() >= 0).all() && (d.array() < n.array()).all();
-    };
-    // Cells leaving: write back (same slots are reused by entering cells).
-    ForEachWindowCell([&](const Index3& g, int64_t slot) {
-      if (!in_box(g, new_origin)) WriteBack(g, slot);
-    });
+    const Index3 shift = new_origin - old_origin;
+    if ((shift.array().abs() >= n.array()).any()) {
+      ForEachWindowCell(
+          [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
+      w_.origin_ = new_origin;
+      LoadAll();
+      return;
+    }
+    constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
+    LocalWindow::Cell* const cells = w_.cells_.data();
+    Box leaving[3], entering[3];
+    const int num_leaving = DifferenceBoxes(old_origin, new_origin, n, leaving);
+    const int num_entering =
+        DifferenceBoxes(new_origin, old_origin, n, entering);
+    for (int b = 0; b < num_leaving; ++b) {
+      ForEachInBox(leaving[b].lo, leaving[b].hi,
+                   [&](const Index3& g, int64_t slot) {
+                     if (cells[slot].state == kOcc) {
+                       AdjustInflation(g, slot, -1);
+                     }
+                     WriteBack(g, slot);
+                   });
+    }
     w_.origin_ = new_origin;
-    ForEachWindowCell([&](const Index3& g, int64_t slot) {
-      if (!in_box(g, old_origin)) Load(g, slot);
-    });
-    RecomputeInflation();
+    for (int b = 0; b < num_entering; ++b) {
+      ForEachInBox(entering[b].lo, entering[b].hi,
+                   [&](const Index3& g, int64_t slot) { Load(g, slot); });
+    }
+    for (int b = 0; b < num_entering; ++b) {
+      ForEachInBox(entering[b].lo, entering[b].hi,
+                   [&](const Index3& g, int64_t slot) {
+                     if (cells[slot].state == kOcc) {
+                       AdjustInflation(g, slot, 1);
+                     }
+                   });
+    }
+    // Step 4: staying cells (old ∩ new window) within r of an entering box.
+    const int r = w_.inflation_cells_;
+    Index3 stay_lo, stay_hi;
+    for (int i = 0; i < 3; ++i) {
+      stay_lo[i] = std::max(old_origin[i], new_origin[i]);
+      stay_hi[i] = std::min(old_origin[i], new_origin[i]) + n[i];
+    }
+    Box band[3];
+    for (int b = 0; b < num_entering; ++b) {
+      for (int i = 0; i < 3; ++i) {
+        band[b].lo[i] = std::max(stay_lo[i], entering[b].lo[i] - r);
+        band[b].hi[i] = std::min(stay_hi[i], entering[b].hi[i] + r);
+      }
+    }
+    auto is_entering = [&](const Index3& q) {
+      for (int b = 0; b < num_entering; ++b) {
+        if (InBox(q, entering[b])) return true;
+      }
+      return false;
+    };
+    for (int b = 0; b < num_entering; ++b) {
+      if ((band[b].lo.array() >= band[b].hi.array()).any()) continue;
+      ForEachInBox(band[b].lo, band[b].hi, [&](const Index3& g, int64_t slot) {
+        if (cells[slot].state != kOcc) return;
+        for (int e = 0; e < b; ++e) {
+          if (InBox(g, band[e])) return;  // visited in an earlier band
+        }
+        for (const Index3& offset : w_.inflation_offsets_) {
+          const Index3 q = g + offset;
+          if (!w_.Contains(q) || !is_entering(q)) continue;
+          LocalWindow::Cell& c = cells[w_.Slot(q)];
+          c.inflation_count = static_cast<uint16_t>(c.inflation_count + 1);
+        }
+      });
+    }
   }
 
   // --- Queries

@@ -162,7 +162,7 @@ class OccupancyMap {
   // Re-centres the window on `position_world` when it has drifted more than
   // window_recenter_distance_m from the centre (or always, if force).
   // Returns true when the window moved. Cost: proportional to the cells
-  // that leave and enter, plus recomputing inflation.
+  // that leave and enter (inflation counters are updated incrementally).
   bool MoveWindowTo(const Eigen::Vector3d& position_world, bool force = false);
   Eigen::Vector3d WindowCenter() const;
   Eigen::AlignedBox3d WindowBounds() const;  // metres, world frame

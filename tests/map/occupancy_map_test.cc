@@ -439,7 +439,10 @@ TEST(MapInflation, CountersEqualBruteForceAfterRandomInsertsAndScroll) {
     }
     ASSERT_TRUE(
         map.InsertPointCloud(points, Vector3d(0.3 * u(rng), 0, 0)).ok());
+    // Scrolls on several axes at once, both signs (incremental counters).
+    if (scan == 5) map.MoveWindowTo(Vector3d(-0.35, 0.4, -0.25), true);
     if (scan == 10) map.MoveWindowTo(Vector3d(0.45, -0.3, 0.2), true);
+    if (scan == 15) map.MoveWindowTo(Vector3d(0.15, -0.6, 0.0), true);
   }
   const LocalWindow& w = map.window();
   int checked_counter = 0, inflated = 0;
