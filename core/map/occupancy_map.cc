@@ -28,8 +28,8 @@
 // Inflation counters: every window cell counts the occupied window cells
 // whose centres lie within inflation_radius_m of its centre. They are
 // updated incrementally when a cell enters or leaves the occupied state and
-// updated incrementally on a scroll (MoveOrigin). They are exact for cells at least
-// inflation_cells() from the window border; elsewhere IsInflatedOccupied
+// updated incrementally on a scroll (MoveOrigin). They are exact for cells at
+// least inflation_cells() from the window border; elsewhere IsInflatedOccupied
 // brute-forces the sphere (window where inside, octree outside).
 #include "core/map/occupancy_map.h"
 
@@ -42,6 +42,10 @@
 #include <fstream>
 #include <limits>
 #include <utility>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "absl/strings/str_cat.h"
 
@@ -857,9 +861,9 @@ class OccupancyMapImpl {
   // and the checked walk runs). Under (2) GridRay's per-axis step counting
   // never triggers, so the walk is the argmin over the three crossing
   // parameters alone; under (1) it needs no bounds or wrap tests. The walk
-  // tracks the marks index and the packed local cell (x | y << 21 | z << 42)
-  // by per-axis strides; the ring-buffer slot is computed only for the
-  // cells that get a miss (about 5 % of the steps). Returns false (having
+  // tracks only a pointer into the marks (per-axis strides); the cell and
+  // its ring-buffer slot are decoded only for the cells that get a miss
+  // (about 5 % of the steps, FastMiss). Returns false (having
   // touched nothing) when it does not apply.
   static constexpr int64_t kFastDdaMaxT = int64_t{1} << 52;
   static constexpr int kFastDdaMaxSteps = 1 << 9;
@@ -889,48 +893,55 @@ class OccupancyMapImpl {
       if (ray.left(i) == 0) continue;  // t_max is kNever
       if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
     }
-    constexpr int kPackShift = 21;  // window axes are < 2^15 cells
+    // The loop keeps only the marks pointer and the crossing state live (so
+    // it stays in registers); the cell of a new free cell is decoded from
+    // its marks index in FastMiss.
     const Index3 local0 = oc - w_.origin_;
     const int64_t nx = w_.size_.x(), nxy = nx * w_.size_.y();
-    const int64_t mark_step[3] = {ray.step(0), ray.step(1) * nx,
-                                  ray.step(2) * nxy};
-    const int64_t pack_step[3] = {int64_t{ray.step(0)},
-                                  int64_t{ray.step(1)} << kPackShift,
-                                  int64_t{ray.step(2)} << (2 * kPackShift)};
-    int64_t idx = MarkIndex(local0);
-    int64_t packed = int64_t{local0.x()} + (int64_t{local0.y()} << kPackShift) +
-                     (int64_t{local0.z()} << (2 * kPackShift));
+    const int64_t ms0 = ray.step(0), ms1 = ray.step(1) * nx,
+                  ms2 = ray.step(2) * nxy;
+    uint8_t* const marks = w_.scan_marks_.data();
+    uint8_t* p = marks + MarkIndex(local0);
     int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
     const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
-    uint8_t* const marks = w_.scan_marks_.data();
     const uint8_t base = scan->mark_base;
-    for (int k = 0;; ++k) {
-      const uint8_t mark = std::max(marks[idx], base);
+    for (int left = n_cells;; --left) {
+      const uint8_t mark = std::max(*p, base);
       if (!(mark & (kMarkHit | kMarkMiss))) {  // rare: a new free cell
-        marks[idx] = mark | kMarkMiss;
-        constexpr int64_t kMask = (int64_t{1} << kPackShift) - 1;
-        const int lx = static_cast<int>(packed & kMask);
-        const int ly = static_cast<int>((packed >> kPackShift) & kMask);
-        const int lz = static_cast<int>(packed >> (2 * kPackShift));
-        MissWindowCell(lx + w_.origin_.x(), ly + w_.origin_.y(),
-                       lz + w_.origin_.z(), SlotOfLocal(lx, ly, lz, *scan),
-                       scan);
+        *p = mark | kMarkMiss;
+        FastMiss(static_cast<uint32_t>(p - marks), scan);
       }
-      if (k == n_cells) break;
-      // GridRay::MinAxis with its tie-breaking. (Written with all-ones
-      // masks instead of ?: the compiler emits no branches but spills; the
-      // branchy form measured at least as fast.)
-      const bool x_lt_y = tx < ty;
-      const int64_t m = x_lt_y ? tx : ty;
-      const bool xy_lt_z = m < tz;
-      const int dim = xy_lt_z ? (x_lt_y ? 0 : 1) : 2;
-      idx += mark_step[dim];
-      packed += pack_step[dim];
-      tx += dim == 0 ? dx : 0;
-      ty += dim == 1 ? dy : 0;
-      tz += dim == 2 ? dz : 0;
+      if (left == 0) break;
+      // GridRay::MinAxis with its tie-breaking, as branches.
+      if (tx < ty) {
+        if (tx < tz) {
+          p += ms0;
+          tx += dx;
+        } else {
+          p += ms2;
+          tz += dz;
+        }
+      } else if (ty < tz) {
+        p += ms1;
+        ty += dy;
+      } else {
+        p += ms2;
+        tz += dz;
+      }
     }
     return true;
+  }
+  // CastRayFast's miss of the window cell with marks index `idx` (window
+  // cells are < 2^27, see kMaxWindowCells).
+  [[gnu::noinline]] void FastMiss(uint32_t idx, Scan* scan) {
+    const uint32_t nx = static_cast<uint32_t>(w_.size_.x());
+    const uint32_t nxy = nx * static_cast<uint32_t>(w_.size_.y());
+    const int lz = static_cast<int>(idx / nxy);
+    const uint32_t rem = idx - static_cast<uint32_t>(lz) * nxy;
+    const int ly = static_cast<int>(rem / nx);
+    const int lx = static_cast<int>(rem - static_cast<uint32_t>(ly) * nx);
+    MissWindowCell(lx + w_.origin_.x(), ly + w_.origin_.y(),
+                   lz + w_.origin_.z(), SlotOfLocal(lx, ly, lz, *scan), scan);
   }
 
   // The rare parts of CastRay, kept out of its loop.
@@ -1390,17 +1401,23 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
   // AddEndpoint's last_cell (kept across rows, as for a point cloud).
   const size_t width = static_cast<size_t>(k.width);
   const Index3 kNoCell = Index3::Constant(std::numeric_limits<int>::min());
-  std::vector<Index3> above(width, kNoCell);
+  // Previous row's cells (kNoCell where off the key range), per axis.
+  std::vector<int> above(3 * width, std::numeric_limits<int>::min());
+  int* const ax = above.data();
+  int* const ay = ax + width;
+  int* const az = ay + width;
+  std::vector<uint8_t> fresh(width);
   // Row scratch, structure of arrays: x, y, z of the float points, then of
   // the cells.
   std::vector<float> row_p(3 * width);
-  std::vector<int> row_cell(3 * width);
+  // Each axis has one slot in front: the last cell of the previous row.
+  std::vector<int> row_cell(3 * (width + 1), std::numeric_limits<int>::min());
   float* const px = row_p.data();
   float* const py = px + width;
   float* const pz = py + width;
-  int* const cx = row_cell.data();
-  int* const cy = cx + width;
-  int* const cz = cy + width;
+  int* const cx = row_cell.data() + 1;
+  int* const cy = cx + width + 1;
+  int* const cz = cy + width + 1;
   const double max_range2 = config_.max_range_m * config_.max_range_m;
   const double inv_res = 1.0 / config_.resolution_m;
   const double ox = origin.x(), oy = origin.y(), oz = origin.z();
@@ -1415,7 +1432,6 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     const int truncated = static_cast<int>(scaled);
     return truncated - (scaled < truncated ? 1 : 0);
   };
-  Index3 left = kNoCell;
   for (int v = 0; v < k.height; ++v) {
     const double ray_y = (v - k.cy) / k.fy;
     const int64_t row = int64_t{v} * k.width;
@@ -1446,7 +1462,55 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
       }
     }
     int no_return = 0;
-    for (size_t u = 0; u < width; ++u) {
+    size_t u0 = 0;
+#if defined(__SSE2__)
+    {
+      // The loop below, two pixels at a time (SSE2 is baseline x86-64;
+      // GCC does not vectorize the scalar form). Same operations in the same
+      // order, so bit-identical: float -> double, range test, then
+      // floor_index as max / min / truncate / step down.
+      const __m128d v_ox = _mm_set1_pd(ox), v_oy = _mm_set1_pd(oy),
+                    v_oz = _mm_set1_pd(oz);
+      const __m128d v_r2 = _mm_set1_pd(max_range2);
+      const __m128d v_inv = _mm_set1_pd(inv_res);
+      const __m128d v_lo = _mm_set1_pd(-kIndexClamp);
+      const __m128d v_hi = _mm_set1_pd(kIndexClamp);
+      __m128i v_nr = _mm_setzero_si128();
+      // maxpd returns its second operand when either is NaN: NaN -> low.
+      auto floor2 = [&](__m128d scaled) {
+        scaled = _mm_min_pd(_mm_max_pd(scaled, v_lo), v_hi);
+        const __m128i t = _mm_cvttpd_epi32(scaled);
+        const __m128d lt = _mm_cmplt_pd(scaled, _mm_cvtepi32_pd(t));
+        const __m128i lt32 =
+            _mm_shuffle_epi32(_mm_castpd_si128(lt), _MM_SHUFFLE(2, 0, 2, 0));
+        return _mm_add_epi32(t, lt32);  // lt32 is -1 where rounded up
+      };
+      auto load2 = [](const float* f) {
+        return _mm_cvtps_pd(_mm_castsi128_ps(
+            _mm_loadl_epi64(reinterpret_cast<const __m128i*>(f))));
+      };
+      for (; u0 + 2 <= width; u0 += 2) {
+        const __m128d x = load2(px + u0), y = load2(py + u0),
+                      z = load2(pz + u0);
+        const __m128d dx = _mm_sub_pd(x, v_ox), dy = _mm_sub_pd(y, v_oy),
+                      dz = _mm_sub_pd(z, v_oz);
+        const __m128d d2 =
+            _mm_add_pd(_mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy)),
+                       _mm_mul_pd(dz, dz));
+        v_nr = _mm_sub_epi64(v_nr, _mm_castpd_si128(_mm_cmpgt_pd(d2, v_r2)));
+        _mm_storel_epi64(reinterpret_cast<__m128i*>(cx + u0),
+                         floor2(_mm_mul_pd(v_inv, x)));
+        _mm_storel_epi64(reinterpret_cast<__m128i*>(cy + u0),
+                         floor2(_mm_mul_pd(v_inv, y)));
+        _mm_storel_epi64(reinterpret_cast<__m128i*>(cz + u0),
+                         floor2(_mm_mul_pd(v_inv, z)));
+      }
+      alignas(16) int64_t nr[2];
+      _mm_store_si128(reinterpret_cast<__m128i*>(nr), v_nr);
+      no_return += static_cast<int>(nr[0] + nr[1]);
+    }
+#endif
+    for (size_t u = u0; u < width; ++u) {
       const double x = px[u], y = py[u], z = pz[u];
       const double dx = x - ox, dy = y - oy, dz = z - oz;
       no_return += dx * dx + dy * dy + dz * dz > max_range2;  // CountPoint
@@ -1455,15 +1519,30 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
       cz[u] = floor_index(inv_res * z);
     }
     scan.stats.no_return += no_return;
+    // Branch-free flag and `above` passes (vectorized), then the calls.
     for (size_t u = 0; u < width; ++u) {
-      const Index3 cell(cx[u], cy[u], cz[u]);
-      Index3& up = above[u];
-      const bool seen = cell == left || cell == up;
-      left = cell;
-      up = KeyInRange(cell) ? cell : kNoCell;
-      if (seen) continue;
-      impl.AddEndpointCell(Eigen::Vector3d(px[u], py[u], pz[u]), cell, &scan);
+      const bool same_left =
+          (cx[u] == cx[u - 1]) & (cy[u] == cy[u - 1]) & (cz[u] == cz[u - 1]);
+      const bool same_up =
+          (cx[u] == ax[u]) & (cy[u] == ay[u]) & (cz[u] == az[u]);
+      fresh[u] = !(same_left | same_up);
     }
+    for (size_t u = 0; u < width; ++u) {
+      const bool in = (cx[u] >= kMinIndex) & (cx[u] <= kMaxIndex) &
+                      (cy[u] >= kMinIndex) & (cy[u] <= kMaxIndex) &
+                      (cz[u] >= kMinIndex) & (cz[u] <= kMaxIndex);
+      ax[u] = in ? cx[u] : kNoCell.x();
+      ay[u] = in ? cy[u] : kNoCell.y();
+      az[u] = in ? cz[u] : kNoCell.z();
+    }
+    for (size_t u = 0; u < width; ++u) {
+      if (!fresh[u]) continue;
+      impl.AddEndpointCell(Eigen::Vector3d(px[u], py[u], pz[u]),
+                           Index3(cx[u], cy[u], cz[u]), &scan);
+    }
+    cx[-1] = cx[width - 1];
+    cy[-1] = cy[width - 1];
+    cz[-1] = cz[width - 1];
   }
   impl.FinishScan(&scan);
   ++revision_;
