@@ -17,7 +17,31 @@ using map::Index3;
 struct Neighbour {
   Index3 offset;
   float length;
+  bool diagonal;  // more than one axis changes
 };
+
+// Whether the cells swept by the diagonal move cell -> cell + offset (all
+// cells differing from `cell` in a non-empty proper subset of the moved
+// axes) are passable.
+template <typename Passable>
+bool DiagonalClear(const Index3& cell, const Index3& offset,
+                   const Passable& passable) {
+  for (int mask = 1; mask < 7; ++mask) {
+    Index3 d = Index3::Zero();
+    bool proper = false;
+    for (int ax = 0; ax < 3; ++ax) {
+      if ((mask >> ax) & 1) d[ax] = offset[ax];
+    }
+    if (d == Index3::Zero() || d == offset) continue;
+    // Only subsets of the moved axes.
+    for (int ax = 0; ax < 3; ++ax) {
+      if (((mask >> ax) & 1) && offset[ax] == 0) proper = true;
+    }
+    if (proper) continue;  // duplicates a subset with fewer axes
+    if (!passable(cell + d)) return false;
+  }
+  return true;
+}
 
 const std::array<Neighbour, 26>& Neighbours() {
   static const std::array<Neighbour, 26> kNeighbours = [] {
@@ -30,6 +54,7 @@ const std::array<Neighbour, 26>& Neighbours() {
           n[k].offset = Index3(dx, dy, dz);
           n[k].length =
               static_cast<float>(std::sqrt(dx * dx + dy * dy + dz * dz));
+          n[k].diagonal = std::abs(dx) + std::abs(dy) + std::abs(dz) > 1;
           ++k;
         }
       }
@@ -76,6 +101,31 @@ bool AstarSearch::Passable(const map::OccupancyMap& map,
 absl::StatusOr<AstarResult> AstarSearch::Search(
     const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
     const Eigen::Vector3d& goal_world, bool allow_partial) {
+  // Level first: a search confined to the altitudes of start and goal
+  // (grown by level_band_m); only when it cannot reach the goal, the full
+  // 3D search. Unknown space above a wall's seen part is free for the
+  // optimistic planner, so an unconstrained search would often climb over
+  // walls whose tops it has never seen when a level way exists.
+  if (config_.level_band_m >= 0.0) {
+    absl::StatusOr<AstarResult> level =
+        SearchIn(map, start_world, goal_world, allow_partial, true);
+    if (level.ok() && level->reached_goal) return level;
+    if (!level.ok() && GetPlanError(level.status()) != PlanError::kNoPath &&
+        GetPlanError(level.status()) != PlanError::kSearchLimit) {
+      return level;  // start or goal errors: the full search fails alike
+    }
+    const int level_expansions = level.ok() ? level->expansions : 0;
+    absl::StatusOr<AstarResult> full =
+        SearchIn(map, start_world, goal_world, allow_partial, false);
+    if (full.ok()) full->expansions += level_expansions;
+    return full;
+  }
+  return SearchIn(map, start_world, goal_world, allow_partial, false);
+}
+
+absl::StatusOr<AstarResult> AstarSearch::SearchIn(
+    const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
+    const Eigen::Vector3d& goal_world, bool allow_partial, bool level) {
   const map::LocalWindow& window = map.window();
   const Index3 start = map.IndexOf(start_world);
   const Index3 goal = map.IndexOf(goal_world);
@@ -105,12 +155,21 @@ absl::StatusOr<AstarResult> AstarSearch::Search(
       static_cast<int>(std::ceil(config_.search_margin_m / map.resolution()));
   Index3 lo = start.cwiseMin(goal) - Index3::Constant(margin);
   Index3 hi = start.cwiseMax(goal) + Index3::Constant(margin);
+  if (level) {
+    const int band =
+        static_cast<int>(std::ceil(config_.level_band_m / map.resolution()));
+    lo.z() = std::min(start.z(), goal.z()) - band;
+    hi.z() = std::max(start.z(), goal.z()) + band;
+  }
   lo = lo.cwiseMax(window.origin());
   hi = hi.cwiseMin(window.origin() + window.size() - Index3::Ones());
 
   // Cells only inflated (not raw occupied) are passable near the start so a
   // vehicle brushing a wall can leave it.
-  const int escape_cells = window.inflation_cells() + 1;
+  // Only when the start itself is inflated: a free start must not walk
+  // into inflation (the path would end in it, or graze it).
+  const int escape_cells =
+      map.IsInflatedOccupied(start) ? window.inflation_cells() + 1 : -1;
   auto passable = [&](const Index3& c) {
     if (Passable(map, c)) return true;
     if ((c - start).cwiseAbs().maxCoeff() > escape_cells) return false;
@@ -184,6 +243,11 @@ absl::StatusOr<AstarResult> AstarSearch::Search(
           continue;
         }
       }
+      // No corner cutting: a diagonal move must not squeeze between
+      // blocked cells, so every cell it sweeps (those differing from
+      // `cell` in a proper subset of its axes) must be passable too. Else
+      // the path grazes inflated cells and no spline near it is free.
+      if (nb.diagonal && !DiagonalClear(cell, nb.offset, passable)) continue;
       n.g = next_g;
       n.parent = slot;
       n.stamp = generation_;

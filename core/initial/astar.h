@@ -43,6 +43,12 @@ struct AstarConfig {
   // Treat unknown cells as occupied (the conservative baseline, ALGORITHM.md
   // section 7).
   bool unknown_is_occupied = false;
+  // Level-first search, metres: A* first searches only the altitudes
+  // between the start's and the goal's grown by this band; the full 3D
+  // volume is searched only when that cannot reach the goal. Prefers a
+  // level way over climbing across the unseen (optimistically free) top of
+  // a wall. Negative disables it (one 3D search).
+  double level_band_m = 0.5;
 };
 
 struct AstarResult {
@@ -82,6 +88,12 @@ class AstarSearch {
   bool Passable(const map::OccupancyMap& map, const map::Index3& cell) const;
 
  private:
+  // One search; `level` confines it to the level band (see AstarConfig).
+  absl::StatusOr<AstarResult> SearchIn(const map::OccupancyMap& map,
+                                       const Eigen::Vector3d& start_world,
+                                       const Eigen::Vector3d& goal_world,
+                                       bool allow_partial, bool level);
+
   struct Node {
     float g = 0.0f;
     int32_t parent = -1;  // slot of the parent node

@@ -66,20 +66,29 @@ struct SpeedProfile {
   double length, v0, vmax, a;
   double t_acc = 0, t_cruise = 0, t_dec = 0, v_peak = 0;
 
-  SpeedProfile(double L, double v_start, double v_max, double acc)
-      : length(L), v0(std::min(v_start, v_max)), vmax(v_max), a(acc) {
+  // With brake_from_start, a start speed above v_max is kept and braked
+  // down to v_max at `acc` first (the slow fallback seeds); otherwise it is
+  // clipped to v_max.
+  SpeedProfile(double L, double v_start, double v_max, double acc,
+               bool brake_from_start = false)
+      : length(L),
+        v0(brake_from_start ? v_start : std::min(v_start, v_max)),
+        vmax(v_max),
+        a(acc) {
     // Peak speed reachable: accelerate from v0 then brake to 0 within L.
     const double v_tri = std::sqrt(std::max(0.0, a * L + 0.5 * v0 * v0));
-    v_peak = std::max(v0, std::min(vmax, v_tri));
-    t_acc = (v_peak - v0) / a;
+    v_peak = v0 > vmax ? vmax : std::max(v0, std::min(vmax, v_tri));
+    t_acc = std::abs(v_peak - v0) / a;
+    sign = v_peak >= v0 ? 1.0 : -1.0;
     t_dec = v_peak / a;
     const double d_acc = 0.5 * (v0 + v_peak) * t_acc;
     const double d_dec = 0.5 * v_peak * t_dec;
     t_cruise = std::max(0.0, (L - d_acc - d_dec) / std::max(v_peak, 1e-9));
   }
+  double sign = 1.0;
   double Duration() const { return t_acc + t_cruise + t_dec; }
   double Distance(double t) const {
-    if (t <= t_acc) return v0 * t + 0.5 * a * t * t;
+    if (t <= t_acc) return std::min(length, v0 * t + 0.5 * sign * a * t * t);
     const double d_acc = 0.5 * (v0 + v_peak) * t_acc;
     t -= t_acc;
     if (t <= t_cruise) return d_acc + v_peak * t;
@@ -142,6 +151,14 @@ absl::Status ValidateInitialPlannerConfig(const InitialPlannerConfig& c) {
   }
   if (c.feasibility_target > 1.0) {
     return absl::InvalidArgumentError("feasibility_target must be <= 1");
+  }
+  if (!(c.fallback_speed_factor > 0.0 && c.fallback_speed_factor < 1.0)) {
+    return absl::InvalidArgumentError(
+        "fallback_speed_factor must be in (0, 1)");
+  }
+  if (!(c.min_fallback_speed_fraction > 0.0)) {
+    return absl::InvalidArgumentError(
+        "min_fallback_speed_fraction must be > 0");
   }
   if (c.limit_tolerance < 0.0) {
     return absl::InvalidArgumentError("limit_tolerance must be >= 0");
@@ -308,19 +325,25 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
       plan.guide_path.size() >= 2 && length > 0.0
           ? Vector3d((plan.guide_path[1] - plan.guide_path[0]).normalized())
           : Vector3d::Zero();
-  const SpeedProfile profile(length, std::max(0.0, start.v.dot(first_dir)),
-                             config_.max_speed_mps, config_.max_accel_mps2);
+  const double start_speed = std::max(0.0, start.v.dot(first_dir));
+  // Control points sampled every dt from a speed profile along the guide.
+  auto seed = [&](const SpeedProfile& profile, double dt) {
+    const int k_max =
+        std::max(kDegree, static_cast<int>(std::ceil(profile.Duration() / dt)));
+    const int n = k_max + kDegree;
+    Eigen::Matrix3Xd q(3, n);
+    for (int k = 0; k <= k_max; ++k) {
+      q.col(k + 1) = AlongPolyline(plan.guide_path, profile.Distance(k * dt));
+    }
+    for (int i = n - kDegree; i < n; ++i) q.col(i) = local_goal;
+    SetStartState(start, dt, &q);
+    return q;
+  };
   double dt = config_.control_point_spacing_m / config_.max_speed_mps;
-  const int k_max =
-      std::max(kDegree, static_cast<int>(std::ceil(profile.Duration() / dt)));
-  const int n = k_max + kDegree;
-  Eigen::Matrix3Xd q(3, n);
-  for (int k = 0; k <= k_max; ++k) {
-    q.col(k + 1) = AlongPolyline(plan.guide_path, profile.Distance(k * dt));
-  }
-  q.col(n - 1) = local_goal;
-  for (int i = n - kDegree; i < n; ++i) q.col(i) = local_goal;
-  SetStartState(start, dt, &q);
+  Eigen::Matrix3Xd q =
+      seed(SpeedProfile(length, start_speed, config_.max_speed_mps,
+                        config_.max_accel_mps2),
+           dt);
 
   // 4. Optimize, re-time while the limits are exceeded.
   OptimizerLimits limits;
@@ -346,6 +369,26 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
         opt.control_points = q;
         opt.collision_free = true;
         ++plan.unoptimized_fallbacks;
+      }
+      // Slower seeds: the same guide at a fraction of the speed, braking
+      // from the start speed at max_accel_mps2 first. Their control points
+      // are denser along the collision-free guide, so the curve (in the
+      // hull of 4 consecutive points) cuts its corners less; unoptimized.
+      for (double f = config_.fallback_speed_factor;
+           !opt.collision_free && f >= config_.min_fallback_speed_fraction;
+           f *= config_.fallback_speed_factor) {
+        Eigen::Matrix3Xd slow =
+            seed(SpeedProfile(length, start_speed, f * config_.max_speed_mps,
+                              config_.max_accel_mps2,
+                              /*brake_from_start=*/true),
+                 dt);
+        if (BsplineOptimizer::FirstCollision(map, slow, dt, conservative,
+                                             limits.collision_sample_dt_s) <
+            0) {
+          opt.control_points = std::move(slow);
+          opt.collision_free = true;
+          ++plan.unoptimized_fallbacks;
+        }
       }
       if (!opt.collision_free) {
         return MakePlanError(

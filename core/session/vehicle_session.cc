@@ -114,6 +114,11 @@ absl::Status ValidateSessionConfig(const SessionConfig& c) {
           absl::StrCat(f.second, " must be finite and > 0, got ", f.first));
     }
   }
+  if (!(c.emergency_min_stop_factor > 0.0 &&
+        c.emergency_min_stop_factor <= 2.0)) {
+    return absl::InvalidArgumentError(
+        "emergency_min_stop_factor must be in (0, 2]");
+  }
   if (!(c.no_replan_goal_distance_m >= 0.0)) {
     return absl::InvalidArgumentError("no_replan_goal_distance_m must be >= 0");
   }
@@ -425,14 +430,36 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
                                   : BoundaryState{state.p, state.v, state.a};
   const double speed = start.v.norm();
   const double a_max = config_.planner.max_accel_mps2;
-  const double duration =
-      std::max(2.0 * speed / a_max, config_.occlusion.evaluation_dt_s);
-  const Vector3d stop = start.p + start.v * (0.5 * duration);
-  absl::StatusOr<trajectory::Polynomial7> brake =
-      trajectory::Polynomial7::MinimumSnap(
-          start, BoundaryState{stop, Vector3d::Zero(), Vector3d::Zero()},
-          duration);
-  if (!brake.ok()) return;  // unreachable for finite states
+  // The gentlest stop whose path stays inside the bounds and out of
+  // inflated occupancy: durations from 2 |v| / a_max down to
+  // emergency_min_stop_factor |v| / a_max (each covering |v| T / 2); if
+  // none is clear, the shortest.
+  const double min_duration = config_.occlusion.evaluation_dt_s;
+  std::optional<trajectory::Polynomial7> brake;
+  double duration = 0.0;
+  Vector3d stop = start.p;
+  constexpr int kTries = 5;
+  for (int i = 0; i < kTries; ++i) {
+    const double factor =
+        2.0 - (2.0 - config_.emergency_min_stop_factor) * i / (kTries - 1);
+    const double T = std::max(factor * speed / a_max, min_duration);
+    const Vector3d end = start.p + start.v * (0.5 * T);
+    absl::StatusOr<trajectory::Polynomial7> poly =
+        trajectory::Polynomial7::MinimumSnap(
+            start, BoundaryState{end, Vector3d::Zero(), Vector3d::Zero()}, T);
+    if (!poly.ok()) continue;  // unreachable for finite states
+    brake = *poly;
+    duration = T;
+    stop = end;
+    PiecewiseTrajectory probe;
+    probe.Append(*poly).IgnoreError();
+    const bool in_bounds = map_.InBounds(map_.IndexOf(end));
+    if (in_bounds && !occlusion::FirstCollisionAhead(
+                         map_, probe, 0.0, config_.occlusion.evaluation_dt_s)) {
+      break;
+    }
+  }
+  if (!brake) return;
   PiecewiseTrajectory traj;
   traj.Append(*brake).IgnoreError();  // first segment: no join
   ++counters_.emergency_stops;

@@ -77,6 +77,11 @@ struct SessionConfig {
   // A failed replan with the collision closer than this (s of flight on
   // the active trajectory) triggers the emergency stop.
   double emergency_horizon_s = 1.0;
+  // Shortest emergency stop tried, as a multiple of |v| / a_max (its
+  // distance is |v| T / 2). The stop is the gentlest of durations from
+  // 2 |v| / a_max down to this whose path is in the bounds and clear of
+  // inflated occupancy; 1.0 is the distance of braking at a_max.
+  double emergency_min_stop_factor = 1.0;
   // The goal counts as reached within this distance, metres.
   double goal_tolerance_m = 0.5;
   // Decisions kept in history() (older ones are dropped; counters keep

@@ -59,6 +59,52 @@ TEST(AstarTest, GoesAroundAWallAndNeverEntersInflation) {
   EXPECT_GT(r->length_m, 2 * std::hypot(2.0, 3.0));
 }
 
+TEST(AstarTest, DiagonalMovesDoNotCutInflatedCorners) {
+  const AlignedBox3d wall(Vector3d(-0.1, -5, 0), Vector3d(0.1, 3, 3));
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {wall}, Vector3d(0, 0, 1.5));
+  AstarSearch astar(AstarConfig{});
+  absl::StatusOr<AstarResult> r =
+      astar.Search(m, Vector3d(-2, 0, 1.5), Vector3d(2, 0, 1.5));
+  ASSERT_TRUE(r.ok()) << r.status();
+  for (size_t i = 1; i < r->path_world.size(); ++i) {
+    const map::Index3 a = m.IndexOf(r->path_world[i - 1]);
+    const map::Index3 d = m.IndexOf(r->path_world[i]) - a;
+    // Every cell the step sweeps (a subset of its axes moved) is free.
+    for (int mask = 1; mask < 7; ++mask) {
+      map::Index3 sub = map::Index3::Zero();
+      for (int ax = 0; ax < 3; ++ax) {
+        if ((mask >> ax) & 1) sub[ax] = d[ax];
+      }
+      EXPECT_FALSE(m.IsInflatedOccupied(map::Index3(a + sub)))
+          << "step " << i << " sweeps an inflated cell";
+    }
+  }
+}
+
+TEST(AstarTest, LevelFirstGoesAroundALowWallInsteadOfOverIt) {
+  // A wall up to 2 m across x = 0 with a gap at y > 3; the room is 3 m high,
+  // so going over it is also possible.
+  const AlignedBox3d wall(Vector3d(-0.1, -5, 0), Vector3d(0.1, 3, 2));
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {wall}, Vector3d(0, 0, 1.5));
+  AstarConfig config;
+  AstarSearch astar(config);
+  absl::StatusOr<AstarResult> r =
+      astar.Search(m, Vector3d(-2, 0, 1.0), Vector3d(2, 0, 1.0));
+  ASSERT_TRUE(r.ok()) << r.status();
+  for (const Vector3d& p : r->path_world) {
+    EXPECT_LE(p.z(), 1.0 + config.level_band_m + 0.1) << p.transpose();
+  }
+  // A wall across the whole room: no level way, so it climbs over.
+  const AlignedBox3d full(Vector3d(-0.1, -5, 0), Vector3d(0.1, 5, 2));
+  map::OccupancyMap m2 = MakeKnownWorld(kRoom, {full}, Vector3d(0, 0, 1.5));
+  absl::StatusOr<AstarResult> over =
+      astar.Search(m2, Vector3d(-2, 0, 1.0), Vector3d(2, 0, 1.0));
+  ASSERT_TRUE(over.ok()) << over.status();
+  double max_z = 0.0;
+  for (const Vector3d& p : over->path_world) max_z = std::max(max_z, p.z());
+  EXPECT_GT(max_z, 2.0);
+}
+
 TEST(AstarTest, RepeatedSearchesReuseStorageAndAgree) {
   const AlignedBox3d pillar(Vector3d(-0.5, -0.5, 0), Vector3d(0.5, 0.5, 3));
   map::OccupancyMap m = MakeKnownWorld(kRoom, {pillar}, Vector3d(0, 0, 1.5));

@@ -230,6 +230,15 @@ TEST(InitialPlannerTest, InvalidConfigNamesTheField) {
   c.astar.max_expansions = 0;
   s = ValidateInitialPlannerConfig(c);
   EXPECT_NE(s.message().find("astar.max_expansions"), std::string::npos) << s;
+  c = InitialPlannerConfig{};
+  c.fallback_speed_factor = 1.0;
+  s = ValidateInitialPlannerConfig(c);
+  EXPECT_NE(s.message().find("fallback_speed_factor"), std::string::npos) << s;
+  c = InitialPlannerConfig{};
+  c.min_fallback_speed_fraction = 0.0;
+  s = ValidateInitialPlannerConfig(c);
+  EXPECT_NE(s.message().find("min_fallback_speed_fraction"), std::string::npos)
+      << s;
   EXPECT_TRUE(ValidateInitialPlannerConfig(InitialPlannerConfig{}).ok());
 }
 

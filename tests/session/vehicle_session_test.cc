@@ -68,6 +68,12 @@ TEST(VehicleSessionTest, BadConfigNamesTheField) {
   s = VehicleSession::Create(c);
   EXPECT_NE(s.status().message().find("planner.max_speed_mps"),
             std::string::npos);
+  c = SessionConfig{};
+  c.emergency_min_stop_factor = 0.0;
+  s = VehicleSession::Create(c);
+  ASSERT_FALSE(s.ok());
+  EXPECT_NE(s.status().message().find("emergency_min_stop_factor"),
+            std::string::npos);
   EXPECT_TRUE(VehicleSession::Create(SessionConfig{}).ok());
 }
 

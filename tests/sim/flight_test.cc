@@ -94,10 +94,12 @@ INSTANTIATE_TEST_SUITE_P(
                       ShippedCase{"partial/route_2.json", true},
                       ShippedCase{"partial/route_4.json", true},
                       ShippedCase{"partial/route_5.json", true},
-                      // route_3 (FULL fires, no PARTIAL for seed 1),
-                      // route_6, route_7 (hairpins), full/a and full/c do
-                      // not pass yet: see the issue notes.
-                      ShippedCase{"full/b.json", false}),
+                      ShippedCase{"partial/route_3.json", true},
+                      ShippedCase{"partial/route_6.json", true},
+                      ShippedCase{"partial/route_7.json", true},
+                      ShippedCase{"full/a.json", false},
+                      ShippedCase{"full/b.json", false},
+                      ShippedCase{"full/c.json", false}),
     [](const auto& info) {
       std::string name = info.param.file;
       for (char& c : name) {
