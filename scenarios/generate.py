@@ -224,6 +224,24 @@ def full_scenarios():
         write(os.path.join("full", s["name"][len("full_"):] + ".json"), s)
 
 
+def ambush():
+    """An L turn in a 2 m corridor whose second leg is blocked 0.6 m past the
+    corner over its inner 1.2 m, leaving 0.8 m along the outer wall: the
+    blocking box is hidden behind the corner until the vehicle is closer to
+    it than its braking distance at 5 m/s (3.1 m at 4 m/s^2)."""
+    w, leg1, leg2 = 2.0, 10.0, 8.0
+    h = w / 2
+    free = [(-1.0, -h, leg1, h), (leg1 - w, -h, leg1, h + leg2)]
+    hidden = [(leg1 - w, h + 0.6, leg1 - w + 1.2, h + 1.0)]
+    os.makedirs(os.path.join(HERE, "stress"), exist_ok=True)
+    write(os.path.join("stress", "ambush.json"), corridor_scenario(
+        "stress_ambush", "left L turn at 5 m/s with the second leg blocked "
+        "0.6 m past the corner except a 0.8 m gap along the outer wall: "
+        "closer than the braking distance when it comes into view",
+        free, hidden, (0.0, 0.0, 1.0), (leg1 - h, h + leg2 - 1.0, 1.0)))
+
+
 if __name__ == "__main__":
     partial_routes()
     full_scenarios()
+    ambush()

@@ -21,6 +21,25 @@ def main(directory):
           "standard deviation of trajectory length (ATL, STL, m) and flight "
           "time (AFT, SFT, s) over successful trials, and of the measured "
           "replanning compute time (ART, SRT, ms) over all replans.\n")
+    print("| scenario | framework | optimistic | conservative | framework AFT "
+          "/ optimistic AFT | framework AFT / conservative AFT |")
+    print("|---|---|---|---|---|---|")
+    for scenario, by_planner in sorted(reports.items()):
+        cells = []
+        aft = {}
+        for p in PLANNERS:
+            if p in by_planner:
+                s = by_planner[p][0]["summary"]
+                cells.append(f"{s['successes']}/{s['trials']}")
+                aft[p] = s["aft_s"] if s["successes"] else None
+            else:
+                cells.append("-")
+        def ratio(b):
+            a, o = aft.get("framework"), aft.get(b)
+            return f"{a / o:.2f}" if a and o else "-"
+        print(f"| {scenario} | " + " | ".join(cells) +
+              f" | {ratio('optimistic')} | {ratio('conservative')} |")
+    print()
     for scenario, by_planner in sorted(reports.items()):
         print(f"## {scenario}\n")
         plot = None
@@ -38,7 +57,36 @@ def main(directory):
         if plot and os.path.exists(plot):
             print(f"\nPlot: `{plot}`")
         print()
+    print(PAPER)
 
+
+PAPER = """
+## The paper's numbers, for comparison
+
+Quoted from the paper (Tables 1 and 6; `../shared/paper/`). Its worlds are
+not ours (its routes are Gazebo corridors of 10-12 m, ours are described in
+each scenario file), so compare orderings and ratios, not metres. Its
+baselines are EGO-Planner (our `optimistic` mode reproduces its behaviour)
+and CPA-Planner (perception-aware; not reproduced); our `conservative` mode
+is the third baseline of ALGORITHM.md section 7. The paper reports 10/10
+successes for its method on every route.
+
+Table 1 (partial occlusion), ATL in m / ART in ms:
+
+| route | 1 | 2 | 3 | 4 | 5 | 6 | 7 |
+|---|---|---|---|---|---|---|---|
+| ours (paper) | 11.64 / 1.51 | 12.15 / 1.47 | 10.97 / 1.49 | 10.82 / 1.45 | 10.16 / 1.43 | 11.84 / 1.47 | 9.63 / 1.52 |
+| EGO-Planner | 12.25 / 1.24 | 12.93 / 1.31 | 11.59 / 1.25 | 11.15 / 1.12 | 11.58 / 1.32 | 12.43 / 1.25 | 10.37 / 1.53 |
+| CPA-Planner | 11.89 / 3.45 | 12.57 / 3.32 | 11.35 / 3.17 | 11.18 / 3.53 | 10.98 / 3.51 | 12.11 / 3.24 | 10.04 / 3.47 |
+
+Table 6 (full occlusion), length m / flight time s / successes of 10:
+
+| scenario | ours (paper) | CPA-Planner | EGO-Planner |
+|---|---|---|---|
+| A | 20.63 / 8.93 / 10 | 29.54 / 18.73 / 8 | 33.71 / 21.53 / 7 |
+| B | 25.84 / 11.26 / 10 | 34.41 / 23.54 / 7 | 36.93 / 27.83 / 5 |
+| C | 75.25 / 31.47 / 10 | 95.76 / 58.62 / 5 | - / - / 1 |
+"""
 
 if __name__ == "__main__":
     main(sys.argv[1] if len(sys.argv) > 1 else "build/results")

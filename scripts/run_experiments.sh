@@ -12,7 +12,7 @@ cmake --build build -j"$(nproc)" --target blindspot-sim
 out=build/results
 mkdir -p "$out"
 trials=${TRIALS:-10}
-for f in scenarios/partial/*.json scenarios/full/*.json scenarios/real/*.json; do
+for f in scenarios/partial/*.json scenarios/full/*.json scenarios/real/*.json scenarios/stress/*.json; do
   [ -f "$f" ] || continue
   name=$(basename "$(dirname "$f")")_$(basename "$f" .json)
   echo "== $f ($trials trials x 3 planners)" >&2

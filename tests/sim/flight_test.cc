@@ -30,10 +30,15 @@ Loaded Load(const std::string& relative) {
   auto w = World::FromScenario(
       *s, kScenarios + relative.substr(0, relative.rfind('/')));
   EXPECT_TRUE(w.ok()) << w.status();
+  if (!w.ok()) return {*s, nullptr};
   return {*s, std::make_unique<World>(*std::move(w))};
 }
 
 TrialMetrics Fly(const Loaded& l, PlannerMode mode, int seed) {
+  if (!l.world) {
+    ADD_FAILURE() << "no world";
+    return TrialMetrics{};
+  }
   FlightOptions o;
   o.mode = mode;
   o.record_trace = false;
@@ -107,6 +112,33 @@ INSTANTIATE_TEST_SUITE_P(
       }
       return name;
     });
+
+// The world built for the optimistic mode to fail (the blocking box comes
+// into view closer than the braking distance). The framework must not fail
+// there. The optimistic mode has so far not failed there either (see the
+// issue notes and docs/RESULTS.md): that half is reported, not asserted.
+TEST(FlightTest, FrameworkSurvivesTheAmbush) {
+  Loaded l = Load("stress/ambush.json");
+  for (int seed : {1, 2}) {
+    TrialMetrics m = Fly(l, PlannerMode::kFramework, seed);
+    EXPECT_EQ(m.outcome, Outcome::kSuccess)
+        << "seed " << seed << ": " << OutcomeName(m.outcome) << " (" << m.detail
+        << ")";
+  }
+}
+
+// The real-map routes (../shared/maps/fr_079.bt): a missing map fails
+// loudly (World::FromScenario returns NotFound naming the file).
+TEST(FlightTest, FrameworkFliesTheRealCorridorRoutes) {
+  for (const char* file : {"real/corridor.json", "real/corridor_door.json"}) {
+    Loaded l = Load(file);
+    ASSERT_NE(l.world, nullptr) << file;
+    ASSERT_TRUE(l.world->has_voxels()) << file;
+    TrialMetrics m = Fly(l, PlannerMode::kFramework, 1);
+    EXPECT_EQ(m.outcome, Outcome::kSuccess)
+        << file << ": " << OutcomeName(m.outcome) << " (" << m.detail << ")";
+  }
+}
 
 }  // namespace
 }  // namespace blindspot::sim
