@@ -55,7 +55,9 @@ def main(directory):
                   f"| {s['art_ms']:.2f} | {s['srt_ms']:.2f} |")
             plot = os.path.splitext(os.path.splitext(path)[0])[0] + ".svg"
         if plot and os.path.exists(plot):
-            print(f"\nPlot: `{plot}`")
+            name = os.path.basename(plot)
+            print(f"\nPlot (trial 0 of each planner, overlaid): "
+                  f"[results/{name}](results/{name})")
         print()
     print(PAPER)
 

@@ -19,5 +19,7 @@ for f in scenarios/partial/*.json scenarios/full/*.json scenarios/real/*.json sc
   build/bin/blindspot-sim --scenario="$f" --planner=all --trials="$trials" \
     --report="$out/$name.json" --plot="$out/$name.svg" --progress=false
 done
+mkdir -p docs/results
+cp "$out"/*.svg docs/results/
 /usr/bin/python3 scripts/results_table.py "$out" > docs/RESULTS.md
 echo "wrote docs/RESULTS.md" >&2
