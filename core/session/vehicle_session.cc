@@ -380,18 +380,21 @@ absl::StatusOr<CandidateDecision> VehicleSession::GetBestCandidate(
   return Decide(state, nullptr);
 }
 
-bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
-                            std::optional<double> collision_local_s,
-                            std::vector<DecisionRecord>* log) {
+BoundaryState VehicleSession::PlanFrom(const VehicleState& state) const {
   // EGO-Planner replans from the state on the active trajectory at the
   // current time, so the new trajectory joins the flown one smoothly;
   // beyond its end, from the reported state.
-  const double t_cur = LocalTime(state.stamp_s);
   const bool on_traj =
       state.stamp_s - active_->start_stamp_s <= active_->trajectory.Duration();
-  const BoundaryState start = on_traj
-                                  ? active_->trajectory.StateAt(t_cur)
-                                  : BoundaryState{state.p, state.v, state.a};
+  return on_traj ? active_->trajectory.StateAt(LocalTime(state.stamp_s))
+                 : BoundaryState{state.p, state.v, state.a};
+}
+
+bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
+                            std::optional<double> collision_local_s,
+                            std::vector<DecisionRecord>* log) {
+  const double t_cur = LocalTime(state.stamp_s);
+  const BoundaryState start = PlanFrom(state);
   map_.MoveWindowTo(start.p);
   absl::StatusOr<initial::InitialPlan> plan =
       planner_.Plan(map_, start, *goal_);
@@ -422,12 +425,7 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
   // Brake along the current direction: a minimum-snap stop over
   // T = 2 |v| / a_max covering |v| T / 2, i.e. an average deceleration of
   // a_max / 2 with a peak near a_max (ALGORITHM.md section 7).
-  const double t_cur = LocalTime(state.stamp_s);
-  const bool on_traj =
-      state.stamp_s - active_->start_stamp_s <= active_->trajectory.Duration();
-  const BoundaryState start = on_traj
-                                  ? active_->trajectory.StateAt(t_cur)
-                                  : BoundaryState{state.p, state.v, state.a};
+  const BoundaryState start = PlanFrom(state);
   const double speed = start.v.norm();
   const double a_max = config_.planner.max_accel_mps2;
   // The gentlest stop whose path stays inside the bounds and out of

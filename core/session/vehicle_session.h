@@ -268,6 +268,8 @@ class VehicleSession {
   bool Replan(const VehicleState& state, DecisionKind why,
               std::optional<double> collision_local_s,
               std::vector<DecisionRecord>* step_log);
+  // The state a replan or stop starts from (see Replan).
+  trajectory::BoundaryState PlanFrom(const VehicleState& state) const;
   void EmergencyStop(const VehicleState& state,
                      std::vector<DecisionRecord>* step_log);
   ClassifyResult Classify(const VehicleState& state,

@@ -7,6 +7,7 @@
 
 #include "absl/strings/str_format.h"
 #include "core/sim/depth_camera.h"
+#include "core/sim/report.h"
 #include "core/sim/scenario.h"
 
 namespace blindspot::sim {
@@ -17,18 +18,6 @@ constexpr double kDegToRad = M_PI / 180.0;
 
 const char* const kOutcomeNames[] = {"SUCCESS", "COLLISION", "TIMEOUT",
                                      "PLANNING_FAILURE"};
-
-// Mean and sample standard deviation.
-std::pair<double, double> MeanStd(const std::vector<double>& xs) {
-  if (xs.empty()) return {0.0, 0.0};
-  double sum = 0.0;
-  for (double x : xs) sum += x;
-  const double mean = sum / xs.size();
-  if (xs.size() < 2) return {mean, 0.0};
-  double ss = 0.0;
-  for (double x : xs) ss += (x - mean) * (x - mean);
-  return {mean, std::sqrt(ss / (xs.size() - 1))};
-}
 
 bool Planned(const session::StepResult& step) {
   for (const session::DecisionRecord& d : step.decisions) {
@@ -197,7 +186,7 @@ absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
     m.emergency_stops = c.emergency_stops;
     m.cannot_stop_before_unknown = c.cannot_stop_before_unknown;
     std::tie(m.replan_time_ms_mean, m.replan_time_ms_std) =
-        MeanStd(m.replan_times_ms);
+        MeanAndSampleStd(m.replan_times_ms);
     const auto& history = session.history();
     const size_t keep = std::min<size_t>(history.size(), 12);
     for (size_t i = history.size() - keep; i < history.size(); ++i) {

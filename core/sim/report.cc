@@ -6,9 +6,7 @@
 #include "google/protobuf/util/json_util.h"
 
 namespace blindspot::sim {
-namespace {
-
-std::pair<double, double> MeanStd(const std::vector<double>& xs) {
+std::pair<double, double> MeanAndSampleStd(const std::vector<double>& xs) {
   if (xs.empty()) return {0.0, 0.0};
   double sum = 0.0;
   for (double x : xs) sum += x;
@@ -18,8 +16,6 @@ std::pair<double, double> MeanStd(const std::vector<double>& xs) {
   for (double x : xs) ss += (x - mean) * (x - mean);
   return {mean, std::sqrt(ss / (xs.size() - 1))};
 }
-
-}  // namespace
 
 v1::Report BuildReport(const std::string& scenario_name,
                        const std::string& planner,
@@ -65,9 +61,9 @@ v1::Report BuildReport(const std::string& scenario_name,
     }
   }
   sum->set_trials(static_cast<int32_t>(trials.size()));
-  const auto [atl, stl] = MeanStd(lengths);
-  const auto [aft, sft] = MeanStd(times);
-  const auto [art, srt] = MeanStd(replan_ms);
+  const auto [atl, stl] = MeanAndSampleStd(lengths);
+  const auto [aft, sft] = MeanAndSampleStd(times);
+  const auto [art, srt] = MeanAndSampleStd(replan_ms);
   sum->set_atl_m(atl);
   sum->set_stl_m(stl);
   sum->set_aft_s(aft);

@@ -4,6 +4,7 @@
 #define BLINDSPOT_CORE_SIM_REPORT_H_
 
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -11,6 +12,10 @@
 #include "core/sim/trial.h"
 
 namespace blindspot::sim {
+
+// Mean and sample standard deviation (n - 1; 0 below two values) of xs;
+// {0, 0} when empty.
+std::pair<double, double> MeanAndSampleStd(const std::vector<double>& xs);
 
 // The report of one planner on one scenario. Lengths and flight times are
 // averaged over successful trials, replanning times over all replans of all
