@@ -11,7 +11,6 @@
 
 namespace {
 
-using blindspot::map::CellState;
 using Eigen::Vector3d;
 
 blindspot::map::OccupancyMap CorridorWorld(
@@ -21,10 +20,7 @@ blindspot::map::OccupancyMap CorridorWorld(
   config.inflation_radius_m = s.vehicle_radius() + 0.1;
   blindspot::map::OccupancyMap m(config);
   m.MoveWindowTo(Vector3d(6.5, 3.0, 1.0), /*force=*/true);
-  m.SetRegion(config.bounds_m, CellState::kFree);
-  for (const auto& o : s.obstacles()) {
-    m.SetRegion(blindspot::sim::ToEigen(o.box()), CellState::kOccupied);
-  }
+  blindspot::sim::SeedKnownMap(s, config.bounds_m, &m);
   return m;
 }
 

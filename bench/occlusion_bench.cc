@@ -8,6 +8,7 @@
 #include "core/occlusion/candidates.h"
 #include "core/occlusion/detection.h"
 #include "core/session/vehicle_session.h"
+#include "tests/session/wall_world.h"
 
 namespace {
 
@@ -15,28 +16,15 @@ using Eigen::AlignedBox3d;
 using Eigen::Vector3d;
 using namespace blindspot;
 
-session::SessionConfig WallConfig() {
-  session::SessionConfig c;
-  c.map.bounds_m = AlignedBox3d(Vector3d(-2, -8, 0), Vector3d(12, 8, 3));
-  return c;
-}
-
-void SeedWall(map::OccupancyMap* m) {
-  m->MoveWindowTo(Vector3d(0, 0, 1), true);
-  m->SetRegion(AlignedBox3d(Vector3d(-1.5, -3.4, 0.2), Vector3d(2.9, 3.4, 2.5)),
-               map::CellState::kFree);
-  m->SetRegion(AlignedBox3d(Vector3d(3.0, -3.0, 0), Vector3d(3.2, 3.0, 3)),
-               map::CellState::kOccupied);
-}
-
 struct WallScene {
   std::unique_ptr<session::VehicleSession> session;
   session::VehicleState state;
   const Vector3d goal{8, 0, 1};
 
   WallScene() {
-    session = std::move(*session::VehicleSession::Create(WallConfig()));
-    SeedWall(&session->mutable_map());
+    session = std::move(*session::VehicleSession::Create(
+        testing::WallWorldConfig(session::PlannerMode::kFramework)));
+    testing::SeedWallWorld(&session->mutable_map());
     state.p = Vector3d(0, 0, 1);
     auto plan = session->PlanInitial(state, goal);
     if (!plan.ok()) std::abort();

@@ -21,6 +21,7 @@
 #include "core/initial/plan_error.h"
 #include "core/map/occupancy_map.h"
 #include "core/sim/scenario.h"
+#include "core/sim/world.h"
 #include "core/trajectory/analysis.h"
 #include "core/trajectory/piecewise_trajectory.h"
 
@@ -43,15 +44,6 @@ using blindspot::trajectory::BoundaryState;
 using blindspot::trajectory::PiecewiseTrajectory;
 using Eigen::Vector3d;
 
-double DistanceToBoxes(const blindspot::sim::v1::Scenario& s,
-                       const Vector3d& p) {
-  double best = INFINITY;
-  for (const auto& o : s.obstacles()) {
-    best = std::min(best, blindspot::sim::ToEigen(o.box()).exteriorDistance(p));
-  }
-  return best;
-}
-
 int Run() {
   const std::string path = absl::GetFlag(FLAGS_scenario);
   absl::StatusOr<blindspot::sim::v1::Scenario> scenario =
@@ -67,6 +59,19 @@ int Run() {
                  "this demo takes box worlds only\n");
     return 2;
   }
+
+  // Ground truth for the clearance column (boxes only, checked above).
+  const blindspot::sim::World world = blindspot::sim::World::FromBoxes(
+      blindspot::sim::ToEigen(scenario->bounds()), [&] {
+        std::vector<Eigen::AlignedBox3d> boxes;
+        for (const auto& o : scenario->obstacles()) {
+          boxes.push_back(blindspot::sim::ToEigen(o.box()));
+        }
+        return boxes;
+      }());
+  auto clearance = [&world](const Vector3d& p) {
+    return world.Distance(p, INFINITY);
+  };
 
   OccupancyMapConfig map_config;
   Eigen::AlignedBox3d bounds = blindspot::sim::ToEigen(scenario->bounds());
@@ -85,11 +90,7 @@ int Run() {
   const Vector3d start = blindspot::sim::ToEigen(scenario->start());
   const Vector3d goal = blindspot::sim::ToEigen(scenario->goal());
   map->MoveWindowTo(start, /*force=*/true);
-  map->SetRegion(bounds, blindspot::map::CellState::kFree);
-  for (const auto& o : scenario->obstacles()) {
-    map->SetRegion(blindspot::sim::ToEigen(o.box()),
-                   blindspot::map::CellState::kOccupied);
-  }
+  blindspot::sim::SeedKnownMap(*scenario, bounds, &*map);
 
   InitialPlannerConfig config;
   config.max_speed_mps = scenario->limits().max_speed();
@@ -173,8 +174,7 @@ int Run() {
   double min_clear = INFINITY;
   Vector3d vmax = Vector3d::Zero(), amax = Vector3d::Zero();
   for (double t = 0.0; t <= flown.Duration() + 1e-9; t += 0.01) {
-    min_clear =
-        std::min(min_clear, DistanceToBoxes(*scenario, flown.Position(t)));
+    min_clear = std::min(min_clear, clearance(flown.Position(t)));
     vmax = vmax.cwiseMax(flown.Velocity(t).cwiseAbs());
     amax = amax.cwiseMax(flown.Acceleration(t).cwiseAbs());
   }
@@ -184,8 +184,7 @@ int Run() {
     const Vector3d p = flown.Position(t), v = flown.Velocity(t);
     std::printf(
         "%6.2f  %7.3f  %7.3f  %7.3f  %7.3f  %7.3f  %7.3f  %9.3f  %11.3f\n", t,
-        p.x(), p.y(), p.z(), v.x(), v.y(), v.z(), v.norm(),
-        DistanceToBoxes(*scenario, p));
+        p.x(), p.y(), p.z(), v.x(), v.y(), v.z(), v.norm(), clearance(p));
     if (t >= flown.Duration()) break;
   }
   const Vector3d end = flown.Position(flown.Duration());

@@ -4,8 +4,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <exception>
 #include <limits>
 
@@ -229,9 +227,7 @@ OptimizeResult BsplineOptimizer::Optimize(
       double fx = 0.0;
       try {
         result.iterations += solver.minimize(objective, x, fx);
-      } catch (const std::exception& e) {
-        if (std::getenv("BLINDSPOT_DEBUG"))
-          std::fprintf(stderr, "lbfgs: %s\n", e.what());
+      } catch (const std::exception&) {
         // Line search could not progress: keep the best point evaluated.
       }
       if (objective.best_x().size() == x.size()) x = objective.best_x();

@@ -122,6 +122,16 @@ absl::StatusOr<v1::Scenario> ParseScenarioJson(const std::string& json,
   return scenario;
 }
 
+void SeedKnownMap(const v1::Scenario& scenario,
+                  const Eigen::AlignedBox3d& free_region,
+                  map::OccupancyMap* map) {
+  map->SetRegion(free_region, map::CellState::kFree);
+  for (const v1::Obstacle& o : scenario.obstacles()) {
+    if (o.has_box())
+      map->SetRegion(ToEigen(o.box()), map::CellState::kOccupied);
+  }
+}
+
 absl::StatusOr<v1::Scenario> LoadScenarioFile(const std::string& path) {
   std::ifstream in(path);
   if (!in) {

@@ -14,6 +14,7 @@
 
 #include "absl/status/statusor.h"
 #include "blindspot/sim/v1/scenario.pb.h"
+#include "core/map/occupancy_map.h"
 
 namespace blindspot::sim {
 
@@ -28,6 +29,13 @@ absl::StatusOr<v1::Scenario> LoadScenarioFile(const std::string& path);
 void ApplyScenarioDefaults(v1::Scenario* scenario);
 // InvalidArgument naming the first offending field.
 absl::Status ValidateScenario(const v1::Scenario& scenario);
+
+// A fully known map of a box world (demos, benchmarks): every cell of
+// `free_region` free, then every box of the scenario occupied. The
+// scenario's .bt ground truth, if any, is not used.
+void SeedKnownMap(const v1::Scenario& scenario,
+                  const Eigen::AlignedBox3d& free_region,
+                  map::OccupancyMap* map);
 
 inline Eigen::Vector3d ToEigen(const v1::Vec3& v) {
   return {v.x(), v.y(), v.z()};

@@ -5,6 +5,8 @@
 #include <cmath>
 #include <cstring>
 
+#include "tests/session/wall_world.h"
+
 namespace blindspot::session {
 namespace {
 
@@ -23,23 +25,10 @@ std::vector<Eigen::Vector3f> FacePoints(const AlignedBox3d& box, double step) {
   return points;
 }
 
-SessionConfig WallWorldConfig(PlannerMode mode) {
-  SessionConfig c;
-  c.mode = mode;
-  c.map.bounds_m = AlignedBox3d(Vector3d(-2, -8, 0), Vector3d(12, 8, 3));
-  return c;
-}
+using testing::WallWorldConfig;
 
-// The large-wall world of ALGORITHM.md section 2's full branch: a wall 6 m
-// wide across the line to the goal, the space in front known free, all
-// behind and beside it unknown.
 void SeedWallWorld(VehicleSession* s) {
-  map::OccupancyMap& m = s->mutable_map();
-  m.MoveWindowTo(Vector3d(0, 0, 1), true);
-  m.SetRegion(AlignedBox3d(Vector3d(-1.5, -3.4, 0.2), Vector3d(2.9, 3.4, 2.5)),
-              map::CellState::kFree);
-  m.SetRegion(AlignedBox3d(Vector3d(3.0, -3.0, 0), Vector3d(3.2, 3.0, 3)),
-              map::CellState::kOccupied);
+  testing::SeedWallWorld(&s->mutable_map());
 }
 
 VehicleState At(const Vector3d& p, double stamp) {
