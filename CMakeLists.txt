@@ -26,6 +26,8 @@ find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(octomap CONFIG REQUIRED)
 find_package(absl CONFIG REQUIRED)
 find_package(Protobuf REQUIRED)
+# "Could NOT find c-ares" at configure time is harmless (BUILD-NOTES.md).
+find_package(gRPC CONFIG REQUIRED)
 find_path(LBFGSPP_INCLUDE_DIR LBFGS.h REQUIRED)
 
 # OctoMap's config exports include dirs as a variable, not on the target.
@@ -35,6 +37,8 @@ target_link_libraries(blindspot_octomap INTERFACE ${OCTOMAP_LIBRARIES})
 
 add_subdirectory(proto)
 add_subdirectory(core)
+add_subdirectory(server)
+add_subdirectory(client)
 add_subdirectory(tools)
 
 if(BLINDSPOT_BUILD_TESTS)

@@ -10,6 +10,7 @@ PACKAGES=(
   libeigen3-dev liboctomap-dev libabsl-dev liblbfgspp-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
+  grpc-proto python3-grpcio python3-protobuf python3-pytest
   clang-format
 )
 

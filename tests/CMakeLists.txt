@@ -48,3 +48,11 @@ blindspot_add_test(sim_test
 blindspot_add_test(flight_test
   SOURCES sim/flight_test.cc
   LIBS blindspot_sim)
+
+# Service-side suites, one file per area (each owned by its module).
+include(${CMAKE_CURRENT_SOURCE_DIR}/server/convert_tests.cmake OPTIONAL)
+include(${CMAKE_CURRENT_SOURCE_DIR}/server/server_tests.cmake OPTIONAL)
+include(${CMAKE_CURRENT_SOURCE_DIR}/server/persistence_tests.cmake OPTIONAL)
+include(${CMAKE_CURRENT_SOURCE_DIR}/client/client_tests.cmake OPTIONAL)
+include(${CMAKE_CURRENT_SOURCE_DIR}/client/sim_backend_tests.cmake OPTIONAL)
+include(${CMAKE_CURRENT_SOURCE_DIR}/client/python_tests.cmake OPTIONAL)

@@ -41,6 +41,7 @@
 #include <cstdlib>
 #include <fstream>
 #include <limits>
+#include <sstream>
 #include <utility>
 
 #if defined(__SSE2__)
@@ -1211,29 +1212,25 @@ absl::StatusOr<OccupancyMap> OccupancyMap::Create(
   return OccupancyMap(config);
 }
 
-absl::StatusOr<OccupancyMap> OccupancyMap::FromBtFile(
-    const std::string& path, const OccupancyMapConfig& config) {
-  if (absl::Status s = ValidateConfig(config); !s.ok()) return s;
-  {
-    std::ifstream probe(path, std::ios::binary);
-    if (!probe.is_open()) {
-      return absl::NotFoundError(
-          absl::StrCat("cannot open .bt file '", path, "'"));
-    }
-  }
+namespace {
+
+// An octree with `config`'s fusion parameters (readBinary sets leaf
+// log-odds to the reading tree's clamping values).
+std::unique_ptr<octomap::OcTree> ReadingTree(const OccupancyMapConfig& config) {
+  auto tree = std::make_unique<octomap::OcTree>(config.resolution_m);
+  tree->setProbHit(config.prob_hit);
+  tree->setProbMiss(config.prob_miss);
+  tree->setClampingThresMin(config.clamping_min);
+  tree->setClampingThresMax(config.clamping_max);
+  tree->setOccupancyThres(config.occupancy_threshold);
+  return tree;
+}
+
+}  // namespace
+
+absl::StatusOr<OccupancyMap> OccupancyMap::FromTree(
+    std::unique_ptr<octomap::OcTree> source, const OccupancyMapConfig& config) {
   OccupancyMap map(config);
-  // readBinary sets leaf log-odds to the reading tree's clamping values, so
-  // give it this map's fusion parameters first.
-  auto source = std::make_unique<octomap::OcTree>(config.resolution_m);
-  source->setProbHit(config.prob_hit);
-  source->setProbMiss(config.prob_miss);
-  source->setClampingThresMin(config.clamping_min);
-  source->setClampingThresMax(config.clamping_max);
-  source->setOccupancyThres(config.occupancy_threshold);
-  if (!source->readBinary(path)) {
-    return absl::DataLossError(
-        absl::StrCat("'", path, "' is not a readable OctoMap .bt file"));
-  }
   const double source_res = source->getResolution();
   if (std::abs(source_res - config.resolution_m) <=
       kCellRoundingTolerance * config.resolution_m) {
@@ -1245,6 +1242,50 @@ absl::StatusOr<OccupancyMap> OccupancyMap::FromBtFile(
   OccupancyMapImpl(map.config_, map.tree_.get(), map.window_.get()).LoadAll();
   ++map.revision_;
   return map;
+}
+
+absl::StatusOr<OccupancyMap> OccupancyMap::FromBtFile(
+    const std::string& path, const OccupancyMapConfig& config) {
+  if (absl::Status s = ValidateConfig(config); !s.ok()) return s;
+  {
+    std::ifstream probe(path, std::ios::binary);
+    if (!probe.is_open()) {
+      return absl::NotFoundError(
+          absl::StrCat("cannot open .bt file '", path, "'"));
+    }
+  }
+  std::unique_ptr<octomap::OcTree> source = ReadingTree(config);
+  if (!source->readBinary(path)) {
+    return absl::DataLossError(
+        absl::StrCat("'", path, "' is not a readable OctoMap .bt file"));
+  }
+  return FromTree(std::move(source), config);
+}
+
+absl::StatusOr<OccupancyMap> OccupancyMap::FromBtBytes(
+    const std::string& bytes, const OccupancyMapConfig& config) {
+  if (absl::Status s = ValidateConfig(config); !s.ok()) return s;
+  std::unique_ptr<octomap::OcTree> source = ReadingTree(config);
+  std::istringstream in(bytes, std::ios::binary);
+  if (bytes.empty() || !source->readBinary(in)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "the ", bytes.size(), " bytes are not a readable OctoMap .bt stream"));
+  }
+  return FromTree(std::move(source), config);
+}
+
+absl::StatusOr<std::string> OccupancyMap::ToBtBytes() {
+  SyncOctree();
+  std::ostringstream out(std::ios::binary);
+  if (!tree_->writeBinaryConst(out)) {
+    return absl::InternalError("cannot serialise the map as .bt");
+  }
+  return std::move(out).str();
+}
+
+void OccupancyMap::SetWindowOrigin(const Index3& origin) {
+  if (origin == window_->origin_) return;
+  OccupancyMapImpl(config_, tree_.get(), window_.get()).MoveOrigin(origin);
 }
 
 absl::Status OccupancyMap::SaveBt(const std::string& path) {

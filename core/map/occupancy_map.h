@@ -151,6 +151,12 @@ class OccupancyMap {
       const std::string& path, const OccupancyMapConfig& config);
   // Writes the map of record (after SyncOctree) as a .bt file.
   absl::Status SaveBt(const std::string& path);
+  // The same with the .bt bytes in memory (the service's ExportMap and
+  // ImportMap, persistence). FromBtBytes: InvalidArgument when `bytes` is
+  // not a readable OctoMap .bt stream. Cost: one pass over the tree.
+  static absl::StatusOr<OccupancyMap> FromBtBytes(
+      const std::string& bytes, const OccupancyMapConfig& config);
+  absl::StatusOr<std::string> ToBtBytes();
 
   const OccupancyMapConfig& config() const { return config_; }
   double resolution() const { return config_.resolution_m; }
@@ -165,6 +171,9 @@ class OccupancyMap {
   // that leave and enter (inflation counters are updated incrementally).
   bool MoveWindowTo(const Eigen::Vector3d& position_world, bool force = false);
   Eigen::Vector3d WindowCenter() const;
+  // Puts the window's lowest cell at `origin` (global index), as
+  // window().origin() reported it: restores a saved placement exactly.
+  void SetWindowOrigin(const Index3& origin);
   Eigen::AlignedBox3d WindowBounds() const;  // metres, world frame
 
   // --- Inserts
@@ -232,6 +241,11 @@ class OccupancyMap {
   const octomap::OcTree& octree();
 
  private:
+  // The map of record `source` (resampled when its resolution differs).
+  static absl::StatusOr<OccupancyMap> FromTree(
+      std::unique_ptr<octomap::OcTree> source,
+      const OccupancyMapConfig& config);
+
   OccupancyMapConfig config_;
   std::unique_ptr<octomap::OcTree> tree_;
   std::unique_ptr<LocalWindow> window_;

@@ -128,13 +128,124 @@ absl::Status ValidateSessionConfig(const SessionConfig& c) {
   return absl::OkStatus();
 }
 
+namespace {
+
+bool SameMapConfig(const map::OccupancyMapConfig& a,
+                   const map::OccupancyMapConfig& b) {
+  return a.resolution_m == b.resolution_m &&
+         a.window_size_m == b.window_size_m &&
+         a.window_recenter_distance_m == b.window_recenter_distance_m &&
+         a.prob_hit == b.prob_hit && a.prob_miss == b.prob_miss &&
+         a.clamping_min == b.clamping_min && a.clamping_max == b.clamping_max &&
+         a.occupancy_threshold == b.occupancy_threshold &&
+         a.max_range_m == b.max_range_m &&
+         a.inflation_radius_m == b.inflation_radius_m &&
+         a.bounds_m.min() == b.bounds_m.min() &&
+         a.bounds_m.max() == b.bounds_m.max();
+}
+
+// The config as the session runs it (the mode decides unknown cells).
+SessionConfig Effective(const SessionConfig& config) {
+  SessionConfig c = config;
+  c.planner.astar.unknown_is_occupied = c.mode == PlannerMode::kConservative;
+  return c;
+}
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Create(
     const SessionConfig& config) {
   if (absl::Status s = ValidateSessionConfig(config); !s.ok()) return s;
-  SessionConfig c = config;
-  c.planner.astar.unknown_is_occupied = c.mode == PlannerMode::kConservative;
+  const SessionConfig c = Effective(config);
   map::OccupancyMap map(c.map);
   return std::unique_ptr<VehicleSession>(new VehicleSession(c, std::move(map)));
+}
+
+absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Restore(
+    const SessionConfig& config, map::OccupancyMap map,
+    const SessionSnapshot& snapshot) {
+  if (absl::Status s = ValidateSessionConfig(config); !s.ok()) return s;
+  if (!SameMapConfig(map.config(), config.map)) {
+    return absl::InvalidArgumentError(
+        "Restore: the map was not built with config.map");
+  }
+  if (snapshot.active && snapshot.active->id >= snapshot.next_trajectory_id) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "Restore: active trajectory id ", snapshot.active->id,
+        " is not below next_trajectory_id ", snapshot.next_trajectory_id));
+  }
+  if (snapshot.candidates && !snapshot.active) {
+    return absl::InvalidArgumentError(
+        "Restore: a candidate set needs its active trajectory");
+  }
+  if (snapshot.active && !snapshot.goal) {
+    return absl::InvalidArgumentError(
+        "Restore: an active trajectory needs its goal");
+  }
+  auto session = std::unique_ptr<VehicleSession>(
+      new VehicleSession(Effective(config), std::move(map)));
+  if (snapshot.active) {
+    const SessionSnapshot::ActiveTrajectory& a = *snapshot.active;
+    session->active_ = Active{a.trajectory, a.start_stamp_s, a.id, a.local_goal,
+                              a.planned_from};
+  }
+  session->candidates_ = snapshot.candidates;
+  session->goal_ = snapshot.goal;
+  session->last_stamp_s_ = snapshot.last_stamp_s;
+  session->last_map_stamp_s_ = snapshot.last_map_stamp_s;
+  session->last_position_ = snapshot.last_position;
+  session->next_trajectory_id_ = snapshot.next_trajectory_id;
+  session->goal_reached_ = snapshot.goal_reached;
+  session->counters_ = snapshot.counters;
+  if (snapshot.window_origin) {
+    session->map_.SetWindowOrigin(*snapshot.window_origin);
+  }
+  return session;
+}
+
+SessionSnapshot VehicleSession::Snapshot() const {
+  SessionSnapshot s;
+  if (active_) {
+    s.active = SessionSnapshot::ActiveTrajectory{
+        active_->trajectory, active_->start_stamp_s, active_->id,
+        active_->local_goal, active_->planned_from};
+  }
+  s.candidates = candidates_;
+  s.goal = goal_;
+  s.last_stamp_s = last_stamp_s_;
+  s.last_map_stamp_s = last_map_stamp_s_;
+  s.last_position = last_position_;
+  s.next_trajectory_id = next_trajectory_id_;
+  s.goal_reached = goal_reached_;
+  s.counters = counters_;
+  s.window_origin = map_.window().origin();
+  return s;
+}
+
+absl::Status VehicleSession::Reconfigure(const SessionConfig& config) {
+  if (absl::Status s = ValidateSessionConfig(config); !s.ok()) return s;
+  if (!SameMapConfig(config.map, config_.map)) {
+    return absl::FailedPreconditionError(
+        "map: the map configuration is fixed once the vehicle exists");
+  }
+  config_ = Effective(config);
+  planner_ = initial::AstarBsplinePlanner(config_.planner);
+  candidates_.reset();
+  while (static_cast<int>(history_.size()) > config_.history_limit) {
+    history_.pop_front();
+  }
+  return absl::OkStatus();
+}
+
+absl::Status VehicleSession::ReplaceMap(map::OccupancyMap map) {
+  if (!SameMapConfig(map.config(), config_.map)) {
+    return absl::InvalidArgumentError(
+        "ReplaceMap: the map was not built with config().map");
+  }
+  map.SetWindowOrigin(map_.window().origin());
+  map_ = std::move(map);
+  candidates_.reset();
+  return absl::OkStatus();
 }
 
 VehicleSession::VehicleSession(const SessionConfig& config,
@@ -155,7 +266,7 @@ absl::Status VehicleSession::CheckState(const VehicleState& s) const {
     return absl::InvalidArgumentError("state.stamp_s must be finite");
   }
   if (last_stamp_s_ && s.stamp_s < *last_stamp_s_) {
-    return absl::InvalidArgumentError(
+    return absl::FailedPreconditionError(
         absl::StrCat("state.stamp_s (", s.stamp_s,
                      ") is before the previous state's stamp (", *last_stamp_s_,
                      "): stamps must not go backwards"));
@@ -194,6 +305,11 @@ absl::StatusOr<MapUpdateResult> VehicleSession::UpdateMap(
   if (!std::isfinite(stamp_s)) {
     return absl::InvalidArgumentError("stamp_s must be finite");
   }
+  if (last_map_stamp_s_ && stamp_s < *last_map_stamp_s_) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "stamp_s (", stamp_s, ") is before the previous map update's stamp (",
+        *last_map_stamp_s_, "): stamps must not go backwards"));
+  }
   absl::StatusOr<map::InsertStats> stats;
   if (const auto* cloud = std::get_if<PointCloudFrame>(&frame)) {
     if (cloud->points_world == nullptr) {
@@ -208,6 +324,7 @@ absl::StatusOr<MapUpdateResult> VehicleSession::UpdateMap(
     stats = map_.InsertDepthImage(depth.image, depth.T_world_camera);
   }
   if (!stats.ok()) return stats.status();
+  last_map_stamp_s_ = stamp_s;
   MapUpdateResult result;
   result.stats = *stats;
   result.revision = map_.revision();

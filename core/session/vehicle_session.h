@@ -190,18 +190,67 @@ struct StepResult {
   bool goal_reached = false;
 };
 
+// What persistence needs to bring a session back (with its config and
+// map): the active trajectory, the live candidate set and everything the
+// cycle remembers, so that the restored session's next call gives what the
+// original's would have. The decision history is not kept (the counters
+// are).
+struct SessionSnapshot {
+  struct ActiveTrajectory {
+    trajectory::PiecewiseTrajectory trajectory;
+    double start_stamp_s = 0.0;
+    uint64_t id = 0;
+    Eigen::Vector3d local_goal = Eigen::Vector3d::Zero();
+    Eigen::Vector3d planned_from = Eigen::Vector3d::Zero();
+  };
+  std::optional<ActiveTrajectory> active;
+  std::optional<occlusion::CandidateSet> candidates;
+  std::optional<Eigen::Vector3d> goal;
+  std::optional<double> last_stamp_s;      // last state stamp
+  std::optional<double> last_map_stamp_s;  // last map update stamp
+  Eigen::Vector3d last_position = Eigen::Vector3d::Zero();
+  uint64_t next_trajectory_id = 1;
+  bool goal_reached = false;
+  SessionCounters counters;
+  // Where the map's window was (window().origin()): Restore places the
+  // restored map's window there, so planning sees the same cells.
+  std::optional<map::Index3> window_origin;
+};
+
 class VehicleSession {
  public:
   static absl::StatusOr<std::unique_ptr<VehicleSession>> Create(
       const SessionConfig& config);
 
+  // A session from a snapshot (persistence): `map` must have been built
+  // with config.map (InvalidArgument otherwise); the snapshot's trajectory
+  // id must be below its next_trajectory_id.
+  static absl::StatusOr<std::unique_ptr<VehicleSession>> Restore(
+      const SessionConfig& config, map::OccupancyMap map,
+      const SessionSnapshot& snapshot);
+  SessionSnapshot Snapshot() const;
+
   const SessionConfig& config() const { return config_; }
+
+  // Replaces the planner, occlusion and cycle parameters. The map section
+  // must equal the current one (FailedPrecondition naming "map" otherwise);
+  // InvalidArgument as ValidateSessionConfig. Live candidates are dropped
+  // (they were scored with the old parameters); the active trajectory is
+  // kept. Nothing changes on error.
+  absl::Status Reconfigure(const SessionConfig& config);
+
+  // Replaces the map (e.g. with an imported .bt), which must have been
+  // built with config().map (InvalidArgument otherwise); its window is put
+  // where the current one is. Live candidates are dropped; the active
+  // trajectory is kept.
+  absl::Status ReplaceMap(map::OccupancyMap map);
   const map::OccupancyMap& map() const { return map_; }
   map::OccupancyMap& mutable_map() { return map_; }
 
   // Fuses sensor data (moving the window to the sensor first), then
   // re-checks the active trajectory and re-scores live candidates. No
-  // decision is applied here. InvalidArgument for bad data (nothing
+  // decision is applied here. InvalidArgument for bad data,
+  // FailedPrecondition when stamp_s is before the previous update's (nothing
   // changed).
   absl::StatusOr<MapUpdateResult> UpdateMap(const SensorFrame& frame,
                                             double stamp_s);
@@ -284,6 +333,7 @@ class VehicleSession {
   std::optional<occlusion::CandidateSet> candidates_;
   std::optional<Eigen::Vector3d> goal_;
   std::optional<double> last_stamp_s_;
+  std::optional<double> last_map_stamp_s_;
   Eigen::Vector3d last_position_ = Eigen::Vector3d::Zero();
   uint64_t next_trajectory_id_ = 1;
   bool goal_reached_ = false;

@@ -89,6 +89,53 @@ PiecewiseTrajectory PiecewiseTrajectory::Truncated(double t_end) const {
   return result;
 }
 
+absl::StatusOr<PiecewiseTrajectory> PiecewiseTrajectory::FromParts(
+    std::vector<Segment> segments, std::vector<double> starts,
+    double duration_s) {
+  const auto error = [](auto&&... parts) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("PiecewiseTrajectory::FromParts: ", parts...));
+  };
+  if (segments.empty()) return error("no segments");
+  if (segments.size() != starts.size()) {
+    return error(segments.size(), " segments but ", starts.size(), " starts");
+  }
+  if (starts[0] != 0.0) return error("starts[0] is ", starts[0], ", not 0");
+  for (size_t i = 0; i < segments.size(); ++i) {
+    const double d = AsTrajectory(segments[i]).Duration();
+    if (!(d > 0.0) || !std::isfinite(d)) {
+      return error("segment ", i, " duration must be finite and > 0, got ", d,
+                   " s");
+    }
+    if (i == 0) continue;
+    const double prev_end =
+        starts[i - 1] + AsTrajectory(segments[i - 1]).Duration();
+    if (!std::isfinite(starts[i]) || !(starts[i] > starts[i - 1]) ||
+        starts[i] > prev_end) {
+      return error("starts[", i, "] = ", starts[i],
+                   " s must be finite, after starts[", i - 1,
+                   "] = ", starts[i - 1],
+                   " s and not beyond that segment's end ", prev_end, " s");
+    }
+  }
+  const double last_end =
+      starts.back() + AsTrajectory(segments.back()).Duration();
+  // Truncated(0) of one segment gives duration 0 = starts.back().
+  const bool after_last_start = segments.size() == 1
+                                    ? duration_s >= starts.back()
+                                    : duration_s > starts.back();
+  if (!std::isfinite(duration_s) || !after_last_start ||
+      duration_s > last_end) {
+    return error("duration_s = ", duration_s, " s must be in (", starts.back(),
+                 ", ", last_end, "]");
+  }
+  PiecewiseTrajectory result;
+  result.segments_ = std::move(segments);
+  result.starts_ = std::move(starts);
+  result.duration_s_ = duration_s;
+  return result;
+}
+
 double PiecewiseTrajectory::Duration() const { return duration_s_; }
 
 int PiecewiseTrajectory::SegmentAt(double t) const {

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "core/trajectory/polynomial7.h"
 #include "core/trajectory/trajectory.h"
 #include "core/trajectory/uniform_bspline.h"
@@ -50,6 +51,18 @@ class PiecewiseTrajectory : public Trajectory {
   // A copy cut to local time [0, t_end] (segments past t_end dropped, the
   // last one kept whole but the duration reported as t_end).
   PiecewiseTrajectory Truncated(double t_end) const;
+
+  // Rebuilds a trajectory from its parts exactly as segment(i),
+  // segment_start(i) and Duration() report them (for the wire and for
+  // persistence; joins are not re-checked). InvalidArgument naming the
+  // index when: the counts differ or are zero, starts[0] != 0, a segment's
+  // duration is not finite and > 0, a start is not finite or not greater
+  // than the previous one, or lies beyond the previous segment's end, or
+  // duration_s is not in (starts.back(), starts.back() + last duration]
+  // ([0, first duration] for one segment).
+  static absl::StatusOr<PiecewiseTrajectory> FromParts(
+      std::vector<Segment> segments, std::vector<double> starts,
+      double duration_s);
 
   double Duration() const override;
   Eigen::Vector3d Derivative(double t, int k) const override;

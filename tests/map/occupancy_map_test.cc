@@ -729,6 +729,45 @@ TEST(MapBt, SaveThenLoadGivesSameCellStates) {
   std::remove(path.c_str());
 }
 
+TEST(MapBt, BytesRoundTripAndWindowPlacement) {
+  OccupancyMapConfig config;
+  OccupancyMap map(config);
+  const mt::CorridorFrame f = mt::MakeCorridorFrame(2, 160, 120);
+  map.MoveWindowTo(f.T_world_camera.translation());
+  ASSERT_TRUE(map.InsertDepthImage(View(f), f.T_world_camera).ok());
+  absl::StatusOr<std::string> bytes = map.ToBtBytes();
+  ASSERT_TRUE(bytes.ok()) << bytes.status();
+  EXPECT_EQ(bytes->rfind("# Octomap OcTree binary file", 0), 0u);
+  auto loaded = OccupancyMap::FromBtBytes(*bytes, config);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  loaded->SetWindowOrigin(map.window().origin());
+  EXPECT_EQ(loaded->window().origin(), map.window().origin());
+  int64_t known = 0;
+  ForEachWindowCell(map, [&](const Index3& g) {
+    ASSERT_EQ(map.State(g), loaded->State(g)) << g.transpose();
+    known += map.State(g) != CellState::kUnknown;
+  });
+  EXPECT_GT(known, 1000);
+  // The same bytes as the file writer.
+  const std::string path = TempPath("bytes.bt");
+  ASSERT_TRUE(map.SaveBt(path).ok());
+  std::ifstream in(path, std::ios::binary);
+  const std::string file((std::istreambuf_iterator<char>(in)),
+                         std::istreambuf_iterator<char>());
+  EXPECT_EQ(file, *bytes);
+  std::remove(path.c_str());
+  // Garbage and empty input are InvalidArgument.
+  EXPECT_EQ(OccupancyMap::FromBtBytes("not a map", config).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(OccupancyMap::FromBtBytes("", config).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(
+      OccupancyMap::FromBtBytes(bytes->substr(0, bytes->size() / 2), config)
+          .status()
+          .code(),
+      absl::StatusCode::kInvalidArgument);
+}
+
 TEST(MapBt, MissingFileIsNotFoundNamingThePath) {
   const std::string path = "/nonexistent/dir/map.bt";
   const auto s = OccupancyMap::FromBtFile(path, OccupancyMapConfig{});

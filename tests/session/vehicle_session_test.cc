@@ -96,7 +96,7 @@ TEST(VehicleSessionTest, BadCallsGetExactCodesAndChangeNothing) {
   EXPECT_EQ(session.Step(nullptr, bad).status().code(),
             absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.5)).status().code(),
-            absl::StatusCode::kInvalidArgument);
+            absl::StatusCode::kFailedPrecondition);
   EXPECT_EQ(session.PlanInitial(At(Vector3d(0, 0, 1), 2.0), Vector3d(NAN, 0, 1))
                 .status()
                 .code(),
@@ -277,6 +277,146 @@ TEST(VehicleSessionTest, SameCallsSameStampsGiveIdenticalOutputs) {
   const std::string b = RunScript();
   ASSERT_GT(a.size(), 1000u) << a;
   EXPECT_TRUE(a == b);
+}
+
+}  // namespace
+}  // namespace blindspot::session
+
+namespace blindspot::session {
+namespace {
+
+// A session mid-flight in the wall world: planned, a wall seen, a few
+// cycles flown.
+std::unique_ptr<VehicleSession> MidFlight() {
+  auto created =
+      VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+  EXPECT_TRUE(created.ok());
+  std::unique_ptr<VehicleSession> s = *std::move(created);
+  SeedWallWorld(s.get());
+  EXPECT_TRUE(
+      s->PlanInitial(At(Vector3d(0, 0, 1), 0.0), Vector3d(8, 0, 1)).ok());
+  for (int k = 1; k <= 5; ++k) {
+    const double t = 0.1 * k;
+    const auto* traj = s->active_trajectory();
+    VehicleState st = At(traj->Position(t - s->active_start_stamp_s()), t);
+    st.v = traj->Velocity(t - s->active_start_stamp_s());
+    EXPECT_TRUE(s->Step(nullptr, st).ok());
+  }
+  return s;
+}
+
+TEST(VehicleSessionTest, SnapshotRestoreGivesTheSameNextStep) {
+  std::unique_ptr<VehicleSession> original = MidFlight();
+  ASSERT_TRUE(original->candidates().has_value());  // the wall is FULL
+  const SessionSnapshot snap = original->Snapshot();
+  absl::StatusOr<std::string> bytes = original->mutable_map().ToBtBytes();
+  ASSERT_TRUE(bytes.ok()) << bytes.status();
+  absl::StatusOr<map::OccupancyMap> map =
+      map::OccupancyMap::FromBtBytes(*bytes, original->config().map);
+  ASSERT_TRUE(map.ok()) << map.status();
+  absl::StatusOr<std::unique_ptr<VehicleSession>> restored =
+      VehicleSession::Restore(original->config(), *std::move(map), snap);
+  ASSERT_TRUE(restored.ok()) << restored.status();
+  VehicleSession& r = **restored;
+  EXPECT_EQ(r.active_id(), original->active_id());
+  EXPECT_EQ(r.active_start_stamp_s(), original->active_start_stamp_s());
+  EXPECT_EQ(r.goal(), original->goal());
+  EXPECT_EQ(r.counters().plans, original->counters().plans);
+  EXPECT_EQ(r.map().window().origin(), original->map().window().origin());
+  ASSERT_EQ(r.candidates().has_value(), original->candidates().has_value());
+  // Same cells in the window.
+  const map::LocalWindow& wo = original->map().window();
+  for (int i = 0; i < 2000; ++i) {
+    const map::Index3 c = wo.origin() + map::Index3((i * 7) % wo.size().x(),
+                                                    (i * 13) % wo.size().y(),
+                                                    (i * 3) % wo.size().z());
+    ASSERT_EQ(r.map().State(c), original->map().State(c)) << c.transpose();
+  }
+  // The next cycle decides the same for both (a new stamp moves on).
+  const double t = 0.6;
+  VehicleState st = At(original->active_trajectory()->Position(
+                           t - original->active_start_stamp_s()),
+                       t);
+  absl::StatusOr<StepResult> a = original->Step(nullptr, st);
+  absl::StatusOr<StepResult> b = r.Step(nullptr, st);
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(a->trajectory_id, b->trajectory_id);
+  ASSERT_EQ(a->decisions.size(), b->decisions.size());
+  for (size_t i = 0; i < a->decisions.size(); ++i) {
+    EXPECT_EQ(a->decisions[i].kind, b->decisions[i].kind);
+    EXPECT_EQ(a->decisions[i].detail, b->decisions[i].detail);
+  }
+  for (double u = 0.0; u <= a->trajectory.Duration(); u += 0.05) {
+    ASSERT_EQ(a->trajectory.Position(u), b->trajectory.Position(u)) << u;
+  }
+  // Stamps keep going forward only, also after a restore.
+  EXPECT_EQ(r.Step(nullptr, At(st.p, 0.2)).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+}
+
+TEST(VehicleSessionTest, RestoreRejectsInconsistentSnapshots) {
+  std::unique_ptr<VehicleSession> s = MidFlight();
+  SessionSnapshot snap = s->Snapshot();
+  snap.next_trajectory_id = snap.active->id;  // id not below next
+  EXPECT_EQ(VehicleSession::Restore(s->config(),
+                                    map::OccupancyMap(s->config().map), snap)
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
+  map::OccupancyMapConfig other = s->config().map;
+  other.inflation_radius_m += 0.1;
+  EXPECT_EQ(VehicleSession::Restore(s->config(), map::OccupancyMap(other),
+                                    s->Snapshot())
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST(VehicleSessionTest, ReconfigureKeepsTheMapSectionFixed) {
+  std::unique_ptr<VehicleSession> s = MidFlight();
+  const uint64_t id = s->active_id();
+  SessionConfig c = s->config();
+  c.occlusion.curvature_threshold_per_m = 0.5;
+  c.history_limit = 2;
+  ASSERT_TRUE(s->Reconfigure(c).ok());
+  EXPECT_EQ(s->config().occlusion.curvature_threshold_per_m, 0.5);
+  EXPECT_LE(s->history().size(), 2u);
+  EXPECT_EQ(s->active_id(), id);
+  EXPECT_FALSE(s->candidates().has_value());
+  // The map section cannot change; a bad value changes nothing.
+  SessionConfig m = s->config();
+  m.map.resolution_m = 0.2;
+  EXPECT_EQ(s->Reconfigure(m).code(), absl::StatusCode::kFailedPrecondition);
+  SessionConfig bad = s->config();
+  bad.occlusion.t_m_s = -1.0;
+  EXPECT_EQ(s->Reconfigure(bad).code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(s->config().occlusion.t_m_s, SessionConfig{}.occlusion.t_m_s);
+  // Conservative mode turns unknown cells into obstacles for the planner.
+  SessionConfig cons = s->config();
+  cons.mode = PlannerMode::kConservative;
+  ASSERT_TRUE(s->Reconfigure(cons).ok());
+  EXPECT_TRUE(s->config().planner.astar.unknown_is_occupied);
+}
+
+TEST(VehicleSessionTest, ReplaceMapAndMapStampsGoForward) {
+  std::unique_ptr<VehicleSession> s = MidFlight();
+  std::vector<Eigen::Vector3f> points = {{5.f, 0.f, 1.f}};
+  PointCloudFrame frame{&points, Vector3d(4, 0, 1)};
+  ASSERT_TRUE(s->UpdateMap(frame, 1.0).ok());
+  const uint64_t revision = s->map().revision();
+  EXPECT_EQ(s->UpdateMap(frame, 0.9).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(s->map().revision(), revision);
+  EXPECT_TRUE(s->UpdateMap(frame, 1.0).ok());  // equal stamps are fine
+  // A map of another configuration is refused; a fresh one replaces.
+  map::OccupancyMapConfig other = s->config().map;
+  other.resolution_m = 0.2;
+  EXPECT_EQ(s->ReplaceMap(map::OccupancyMap(other)).code(),
+            absl::StatusCode::kInvalidArgument);
+  ASSERT_TRUE(s->ReplaceMap(map::OccupancyMap(s->config().map)).ok());
+  EXPECT_EQ(s->map().State(Vector3d(3.1, 0, 1)), map::CellState::kUnknown);
+  EXPECT_FALSE(s->candidates().has_value());
+  EXPECT_TRUE(s->has_active());
 }
 
 }  // namespace

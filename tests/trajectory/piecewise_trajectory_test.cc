@@ -194,5 +194,56 @@ TEST(PiecewiseTrajectoryTest, AppendAfterTruncatedJoinsAtTheCut) {
   EXPECT_LT((cut.Position(1.1) - branch.Position(0.5)).norm(), 1e-12);
 }
 
+TEST(PiecewiseTrajectoryTest, FromPartsRebuildsExactly) {
+  const UniformBspline prefix = Prefix();
+  PiecewiseTrajectory flown;
+  ASSERT_TRUE(flown.Append(prefix).ok());
+  PiecewiseTrajectory cut = flown.Truncated(0.6);
+  ASSERT_TRUE(cut.Append(Candidate(prefix.StateAt(0.6), 1.0)).ok());
+  cut = cut.Truncated(1.2);  // ends inside the second segment
+  std::vector<PiecewiseTrajectory::Segment> segments;
+  std::vector<double> starts;
+  for (int i = 0; i < cut.num_segments(); ++i) {
+    segments.push_back(cut.segment(i));
+    starts.push_back(cut.segment_start(i));
+  }
+  auto rebuilt =
+      PiecewiseTrajectory::FromParts(segments, starts, cut.Duration());
+  ASSERT_TRUE(rebuilt.ok()) << rebuilt.status();
+  EXPECT_EQ(rebuilt->Duration(), cut.Duration());
+  for (double t = 0.0; t <= 1.3; t += 0.01) {
+    ASSERT_EQ(rebuilt->Position(t), cut.Position(t)) << t;
+    ASSERT_EQ(rebuilt->Acceleration(t), cut.Acceleration(t)) << t;
+  }
+  // One segment cut at 0 (Truncated(0)) is a valid trajectory too.
+  EXPECT_TRUE(PiecewiseTrajectory::FromParts({prefix}, {0.0}, 0.0).ok());
+}
+
+TEST(PiecewiseTrajectoryTest, FromPartsRejectsInconsistentParts) {
+  const UniformBspline prefix = Prefix();  // 1.0 s
+  const Polynomial7 next = Candidate(prefix.StateAt(1.0), 1.0);
+  using P = PiecewiseTrajectory;
+  const auto code = [](const absl::StatusOr<P>& r) {
+    return r.status().code();
+  };
+  const auto kInvalid = absl::StatusCode::kInvalidArgument;
+  EXPECT_EQ(code(P::FromParts({}, {}, 0.0)), kInvalid);
+  EXPECT_EQ(code(P::FromParts({prefix}, {0.0, 1.0}, 1.0)), kInvalid);
+  EXPECT_EQ(code(P::FromParts({prefix}, {0.1}, 1.0)), kInvalid);
+  // The second start beyond the first segment's end, or not increasing.
+  EXPECT_EQ(code(P::FromParts({prefix, next}, {0.0, 1.5}, 2.0)), kInvalid);
+  EXPECT_EQ(code(P::FromParts({prefix, next}, {0.0, 0.0}, 1.0)), kInvalid);
+  // Duration beyond the last segment's end, or before its start.
+  EXPECT_EQ(code(P::FromParts({prefix, next}, {0.0, 1.0}, 2.5)), kInvalid);
+  EXPECT_EQ(code(P::FromParts({prefix, next}, {0.0, 1.0}, 1.0)), kInvalid);
+  EXPECT_THAT(
+      std::string(
+          P::FromParts({prefix, next}, {0.0, 1.5}, 2.0).status().message()),
+      HasSubstr("starts[1]"));
+  EXPECT_TRUE(P::FromParts({prefix, next}, {0.0, 1.0}, 2.0).ok());
+  EXPECT_EQ(code(P::FromParts({prefix, Polynomial7()}, {0.0, 1.0}, 1.0)),
+            kInvalid);
+}
+
 }  // namespace
 }  // namespace blindspot::trajectory

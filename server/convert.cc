@@ -1,0 +1,2 @@
+// Placeholder until the conversions land (see convert.h).
+#include "server/convert.h"
