@@ -12,11 +12,14 @@
 // backoffs included. A retried call makes at most max_attempts attempts,
 // waiting initial_backoff, then twice that, ... (at most max_backoff)
 // between them, and stops early when the next wait would pass the deadline;
-// it returns the last attempt's status. Retried: CreateVehicle (idempotent
-// on the id: a retry that finds the vehicle created by a lost first attempt
-// answers created = false), GetVehicle, UpdateVehicleConfig, DeleteVehicle,
-// ListVehicles, ExportMap, HealthCheck. Never retried: UpdateMap,
-// PlanInitial, ClassifyOcclusion, GetBestCandidate, Step, ImportMap.
+// it returns the last attempt's status. Each wait also resets the channel's
+// reconnect backoff, so a server that came up meanwhile is reached on the
+// next attempt (not after gRPC's own reconnect backoff of about 1 s).
+// Only UNAVAILABLE is retried (never DEADLINE_EXCEEDED). Retried: CreateVehicle
+// (idempotent on the id: a retry that finds the vehicle created by a lost first
+// attempt answers created = false), GetVehicle, UpdateVehicleConfig,
+// DeleteVehicle, ListVehicles, ExportMap, HealthCheck. Never retried:
+// UpdateMap, PlanInitial, ClassifyOcclusion, GetBestCandidate, Step, ImportMap.
 // A vehicle id with bytes outside printable ASCII cannot travel in the
 // routing header: such calls return INVALID_ARGUMENT without being sent.
 //
@@ -27,7 +30,7 @@
 //   v1::CreateVehicleRequest create;
 //   create.set_vehicle_id("uav1");
 //   absl::StatusOr<v1::CreateVehicleResponse> r =
-//   (*client)->CreateVehicle(create);
+//       (*client)->CreateVehicle(create);
 //
 // Thread safety: thread-safe; one Client (one channel) may serve many
 // threads and vehicles.

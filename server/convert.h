@@ -51,11 +51,20 @@ namespace blindspot::server {
 // wire's sensor.range_m sets both map.max_range_m and
 // occlusion.sensor_range_m, and limits.max_accel_mps2 both
 // planner.max_accel_mps2 and occlusion.max_accel_mps2. A window_size_m or
-// bounds_m message that is present replaces the default as a whole.
+// bounds_m message that is present replaces the default as a whole; a
+// bounds_m box with min_m all -inf and max_m all +inf means unbounded (the
+// form ToProto writes for an unbounded map), other non-finite corners and
+// min > max in an axis are InvalidArgument naming "config.map.bounds_m".
+// planner.astar.unknown_is_occupied (not on the wire) is set from the mode,
+// as VehicleSession::Create does. Errors name the wire path
+// ("config.limits.max_speed_mps must be finite and > 0, ..."). Cost: O(1).
 absl::StatusOr<session::SessionConfig> ToSessionConfig(
     const v1::VehicleConfig& config, const session::SessionConfig& defaults);
 
-// Every field set (the effective values).
+// Every field set (the effective values); an unbounded map has bounds_m
+// min_m = (-inf, -inf, -inf), max_m = (+inf, +inf, +inf). For a config that
+// passes ValidateSessionConfig with unknown_is_occupied matching its mode,
+// ToSessionConfig(ToProto(c), anything) == c exactly.
 v1::VehicleConfig ToProto(const session::SessionConfig& config);
 
 // The path of the first field whose value differs ("planner.astar.
@@ -65,7 +74,9 @@ std::optional<std::string> FirstDifference(const v1::VehicleConfig& a,
                                            const v1::VehicleConfig& b);
 
 // Whether `update` sets a field of the map section (which is fixed after
-// CreateVehicle); the path of the first such field.
+// CreateVehicle); the path of the first such field ("map.resolution_m").
+// sensor.range_m counts too ("sensor.range_m"): it is also the map's
+// max_range_m. A present but empty `map` message sets nothing.
 std::optional<std::string> FirstMapField(const v1::VehicleConfig& update);
 
 // ------------------------------------------------------------- state, goal
@@ -135,14 +146,16 @@ v1::PointCloud ToProto(const std::vector<Eigen::Vector3f>& points_world,
 // -------------------------------------------------------------- trajectory
 
 // Samples every sample_interval_s from 0 and at Duration() last when
-// sample_interval_s > 0.
+// sample_interval_s > 0 and CheckSampleInterval accepts it (otherwise no
+// samples: check it first to report the error). Clears *out first.
 void ToProto(const trajectory::PiecewiseTrajectory& trajectory,
              double start_stamp_s, uint64_t trajectory_id,
              double sample_interval_s, v1::Trajectory* out);
 // INVALID_ARGUMENT naming the field for malformed segments (degree 0, too
 // few control points, coefficient count != 8, non-finite numbers, starts
 // not increasing or not matching the previous segments, duration beyond the
-// segments). Samples are ignored.
+// segments). Samples are ignored. No segments with duration_s 0 is the
+// empty trajectory (what ToProto writes for one).
 absl::StatusOr<trajectory::PiecewiseTrajectory> FromProto(
     const v1::Trajectory& trajectory, const std::string& field);
 
@@ -165,6 +178,7 @@ absl::StatusOr<occlusion::CandidateSet> FromProto(const v1::CandidateSet& set,
 // The decision fields of a CandidateDecision (its set goes separately).
 v1::SwitchDecision ToProto(const session::CandidateDecision& decision);
 v1::Decision ToProto(const session::DecisionRecord& record);
+// An UNSPECIFIED or unknown kind becomes the core default (kPlanInitial).
 session::DecisionRecord FromProto(const v1::Decision& decision);
 v1::SessionCounters ToProto(const session::SessionCounters& counters);
 session::SessionCounters FromProto(const v1::SessionCounters& counters);
@@ -174,8 +188,32 @@ v1::PlannerMode ToProto(session::PlannerMode mode);
 v1::OcclusionClass ToProto(occlusion::OcclusionClass c);
 v1::DecisionKind ToProto(session::DecisionKind kind);
 v1::SwitchKind ToProto(occlusion::SwitchKind kind);
+v1::DetectionReason ToProto(occlusion::DetectionReason reason);
+v1::CandidateState ToProto(occlusion::CandidateState state);
+v1::DropReason ToProto(occlusion::DropReason reason);
 
-// The vehicle's status as GetVehicle reports it.
+// The reverse mappings: InvalidArgument naming `field` for UNSPECIFIED
+// (except PlannerMode, whose UNSPECIFIED is kFramework) and for values
+// outside the enum. DropReason's 0 is NONE, a valid value.
+absl::StatusOr<session::PlannerMode> FromProto(v1::PlannerMode mode,
+                                               const std::string& field);
+absl::StatusOr<occlusion::OcclusionClass> FromProto(v1::OcclusionClass c,
+                                                    const std::string& field);
+absl::StatusOr<session::DecisionKind> FromProto(v1::DecisionKind kind,
+                                                const std::string& field);
+absl::StatusOr<occlusion::SwitchKind> FromProto(v1::SwitchKind kind,
+                                                const std::string& field);
+absl::StatusOr<occlusion::DetectionReason> FromProto(v1::DetectionReason reason,
+                                                     const std::string& field);
+absl::StatusOr<occlusion::CandidateState> FromProto(v1::CandidateState state,
+                                                    const std::string& field);
+absl::StatusOr<occlusion::DropReason> FromProto(v1::DropReason reason,
+                                                const std::string& field);
+
+// The vehicle's status as GetVehicle reports it. last_stamp_s (the last
+// state stamp; unset before the first) and goal_reached come from
+// session.Snapshot(), which copies the active trajectory and the live
+// candidate set: O(size of both).
 v1::VehicleStatus StatusOf(const session::VehicleSession& session);
 
 }  // namespace blindspot::server

@@ -28,6 +28,8 @@
 
 namespace blindspot::server {
 
+class WorkerPool;
+
 struct ServerOptions {
   // host:port to listen on; port 0 picks a free one (see port()).
   std::string listen_address = "127.0.0.1:50051";
@@ -50,6 +52,12 @@ struct ServerOptions {
   std::string vehicle_defaults_file;
   // The defaults before the file is applied (the paper's).
   session::SessionConfig base_vehicle_defaults;
+  // Vehicle calls without the routing header x-blindspot-vehicle are
+  // FAILED_PRECONDITION (behind a load balancer that hashes on it).
+  bool require_routing_header = false;
+  // ImportMap: the largest map accepted, bytes (RESOURCE_EXHAUSTED beyond);
+  // 0 means 64 * max_message_bytes.
+  int64_t max_import_bytes = 0;
 };
 
 // InvalidArgument naming the offending option (rules between fields too).
@@ -72,6 +80,10 @@ class PlannerServer {
   absl::Status Shutdown(absl::Duration drain);
   // Blocks until Shutdown() has completed.
   void Wait();
+
+  // The planning workers, for tests that need them busy (e.g. to let a
+  // deadline pass while a call is queued). Valid until Shutdown().
+  WorkerPool& worker_pool_for_testing();
 
  private:
   struct Impl;

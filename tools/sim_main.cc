@@ -5,12 +5,21 @@
 //   build/bin/blindspot-sim --scenario=scenarios/partial/route_1.json
 //       --planner=all --trials=3 --report=out.json --plot=out.svg
 //
+//   build/bin/blindspot-sim --scenario=scenarios/full/a.json
+//       --server=127.0.0.1:50051 --report=out.json
+//
+// With --server every trial flies through that server (one vehicle per
+// trial, created at its start and deleted at its end; client/sim_backend.h)
+// and gives the same report as in-process, except the measured compute
+// times.
+//
 // Exit status: 0 when the simulation ran (whatever the outcomes), 2 for a bad
 // scenario file or flag (the message names the field), 1 for an internal
-// failure.
+// failure or a server error (the message is the server's status).
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -23,6 +32,10 @@
 #include "core/sim/scenario.h"
 #include "core/sim/svg_plot.h"
 #include "core/sim/world.h"
+#if BLINDSPOT_HAVE_SIM_REMOTE
+#include "client/client.h"
+#include "client/sim_backend.h"
+#endif
 
 ABSL_FLAG(std::string, scenario, "", "scenario file (JSON), required");
 ABSL_FLAG(std::string, planner, "framework",
@@ -31,8 +44,8 @@ ABSL_FLAG(std::string, planner, "framework",
 ABSL_FLAG(int, trials, 0, "number of trials (0: the scenario's)");
 ABSL_FLAG(int, seed, -1, "seed of trial 0 (-1: the scenario's)");
 ABSL_FLAG(std::string, server, "",
-          "HOST:PORT of a blindspot server to fly through (not available "
-          "yet: the service lands with the gRPC API)");
+          "HOST:PORT of a blindspot server to fly every trial through (empty: "
+          "the in-process planner)");
 ABSL_FLAG(std::string, report, "",
           "write the JSON report here; with several planners one file per "
           "planner, NAME.PLANNER.json");
@@ -75,11 +88,25 @@ bool WriteFile(const std::string& path, const std::string& text) {
 int Run() {
   const std::string path = absl::GetFlag(FLAGS_scenario);
   if (path.empty()) return Fail(2, "--scenario is required");
-  if (!absl::GetFlag(FLAGS_server).empty()) {
-    return Fail(2,
-                "--server: flying through a server needs the gRPC service, "
-                "which is not built yet; run without --server");
+  const std::string server = absl::GetFlag(FLAGS_server);
+#if BLINDSPOT_HAVE_SIM_REMOTE
+  std::unique_ptr<blindspot::Client> client;
+  if (!server.empty()) {
+    blindspot::ClientOptions client_options;
+    client_options.target = server;
+    auto connected = blindspot::Client::Connect(client_options);
+    if (!connected.ok()) {
+      return Fail(2, "--server: " + connected.status().ToString());
+    }
+    client = *std::move(connected);
   }
+#else
+  if (!server.empty()) {
+    return Fail(2,
+                "--server: this blindspot-sim was built without the gRPC "
+                "client (blindspot_sim_remote); run without --server");
+  }
+#endif
   auto scenario = blindspot::sim::LoadScenarioFile(path);
   if (!scenario.ok()) return Fail(2, std::string(scenario.status().message()));
   if (absl::GetFlag(FLAGS_trials) < 0) return Fail(2, "--trials must be >= 0");
@@ -127,11 +154,24 @@ int Run() {
       const int seed = scenario->seed() + k;
       options.record_trace =
           !absl::GetFlag(FLAGS_plot).empty() && k == plot_trial;
-      auto trial = blindspot::sim::FlyTrial(*scenario, *world, options, seed);
+      absl::StatusOr<TrialResult> trial;
+#if BLINDSPOT_HAVE_SIM_REMOTE
+      if (client != nullptr) {
+        blindspot::sim::RemoteBackend remote(
+            *client,
+            blindspot::sim::SimVehicleId(scenario->name(), mode, seed));
+        trial =
+            blindspot::sim::FlyTrial(*scenario, *world, options, seed, remote);
+      } else {
+        trial = blindspot::sim::FlyTrial(*scenario, *world, options, seed);
+      }
+#else
+      trial = blindspot::sim::FlyTrial(*scenario, *world, options, seed);
+#endif
       if (!trial.ok()) {
         return Fail(1, std::string(session::PlannerModeName(mode)) + " trial " +
                            std::to_string(k) + ": " +
-                           std::string(trial.status().message()));
+                           trial.status().ToString());
       }
       const auto& t = trial->metrics;
       if (progress) {
@@ -186,7 +226,8 @@ int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "Flies a scenario in the closed-loop simulator.\nUsage: blindspot-sim "
       "--scenario=FILE --planner=framework|optimistic|conservative|all "
-      "[--trials=N] [--seed=S] [--report=out.json] [--plot=out.svg]");
+      "[--trials=N] [--seed=S] [--server=HOST:PORT] [--report=out.json] "
+      "[--plot=out.svg]");
   absl::ParseCommandLine(argc, argv);
   return Run();
 }

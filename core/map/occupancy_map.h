@@ -163,6 +163,11 @@ class OccupancyMap {
   // Bumped by every change: insert, SetRegion, load. Scrolling is not a
   // change of the map and leaves it alone.
   uint64_t revision() const { return revision_; }
+  // Raises the revision to at least `revision` (a replaced or restored map
+  // continues its predecessor's count, so revisions never go backwards).
+  void AdvanceRevision(uint64_t revision) {
+    if (revision > revision_) revision_ = revision;
+  }
 
   // --- Window placement -----------------------------------------------------
   // Re-centres the window on `position_world` when it has drifted more than

@@ -243,6 +243,7 @@ absl::Status VehicleSession::ReplaceMap(map::OccupancyMap map) {
         "ReplaceMap: the map was not built with config().map");
   }
   map.SetWindowOrigin(map_.window().origin());
+  map.AdvanceRevision(map_.revision() + 1);
   map_ = std::move(map);
   candidates_.reset();
   return absl::OkStatus();
@@ -349,6 +350,12 @@ absl::StatusOr<PlanResult> VehicleSession::PlanInitial(
   if (absl::Status s = CheckState(state); !s.ok()) return s;
   if (!goal_world.allFinite()) {
     return absl::InvalidArgumentError("goal must be finite");
+  }
+  const Eigen::AlignedBox3d& bounds = config_.map.bounds_m;
+  if (!bounds.isEmpty() && !bounds.contains(goal_world)) {
+    return absl::OutOfRangeError(
+        absl::StrCat("goal ", Fmt(goal_world), " is outside the map bounds ",
+                     Fmt(bounds.min()), " - ", Fmt(bounds.max())));
   }
   map_.MoveWindowTo(state.p);
   absl::StatusOr<initial::InitialPlan> plan =

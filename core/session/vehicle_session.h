@@ -241,8 +241,8 @@ class VehicleSession {
 
   // Replaces the map (e.g. with an imported .bt), which must have been
   // built with config().map (InvalidArgument otherwise); its window is put
-  // where the current one is. Live candidates are dropped; the active
-  // trajectory is kept.
+  // where the current one is and its revision continues the current one's. Live
+  // candidates are dropped; the active trajectory is kept.
   absl::Status ReplaceMap(map::OccupancyMap map);
   const map::OccupancyMap& map() const { return map_; }
   map::OccupancyMap& mutable_map() { return map_; }
@@ -256,7 +256,8 @@ class VehicleSession {
                                             double stamp_s);
 
   // Plans from the reported state to `goal_world` and makes it the active
-  // trajectory (starting at state.stamp_s); discards candidates. Planner
+  // trajectory (starting at state.stamp_s); discards candidates. OutOfRange
+  // when the goal is outside config().map.bounds_m (when set). Planner
   // errors are returned as they are (plan_error.h); the previous active
   // trajectory is then kept.
   absl::StatusOr<PlanResult> PlanInitial(const VehicleState& state,
@@ -292,6 +293,9 @@ class VehicleSession {
   const std::optional<Eigen::Vector3d>& goal() const { return goal_; }
   const std::deque<DecisionRecord>& history() const { return history_; }
   const SessionCounters& counters() const { return counters_; }
+  // Stamp of the last accepted state (PlanInitial, Classify, Best, Step).
+  const std::optional<double>& last_stamp_s() const { return last_stamp_s_; }
+  bool goal_reached() const { return goal_reached_; }
 
  private:
   struct Active {

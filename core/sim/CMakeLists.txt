@@ -1,8 +1,10 @@
 add_library(blindspot_sim
   depth_camera.cc
   flight.cc
+  planner_backend.cc
   report.cc
   scenario.cc
+  session_backend.cc
   svg_plot.cc
   world.cc
 )

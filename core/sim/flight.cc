@@ -9,17 +9,20 @@
 #include "core/sim/depth_camera.h"
 #include "core/sim/report.h"
 #include "core/sim/scenario.h"
+#include "core/sim/session_backend.h"
 
 namespace blindspot::sim {
 namespace {
 
 using Eigen::Vector3d;
 constexpr double kDegToRad = M_PI / 180.0;
+// Decisions kept in TrialResult::last_decisions.
+constexpr int kLastDecisions = 12;
 
 const char* const kOutcomeNames[] = {"SUCCESS", "COLLISION", "TIMEOUT",
                                      "PLANNING_FAILURE"};
 
-bool Planned(const session::StepResult& step) {
+bool Planned(const BackendStep& step) {
   for (const session::DecisionRecord& d : step.decisions) {
     switch (d.kind) {
       case session::DecisionKind::kReplanCollision:
@@ -58,29 +61,6 @@ FanSnapshot Snapshot(const occlusion::CandidateSet& set, double stamp) {
   return fan;
 }
 
-MapSlice SliceOf(const map::OccupancyMap& m, const Eigen::AlignedBox3d& bounds,
-                 double z) {
-  MapSlice slice;
-  slice.z_m = z;
-  slice.resolution_m = m.resolution();
-  const map::Index3 lo = m.IndexOf(bounds.min());
-  const map::Index3 hi = m.IndexOf(bounds.max());
-  slice.origin_m =
-      Eigen::Vector2d(lo.x() * m.resolution(), lo.y() * m.resolution());
-  slice.nx = hi.x() - lo.x() + 1;
-  slice.ny = hi.y() - lo.y() + 1;
-  slice.states.resize(static_cast<size_t>(slice.nx) * slice.ny);
-  const int kz = m.IndexOf(Vector3d(0, 0, z)).z();
-  for (int y = 0; y < slice.ny; ++y) {
-    for (int x = 0; x < slice.nx; ++x) {
-      slice.states[static_cast<size_t>(y) * slice.nx + x] =
-          static_cast<uint8_t>(
-              m.State(map::Index3(lo.x() + x, lo.y() + y, kz)));
-    }
-  }
-  return slice;
-}
-
 }  // namespace
 
 const char* OutcomeName(Outcome outcome) {
@@ -112,21 +92,13 @@ session::SessionConfig SessionConfigFor(const v1::Scenario& s,
   return c;
 }
 
-absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
-                                     const World& world,
-                                     const FlightOptions& options,
-                                     int32_t seed) {
-  if (!(options.replan_rate_hz > 0.0) || !(options.control_dt_s > 0.0) ||
-      !(options.trace_dt_s > 0.0) || !(options.stuck_timeout_s > 0.0)) {
-    return absl::InvalidArgumentError(
-        "replan_rate_hz, control_dt_s, trace_dt_s and stuck_timeout_s must be "
-        "> 0");
-  }
-  absl::StatusOr<std::unique_ptr<session::VehicleSession>> created =
-      session::VehicleSession::Create(SessionConfigFor(scenario, options));
-  if (!created.ok()) return created.status();
-  session::VehicleSession& session = **created;
+namespace {
 
+// The loop of FlyTrial on a created backend.
+absl::StatusOr<TrialResult> FlyCreated(const v1::Scenario& scenario,
+                                       const World& world,
+                                       const FlightOptions& options,
+                                       int32_t seed, PlannerBackend& backend) {
   TrialResult result;
   TrialMetrics& m = result.metrics;
   m.seed = seed;
@@ -163,9 +135,7 @@ absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
   };
   auto sense = [&](double t) -> absl::Status {
     DepthFrameData frame = camera.Render(world, CameraPose(p, yaw), &rng);
-    session::SensorFrame f =
-        session::DepthFrame{frame.View(), frame.T_world_camera};
-    return session.UpdateMap(f, t).status();
+    return backend.UpdateMap(frame.View(), frame.T_world_camera, t);
   };
   auto timed_ms = [](auto&& fn) {
     const auto t0 = std::chrono::steady_clock::now();
@@ -174,44 +144,53 @@ absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
                std::chrono::steady_clock::now() - t0)
         .count();
   };
-  auto finish = [&](Outcome outcome, double t, std::string detail) {
+  auto finish = [&](Outcome outcome, double t,
+                    std::string detail) -> absl::StatusOr<TrialResult> {
     m.outcome = outcome;
     m.detail = std::move(detail);
     m.flight_time_s = t;
-    const session::SessionCounters& c = session.counters();
-    m.replans = c.replans;
-    m.switches = c.switches;
-    m.partial_occlusions = c.partial_occlusions;
-    m.full_occlusions = c.full_occlusions;
-    m.emergency_stops = c.emergency_stops;
-    m.cannot_stop_before_unknown = c.cannot_stop_before_unknown;
+    absl::StatusOr<session::SessionCounters> c = backend.Counters();
+    if (!c.ok()) return c.status();
+    m.replans = c->replans;
+    m.switches = c->switches;
+    m.partial_occlusions = c->partial_occlusions;
+    m.full_occlusions = c->full_occlusions;
+    m.emergency_stops = c->emergency_stops;
+    m.cannot_stop_before_unknown = c->cannot_stop_before_unknown;
     std::tie(m.replan_time_ms_mean, m.replan_time_ms_std) =
         MeanAndSampleStd(m.replan_times_ms);
-    const auto& history = session.history();
-    const size_t keep = std::min<size_t>(history.size(), 12);
-    for (size_t i = history.size() - keep; i < history.size(); ++i) {
-      result.last_decisions.push_back(absl::StrFormat(
-          "%7.2f s  %-18s %s", history[i].stamp_s,
-          session::DecisionKindName(history[i].kind), history[i].detail));
+    absl::StatusOr<std::vector<session::DecisionRecord>> last =
+        backend.LastDecisions(kLastDecisions);
+    if (!last.ok()) return last.status();
+    for (const session::DecisionRecord& d : *last) {
+      result.last_decisions.push_back(
+          absl::StrFormat("%7.2f s  %-18s %s", d.stamp_s,
+                          session::DecisionKindName(d.kind), d.detail));
     }
     if (options.record_trace) {
-      result.trace.known_map =
-          SliceOf(session.map(), session.map().config().bounds_m,
-                  ToEigen(scenario.start()).z());
+      absl::StatusOr<MapSlice> slice =
+          backend.KnownMapSlice(ToEigen(scenario.start()).z());
+      if (!slice.ok()) return slice.status();
+      result.trace.known_map = *std::move(slice);
     }
+    return std::move(result);
   };
 
   // t = 0: look, then plan.
   if (absl::Status s = sense(0.0); !s.ok()) return s;
-  absl::Status plan_status;
-  m.replan_times_ms.push_back(timed_ms([&] {
-    plan_status = session.PlanInitial(state_at(0.0), goal).status();
-  }));
+  absl::StatusOr<PlanAttempt> plan;
+  m.replan_times_ms.push_back(
+      timed_ms([&] { plan = backend.PlanInitial(state_at(0.0), goal); }));
+  if (!plan.ok()) return plan.status();
   m.min_clearance_m = world.Distance(p, clearance_cap);
-  if (!plan_status.ok()) {
-    finish(Outcome::kPlanningFailure, 0.0,
-           absl::StrFormat("initial plan failed: %s", plan_status.message()));
-    return result;
+  if (!plan->planner_status.ok()) {
+    return finish(Outcome::kPlanningFailure, 0.0,
+                  absl::StrFormat("initial plan failed: %s",
+                                  plan->planner_status.message()));
+  }
+  if (backend.active_trajectory() == nullptr) {
+    return absl::InternalError(
+        "the planner reported a plan but hands out no trajectory");
   }
 
   double next_sensor = sensor_dt, next_replan = replan_dt, next_trace = 0.0;
@@ -222,8 +201,8 @@ absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
   for (int64_t k = 1; k <= steps; ++k) {
     const double t = k * dt;
     // Fly: sample the active trajectory (at rest at its end).
-    const trajectory::PiecewiseTrajectory& traj = *session.active_trajectory();
-    const double local = t - session.active_start_stamp_s();
+    const trajectory::PiecewiseTrajectory& traj = *backend.active_trajectory();
+    const double local = t - backend.active_start_stamp_s();
     const Vector3d p_prev = p;
     p = traj.Position(local);
     v = local < traj.Duration() ? traj.Velocity(local) : Vector3d::Zero();
@@ -237,23 +216,21 @@ absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
       next_trace += options.trace_dt_s;
     }
     if (clearance < radius) {
-      finish(Outcome::kCollision, t,
-             absl::StrFormat("touched an obstacle at (%.2f, %.2f, %.2f)", p.x(),
-                             p.y(), p.z()));
-      return result;
+      return finish(Outcome::kCollision, t,
+                    absl::StrFormat("touched an obstacle at (%.2f, %.2f, %.2f)",
+                                    p.x(), p.y(), p.z()));
     }
     // The bounds are the flyable volume: floor, ceiling and outer walls.
     if (world.bounds().exteriorDistance(p) > 0.0 ||
         (p - world.bounds().min()).minCoeff() < radius ||
         (world.bounds().max() - p).minCoeff() < radius) {
-      finish(Outcome::kCollision, t,
-             absl::StrFormat("left the flyable bounds at (%.2f, %.2f, %.2f)",
-                             p.x(), p.y(), p.z()));
-      return result;
+      return finish(
+          Outcome::kCollision, t,
+          absl::StrFormat("left the flyable bounds at (%.2f, %.2f, %.2f)",
+                          p.x(), p.y(), p.z()));
     }
     if ((p - goal).norm() <= scenario.goal_tolerance_m()) {
-      finish(Outcome::kSuccess, t, "within goal tolerance");
-      return result;
+      return finish(Outcome::kSuccess, t, "within goal tolerance");
     }
     if (t >= next_sensor - 1e-9) {
       next_sensor += sensor_dt;
@@ -261,46 +238,79 @@ absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
     }
     if (t >= next_replan - 1e-9) {
       next_replan += replan_dt;
-      absl::StatusOr<session::StepResult> step;
-      const double ms =
-          timed_ms([&] { step = session.Step(nullptr, state_at(t)); });
+      absl::StatusOr<BackendStep> step;
+      const double ms = timed_ms([&] { step = backend.Step(state_at(t)); });
       if (!step.ok()) return step.status();
+      if (backend.active_trajectory() == nullptr) {
+        return absl::InternalError("the planner's step left no trajectory");
+      }
       if (Planned(*step)) m.replan_times_ms.push_back(ms);
       if (options.record_trace) {
         for (const session::DecisionRecord& d : step->decisions) {
           if (d.kind == session::DecisionKind::kCandidatesCreated &&
-              session.candidates()) {
-            result.trace.fans.push_back(Snapshot(*session.candidates(), t));
+              step->created_candidates) {
+            result.trace.fans.push_back(Snapshot(*step->created_candidates, t));
             fan_of_active = static_cast<int>(result.trace.fans.size()) - 1;
           }
           if (d.kind == session::DecisionKind::kSwitch && fan_of_active >= 0 &&
-              step->candidate_decision && step->candidate_decision->decision) {
+              step->switched_candidate_index) {
             result.trace.fans[fan_of_active].chosen =
-                step->candidate_decision->decision->candidate_index;
+                *step->switched_candidate_index;
           }
         }
       }
       // Stopped at the end of the trajectory short of the goal.
-      const double end = session.active_start_stamp_s() +
-                         session.active_trajectory()->Duration();
+      const double end = backend.active_start_stamp_s() +
+                         backend.active_trajectory()->Duration();
       if (t >= end) {
         if (stuck_since < 0.0) stuck_since = t;
         if (t - stuck_since >= options.stuck_timeout_s) {
-          finish(Outcome::kPlanningFailure, t,
-                 absl::StrFormat("stopped %.1f s short of the goal with no "
-                                 "trajectory to fly",
-                                 t - stuck_since));
-          return result;
+          return finish(Outcome::kPlanningFailure, t,
+                        absl::StrFormat("stopped %.1f s short of the goal "
+                                        "with no trajectory to fly",
+                                        t - stuck_since));
         }
       } else {
         stuck_since = -1.0;
       }
     }
   }
-  finish(
+  return finish(
       Outcome::kTimeout, scenario.timeout_s(),
       absl::StrFormat("%.0f s of simulated time passed", scenario.timeout_s()));
+}
+
+}  // namespace
+
+absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
+                                     const World& world,
+                                     const FlightOptions& options, int32_t seed,
+                                     PlannerBackend& backend) {
+  if (!(options.replan_rate_hz > 0.0) || !(options.control_dt_s > 0.0) ||
+      !(options.trace_dt_s > 0.0) || !(options.stuck_timeout_s > 0.0)) {
+    return absl::InvalidArgumentError(
+        "replan_rate_hz, control_dt_s, trace_dt_s and stuck_timeout_s must be "
+        "> 0");
+  }
+  if (absl::Status s = backend.Create(SessionConfigFor(scenario, options));
+      !s.ok()) {
+    return s;
+  }
+  absl::StatusOr<TrialResult> result =
+      FlyCreated(scenario, world, options, seed, backend);
+  // Release the vehicle whatever happened; a failure to release matters
+  // only when the trial itself went through.
+  const absl::Status closed = backend.Close();
+  if (result.ok() && !closed.ok()) return closed;
   return result;
+}
+
+absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
+                                     const World& world,
+                                     const FlightOptions& options,
+                                     int32_t seed) {
+  SessionBackend backend;
+  return FlyTrial(scenario, world, options, seed, backend);
 }
 
 }  // namespace blindspot::sim

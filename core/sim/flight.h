@@ -5,13 +5,18 @@
 // at the replanning rate, and the trial ends with SUCCESS, COLLISION,
 // TIMEOUT or PLANNING_FAILURE.
 //
-// The planner is reached through PlannerBackend, so the same loop flies the
-// in-process session or (later) a remote server.
+// The planner is reached through PlannerBackend (core/sim/planner_backend.h),
+// so the same loop flies the in-process session (SessionBackend) or a
+// remote server (RemoteBackend, client/sim_backend.h), with the same result
+// for the same scenario, planner and seed.
 //
 // Usage:
 //   FlightOptions options;
 //   options.mode = session::PlannerMode::kFramework;
-//   TrialResult r = FlyTrial(scenario, world, options, /*seed=*/1);
+//   absl::StatusOr<TrialResult> r =
+//       FlyTrial(scenario, world, options, /*seed=*/1);  // in-process
+//   RemoteBackend remote(client, vehicle_id);
+//   r = FlyTrial(scenario, world, options, /*seed=*/1, remote);
 #ifndef BLINDSPOT_CORE_SIM_FLIGHT_H_
 #define BLINDSPOT_CORE_SIM_FLIGHT_H_
 
@@ -20,6 +25,7 @@
 #include "absl/status/statusor.h"
 #include "blindspot/sim/v1/scenario.pb.h"
 #include "core/session/vehicle_session.h"
+#include "core/sim/planner_backend.h"
 #include "core/sim/trial.h"
 #include "core/sim/world.h"
 
@@ -47,12 +53,22 @@ struct FlightOptions {
 session::SessionConfig SessionConfigFor(const v1::Scenario& scenario,
                                         const FlightOptions& options);
 
-// Flies trial `seed` (start jitter and depth noise drawn from it).
-// InvalidArgument when the scenario or options are inconsistent.
+// Flies trial `seed` (start jitter and depth noise drawn from it) with the
+// in-process planner (a SessionBackend). InvalidArgument when the scenario
+// or options are inconsistent.
 absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
                                      const World& world,
                                      const FlightOptions& options,
                                      int32_t seed);
+
+// The same trial through `backend`, which must be fresh: the loop calls
+// Create(SessionConfigFor(scenario, options)) first and Close() last
+// (also when the trial fails). A status of the backend ends the trial with
+// that status; a failed Close only when the trial itself went through.
+absl::StatusOr<TrialResult> FlyTrial(const v1::Scenario& scenario,
+                                     const World& world,
+                                     const FlightOptions& options, int32_t seed,
+                                     PlannerBackend& backend);
 
 }  // namespace blindspot::sim
 

@@ -398,6 +398,17 @@ TEST(VehicleSessionTest, ReconfigureKeepsTheMapSectionFixed) {
   EXPECT_TRUE(s->config().planner.astar.unknown_is_occupied);
 }
 
+TEST(VehicleSessionTest, GoalOutsideTheBoundsIsOutOfRange) {
+  std::unique_ptr<VehicleSession> s = MidFlight();
+  const uint64_t id = s->active_id();
+  // WallWorldConfig bounds: x in [-2, 12].
+  EXPECT_EQ(s->PlanInitial(At(Vector3d(0, 0, 1), 1.0), Vector3d(13, 0, 1))
+                .status()
+                .code(),
+            absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(s->active_id(), id);
+}
+
 TEST(VehicleSessionTest, ReplaceMapAndMapStampsGoForward) {
   std::unique_ptr<VehicleSession> s = MidFlight();
   std::vector<Eigen::Vector3f> points = {{5.f, 0.f, 1.f}};
@@ -413,7 +424,9 @@ TEST(VehicleSessionTest, ReplaceMapAndMapStampsGoForward) {
   other.resolution_m = 0.2;
   EXPECT_EQ(s->ReplaceMap(map::OccupancyMap(other)).code(),
             absl::StatusCode::kInvalidArgument);
+  const uint64_t before_replace = s->map().revision();
   ASSERT_TRUE(s->ReplaceMap(map::OccupancyMap(s->config().map)).ok());
+  EXPECT_GT(s->map().revision(), before_replace);
   EXPECT_EQ(s->map().State(Vector3d(3.1, 0, 1)), map::CellState::kUnknown);
   EXPECT_FALSE(s->candidates().has_value());
   EXPECT_TRUE(s->has_active());

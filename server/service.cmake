@@ -1,0 +1,27 @@
+# The gRPC service (planner_service.h), its registry and worker pool, the
+# server (server.h) and the blindspot-server binary. Included from
+# server/CMakeLists.txt (after persistence.cmake, if present).
+add_library(blindspot_server
+  server.cc
+  planner_service.cc
+  vehicle_registry.cc
+  worker_pool.cc
+  status_convert.cc)
+target_include_directories(blindspot_server PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(blindspot_server
+  PUBLIC blindspot_convert blindspot_session blindspot_api_proto
+         gRPC::grpc++ gRPC::grpc++_reflection
+         absl::status absl::statusor absl::synchronization absl::flat_hash_map
+         absl::time
+  PRIVATE blindspot_octomap absl::strings absl::str_format
+          protobuf::libprotobuf)
+if(TARGET blindspot_persistence)
+  target_link_libraries(blindspot_server PRIVATE blindspot_persistence)
+  target_compile_definitions(blindspot_server PRIVATE BLINDSPOT_HAVE_PERSISTENCE=1)
+else()
+  target_compile_definitions(blindspot_server PRIVATE BLINDSPOT_HAVE_PERSISTENCE=0)
+endif()
+
+add_executable(blindspot-server main.cc)
+target_link_libraries(blindspot-server PRIVATE blindspot_server
+  absl::flags absl::flags_parse absl::flags_usage absl::time)

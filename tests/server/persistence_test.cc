@@ -1,0 +1,873 @@
+#include "server/persistence.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+#include <octomap/OcTree.h>
+#include <stdlib.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <iterator>
+#include <set>
+#include <string>
+#include <thread>
+#include <tuple>
+#include <vector>
+
+#include "absl/strings/match.h"
+#include "google/protobuf/util/json_util.h"
+#include "google/protobuf/util/message_differencer.h"
+#include "server/convert.h"
+#include "tests/session/wall_world.h"
+
+namespace blindspot::server {
+namespace {
+
+namespace fs = std::filesystem;
+using Eigen::AlignedBox3d;
+using Eigen::Vector3d;
+using session::PlannerMode;
+using session::SessionSnapshot;
+using session::StepResult;
+using session::VehicleSession;
+using session::VehicleState;
+using ::testing::HasSubstr;
+
+// ------------------------------------------------------------------ helpers
+
+class PersistenceTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    std::string pattern = ::testing::TempDir();
+    if (pattern.empty() || pattern.back() != '/') pattern += '/';
+    pattern += "persistence_XXXXXX";
+    ASSERT_NE(mkdtemp(pattern.data()), nullptr);
+    root_ = pattern;
+    data_dir_ = root_ + "/data";
+  }
+  void TearDown() override {
+    std::error_code ec;
+    fs::remove_all(root_, ec);
+  }
+
+  std::unique_ptr<VehicleStore> OpenStore() {
+    absl::StatusOr<std::unique_ptr<VehicleStore>> store =
+        VehicleStore::Open(data_dir_);
+    EXPECT_TRUE(store.ok()) << store.status();
+    return store.ok() ? *std::move(store) : nullptr;
+  }
+
+  // A restart: the store closed, a new one opened, everything loaded.
+  std::vector<StoredVehicle> Reload(std::unique_ptr<VehicleStore>* store,
+                                    std::vector<std::string>* warnings) {
+    store->reset();
+    *store = OpenStore();
+    if (*store == nullptr) return {};
+    absl::StatusOr<std::vector<StoredVehicle>> loaded =
+        (*store)->LoadAll(session::SessionConfig{}, warnings);
+    EXPECT_TRUE(loaded.ok()) << loaded.status();
+    return loaded.ok() ? *std::move(loaded) : std::vector<StoredVehicle>{};
+  }
+
+  std::string root_;
+  std::string data_dir_;
+};
+
+VehicleState At(const Vector3d& p, double stamp) {
+  VehicleState s;
+  s.p = p;
+  s.stamp_s = stamp;
+  return s;
+}
+
+// The state of a vehicle flying its active trajectory exactly, at a stamp.
+VehicleState OnActive(const VehicleSession& s, double stamp) {
+  const trajectory::PiecewiseTrajectory& traj = *s.active_trajectory();
+  const double t = stamp - s.active_start_stamp_s();
+  VehicleState st = At(traj.Position(t), stamp);
+  st.v = traj.Velocity(t);
+  st.a = traj.Acceleration(t);
+  return st;
+}
+
+// Points on the face of a box nearest to a sensor at smaller x.
+std::vector<Eigen::Vector3f> FacePoints(const AlignedBox3d& box, double step) {
+  std::vector<Eigen::Vector3f> points;
+  for (double y = box.min().y(); y <= box.max().y() + 1e-9; y += step) {
+    for (double z = box.min().z(); z <= box.max().z() + 1e-9; z += step) {
+      points.emplace_back(box.min().x() + 0.01, y, z);
+    }
+  }
+  return points;
+}
+
+// A hidden box beside the wall (seen through the sensor in later cycles).
+const AlignedBox3d kHiddenBox(Vector3d(3.4, 2.6, 0.2), Vector3d(3.6, 6.0, 2.5));
+
+// A vehicle in the middle of a flight in the wall world: planned, a few
+// cycles flown, some of them with a point cloud fused (so the map holds
+// cells fused by the sensor, not only seeded ones).
+std::unique_ptr<VehicleSession> MidFlight(PlannerMode mode) {
+  absl::StatusOr<std::unique_ptr<VehicleSession>> created =
+      VehicleSession::Create(testing::WallWorldConfig(mode));
+  EXPECT_TRUE(created.ok()) << created.status();
+  if (!created.ok()) return nullptr;
+  std::unique_ptr<VehicleSession> s = *std::move(created);
+  testing::SeedWallWorld(&s->mutable_map());
+  absl::StatusOr<session::PlanResult> plan =
+      s->PlanInitial(At(Vector3d(0, 0, 1), 0.0), Vector3d(8, 0, 1));
+  EXPECT_TRUE(plan.ok()) << plan.status();
+  if (!plan.ok()) return nullptr;
+  const std::vector<Eigen::Vector3f> points = FacePoints(kHiddenBox, 0.1);
+  for (int k = 1; k <= 5; ++k) {
+    const VehicleState st = OnActive(*s, 0.1 * k);
+    session::SensorFrame frame = session::PointCloudFrame{&points, st.p};
+    absl::StatusOr<StepResult> step =
+        s->Step(k % 2 == 0 ? &frame : nullptr, st);
+    EXPECT_TRUE(step.ok()) << step.status();
+  }
+  return s;
+}
+
+std::vector<std::string> ListDir(const std::string& dir) {
+  std::vector<std::string> names;
+  std::error_code ec;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end;
+       it.increment(ec)) {
+    names.push_back(it->path().filename().string());
+  }
+  std::sort(names.begin(), names.end());
+  return names;
+}
+
+// The one committed file of a kind ("map." + ".bt", "config." + ".json").
+std::string FindFile(const std::string& dir, const std::string& prefix,
+                     const std::string& suffix) {
+  std::string found;
+  for (const std::string& name : ListDir(dir)) {
+    if (absl::StartsWith(name, prefix) && absl::EndsWith(name, suffix)) {
+      EXPECT_TRUE(found.empty()) << "two files " << found << ", " << name;
+      found = name;
+    }
+  }
+  EXPECT_FALSE(found.empty())
+      << "no " << prefix << "*" << suffix << " in " << dir;
+  return dir + "/" + found;
+}
+
+std::string ReadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+void WriteFile(const std::string& path, const std::string& bytes) {
+  std::ofstream out(path, std::ios::binary | std::ios::trunc);
+  out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+  ASSERT_TRUE(out.good()) << path;
+}
+
+// FNV-1a 64 as specified (offset basis 0xcbf29ce484222325, prime
+// 0x100000001b3), to rewrite state.pb files the way a valid save would.
+uint64_t Fnv1a64(const std::string& bytes) {
+  uint64_t hash = 0xcbf29ce484222325ull;
+  for (const char c : bytes) {
+    hash = (hash ^ static_cast<unsigned char>(c)) * 0x100000001b3ull;
+  }
+  return hash;
+}
+
+// Applies `edit` to the snapshot in dir/state.pb and writes it back with a
+// valid checksum.
+void RewriteState(const std::string& dir,
+                  const std::function<void(persist::VehicleSnapshot*)>& edit) {
+  persist::StateFile state;
+  ASSERT_TRUE(state.ParseFromString(ReadFile(dir + "/state.pb")));
+  persist::VehicleSnapshot snapshot;
+  ASSERT_TRUE(snapshot.ParseFromString(state.snapshot()));
+  edit(&snapshot);
+  state.set_snapshot(snapshot.SerializeAsString());
+  state.set_snapshot_fnv1a64(Fnv1a64(state.snapshot()));
+  WriteFile(dir + "/state.pb", state.SerializeAsString());
+}
+
+// ------------------------------------------------------------ comparisons
+
+void ExpectSameTrajectory(const trajectory::PiecewiseTrajectory& a,
+                          const trajectory::PiecewiseTrajectory& b) {
+  ASSERT_EQ(a.num_segments(), b.num_segments());
+  EXPECT_EQ(a.Duration(), b.Duration());
+  for (int i = 0; i < a.num_segments(); ++i) {
+    EXPECT_EQ(a.segment_start(i), b.segment_start(i)) << "segment " << i;
+    EXPECT_EQ(a.segment(i).index(), b.segment(i).index()) << "segment " << i;
+  }
+  // Bit-identical at many times, past the end too.
+  const int n = 400;
+  for (int k = 0; k <= n + 20; ++k) {
+    const double t = a.Duration() * k / n;
+    ASSERT_EQ(a.Position(t), b.Position(t)) << "t=" << t;
+    ASSERT_EQ(a.Velocity(t), b.Velocity(t)) << "t=" << t;
+    ASSERT_EQ(a.Acceleration(t), b.Acceleration(t)) << "t=" << t;
+  }
+}
+
+void ExpectSameCounters(const session::SessionCounters& a,
+                        const session::SessionCounters& b) {
+  EXPECT_EQ(a.plans, b.plans);
+  EXPECT_EQ(a.replans, b.replans);
+  EXPECT_EQ(a.replan_failures, b.replan_failures);
+  EXPECT_EQ(a.emergency_stops, b.emergency_stops);
+  EXPECT_EQ(a.partial_occlusions, b.partial_occlusions);
+  EXPECT_EQ(a.full_occlusions, b.full_occlusions);
+  EXPECT_EQ(a.cannot_stop_before_unknown, b.cannot_stop_before_unknown);
+  EXPECT_EQ(a.switches, b.switches);
+  EXPECT_EQ(a.discards, b.discards);
+  EXPECT_EQ(a.no_candidate_fallbacks, b.no_candidate_fallbacks);
+}
+
+void ExpectSameCandidates(const occlusion::CandidateSet& a,
+                          const occlusion::CandidateSet& b) {
+  EXPECT_EQ(a.created_for, b.created_for);
+  EXPECT_EQ(a.rules, b.rules);
+  EXPECT_EQ(a.t_e, b.t_e);
+  EXPECT_EQ(a.p_e, b.p_e);
+  EXPECT_EQ(a.v_e, b.v_e);
+  EXPECT_EQ(a.p_unk, b.p_unk);
+  EXPECT_EQ(a.heading_rad, b.heading_rad);
+  EXPECT_EQ(a.v_exp.has_value(), b.v_exp.has_value());
+  ASSERT_EQ(a.candidates.size(), b.candidates.size());
+  for (size_t i = 0; i < a.candidates.size(); ++i) {
+    const occlusion::Candidate& ca = a.candidates[i];
+    const occlusion::Candidate& cb = b.candidates[i];
+    EXPECT_EQ(ca.state, cb.state) << i;
+    EXPECT_EQ(ca.drop_reason, cb.drop_reason) << i;
+    EXPECT_EQ(ca.score.total, cb.score.total) << i;
+    EXPECT_EQ(ca.duration_s, cb.duration_s) << i;
+    for (double t = 0; t <= ca.duration_s; t += ca.duration_s / 10) {
+      EXPECT_EQ(ca.polynomial.Position(t), cb.polynomial.Position(t)) << i;
+    }
+  }
+}
+
+// Everything Snapshot() reports, except the map revision the candidates
+// were evaluated at (the revision restarts): whether each set is current
+// for its own map must agree.
+void ExpectSameSession(const VehicleSession& a, const VehicleSession& b) {
+  const SessionSnapshot sa = a.Snapshot();
+  const SessionSnapshot sb = b.Snapshot();
+  ASSERT_EQ(sa.active.has_value(), sb.active.has_value());
+  if (sa.active) {
+    ExpectSameTrajectory(sa.active->trajectory, sb.active->trajectory);
+    EXPECT_EQ(sa.active->start_stamp_s, sb.active->start_stamp_s);
+    EXPECT_EQ(sa.active->id, sb.active->id);
+    EXPECT_EQ(sa.active->local_goal, sb.active->local_goal);
+    EXPECT_EQ(sa.active->planned_from, sb.active->planned_from);
+  }
+  ASSERT_EQ(sa.candidates.has_value(), sb.candidates.has_value());
+  if (sa.candidates) {
+    ExpectSameCandidates(*sa.candidates, *sb.candidates);
+    EXPECT_EQ(sa.candidates->evaluated_revision == a.map().revision(),
+              sb.candidates->evaluated_revision == b.map().revision());
+  }
+  EXPECT_EQ(sa.goal, sb.goal);
+  EXPECT_EQ(sa.last_stamp_s, sb.last_stamp_s);
+  EXPECT_EQ(sa.last_map_stamp_s, sb.last_map_stamp_s);
+  EXPECT_EQ(sa.last_position, sb.last_position);
+  EXPECT_EQ(sa.next_trajectory_id, sb.next_trajectory_id);
+  EXPECT_EQ(sa.goal_reached, sb.goal_reached);
+  ExpectSameCounters(sa.counters, sb.counters);
+  EXPECT_EQ(sa.window_origin, sb.window_origin);
+}
+
+// The finest-level cells of an octree's known leaves, with their state.
+std::set<std::tuple<int, int, int, bool>> KnownCells(
+    const octomap::OcTree& tree) {
+  std::set<std::tuple<int, int, int, bool>> cells;
+  const double res = tree.getResolution();
+  for (auto it = tree.begin_leafs(); it != tree.end_leafs(); ++it) {
+    const bool occupied = tree.isNodeOccupied(*it);
+    const int n = static_cast<int>(std::lround(it.getSize() / res));
+    const octomap::point3d c = it.getCoordinate();
+    const double half = it.getSize() / 2;
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) {
+        for (int k = 0; k < n; ++k) {
+          const octomap::OcTreeKey key = tree.coordToKey(
+              c.x() - half + (i + 0.5) * res, c.y() - half + (j + 0.5) * res,
+              c.z() - half + (k + 0.5) * res);
+          cells.emplace(key[0], key[1], key[2], occupied);
+        }
+      }
+    }
+  }
+  return cells;
+}
+
+// Cell by cell: every window cell's state and inflated occupancy, and the
+// octree's known cells (occupied and free).
+void ExpectSameMap(VehicleSession& a, VehicleSession& b) {
+  const map::LocalWindow& wa = a.map().window();
+  const map::LocalWindow& wb = b.map().window();
+  ASSERT_EQ(wa.origin(), wb.origin());
+  ASSERT_EQ(wa.size(), wb.size());
+  int64_t state_mismatches = 0, inflated_mismatches = 0, occupied = 0;
+  for (int z = 0; z < wa.size().z(); ++z) {
+    for (int y = 0; y < wa.size().y(); ++y) {
+      for (int x = 0; x < wa.size().x(); ++x) {
+        const map::Index3 g = wa.origin() + map::Index3(x, y, z);
+        const map::CellState sa = a.map().State(g);
+        if (sa == map::CellState::kOccupied) ++occupied;
+        if (sa != b.map().State(g)) ++state_mismatches;
+        if (a.map().IsInflatedOccupied(g) != b.map().IsInflatedOccupied(g)) {
+          ++inflated_mismatches;
+        }
+      }
+    }
+  }
+  EXPECT_GT(occupied, 0);  // the comparison saw the wall
+  EXPECT_EQ(state_mismatches, 0);
+  EXPECT_EQ(inflated_mismatches, 0);
+  const auto cells_a = KnownCells(a.mutable_map().octree());
+  const auto cells_b = KnownCells(b.mutable_map().octree());
+  EXPECT_GT(cells_a.size(), 1000u);
+  EXPECT_TRUE(cells_a == cells_b) << cells_a.size() << " known cells before, "
+                                  << cells_b.size() << " after";
+}
+
+void ExpectSameStep(const StepResult& a, const StepResult& b) {
+  EXPECT_EQ(a.trajectory_id, b.trajectory_id);
+  EXPECT_EQ(a.trajectory_start_stamp_s, b.trajectory_start_stamp_s);
+  ExpectSameTrajectory(a.trajectory, b.trajectory);
+  EXPECT_EQ(a.goal_reached, b.goal_reached);
+  ASSERT_EQ(a.decisions.size(), b.decisions.size());
+  for (size_t i = 0; i < a.decisions.size(); ++i) {
+    EXPECT_EQ(a.decisions[i].kind, b.decisions[i].kind) << i;
+    EXPECT_EQ(a.decisions[i].detail, b.decisions[i].detail) << i;
+  }
+  ASSERT_EQ(a.occlusion.has_value(), b.occlusion.has_value());
+  if (a.occlusion) {
+    EXPECT_EQ(a.occlusion->occlusion_class, b.occlusion->occlusion_class);
+  }
+  ASSERT_EQ(a.candidate_decision.has_value(), b.candidate_decision.has_value());
+  if (a.candidate_decision) {
+    EXPECT_EQ(a.candidate_decision->kind, b.candidate_decision->kind);
+  }
+  ASSERT_EQ(a.map_update.has_value(), b.map_update.has_value());
+  if (a.map_update) {
+    EXPECT_EQ(a.map_update->active_collision_stamp_s,
+              b.map_update->active_collision_stamp_s);
+  }
+}
+
+bool SameConfig(const v1::VehicleConfig& a, const v1::VehicleConfig& b) {
+  return google::protobuf::util::MessageDifferencer::Equals(a, b);
+}
+
+// ------------------------------------------------------------------- tests
+
+class RoundTripTest : public PersistenceTest,
+                      public ::testing::WithParamInterface<PlannerMode> {};
+
+TEST_P(RoundTripTest, MidFlightVehicleComesBackAndFliesOnTheSame) {
+  std::unique_ptr<VehicleSession> original = MidFlight(GetParam());
+  ASSERT_NE(original, nullptr);
+  ASSERT_TRUE(original->has_active());
+  if (GetParam() == PlannerMode::kFramework) {
+    ASSERT_TRUE(original->candidates().has_value());  // the wall is FULL
+  }
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("drone-1", *original).ok());
+
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].vehicle_id, "drone-1");
+  ASSERT_NE(loaded[0].session, nullptr);
+  VehicleSession& restored = *loaded[0].session;
+  EXPECT_TRUE(SameConfig(loaded[0].config, ToProto(original->config())));
+  EXPECT_TRUE(
+      SameConfig(ToProto(restored.config()), ToProto(original->config())));
+  EXPECT_EQ(restored.config().mode, GetParam());
+  ExpectSameSession(*original, restored);
+  ExpectSameMap(*original, restored);
+
+  // The next cycles decide the same: one without data, one with a cloud of
+  // the hidden box, one more without.
+  const std::vector<Eigen::Vector3f> points = FacePoints(kHiddenBox, 0.1);
+  for (int k = 6; k <= 8; ++k) {
+    SCOPED_TRACE(k);
+    const VehicleState st = OnActive(*original, 0.1 * k);
+    session::SensorFrame frame = session::PointCloudFrame{&points, st.p};
+    const session::SensorFrame* f = k == 7 ? &frame : nullptr;
+    absl::StatusOr<StepResult> a = original->Step(f, st);
+    absl::StatusOr<StepResult> b = restored.Step(f, st);
+    ASSERT_TRUE(a.ok()) << a.status();
+    ASSERT_TRUE(b.ok()) << b.status();
+    ExpectSameStep(*a, *b);
+  }
+  ExpectSameSession(*original, restored);
+  // Stamps keep going forward only, across the restart too.
+  EXPECT_EQ(restored.Step(nullptr, At(Vector3d(0, 0, 1), 0.05)).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+}
+
+INSTANTIATE_TEST_SUITE_P(Modes, RoundTripTest,
+                         ::testing::Values(PlannerMode::kFramework,
+                                           PlannerMode::kOptimistic),
+                         [](const ::testing::TestParamInfo<PlannerMode>& info) {
+                           return std::string(
+                               session::PlannerModeName(info.param));
+                         });
+
+TEST_F(PersistenceTest, VehicleWithoutAPlanComesBackWithout) {
+  session::SessionConfig config;
+  config.mode = PlannerMode::kConservative;
+  config.goal_tolerance_m = 0.75;
+  absl::StatusOr<std::unique_ptr<VehicleSession>> s =
+      VehicleSession::Create(config);
+  ASSERT_TRUE(s.ok());
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("fresh", **s).ok());
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  VehicleSession& r = *loaded[0].session;
+  EXPECT_FALSE(r.has_active());
+  EXPECT_FALSE(r.goal().has_value());
+  EXPECT_FALSE(r.candidates().has_value());
+  EXPECT_EQ(r.config().mode, PlannerMode::kConservative);
+  EXPECT_EQ(r.config().goal_tolerance_m, 0.75);
+  EXPECT_EQ(r.Step(nullptr, At(Vector3d(0, 0, 1), 1.0)).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+}
+
+TEST_F(PersistenceTest, FilesAreAnOctomapBtAndTheConfigAsJson) {
+  std::unique_ptr<VehicleSession> original = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(original, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *original).ok());
+  const std::string dir = store->VehicleDir("v");
+  EXPECT_EQ(dir, data_dir_ + "/vehicles/v");
+
+  // map.*.bt: what SaveBt writes, and OctoMap reads it.
+  const std::string map_path = FindFile(dir, "map.", ".bt");
+  const std::string saved_bt = root_ + "/saved.bt";
+  ASSERT_TRUE(original->mutable_map().SaveBt(saved_bt).ok());
+  EXPECT_TRUE(ReadFile(map_path) == ReadFile(saved_bt));
+  octomap::OcTree tree(0.1);
+  ASSERT_TRUE(tree.readBinary(map_path));
+  EXPECT_GT(tree.getNumLeafNodes(), 0u);
+
+  // config.*.json: protobuf JSON of the effective config.
+  v1::VehicleConfig parsed;
+  ASSERT_TRUE(google::protobuf::util::JsonStringToMessage(
+                  ReadFile(FindFile(dir, "config.", ".json")), &parsed)
+                  .ok());
+  EXPECT_TRUE(SameConfig(parsed, ToProto(original->config())));
+  EXPECT_TRUE(fs::exists(dir + "/state.pb"));
+}
+
+TEST_F(PersistenceTest, SavingAgainReplacesTheStateAndKeepsOneGeneration) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  const std::string first_map = FindFile(store->VehicleDir("v"), "map.", ".bt");
+  // Fly on: new stamps, a cloud fused (the map changes), maybe a new plan.
+  const std::vector<Eigen::Vector3f> points = FacePoints(
+      AlignedBox3d(Vector3d(2.6, -1, 0.5), Vector3d(2.8, 1, 1.5)), 0.1);
+  const VehicleState st = OnActive(*s, 0.7);
+  session::SensorFrame frame = session::PointCloudFrame{&points, st.p};
+  ASSERT_TRUE(s->Step(&frame, st).ok());
+  ASSERT_TRUE(store->Save("v", *s).ok());
+
+  const std::vector<std::string> files = ListDir(store->VehicleDir("v"));
+  ASSERT_EQ(files.size(), 3u) << ::testing::PrintToString(files);
+  EXPECT_FALSE(fs::exists(first_map));  // the old generation is gone
+
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].session->Snapshot().last_stamp_s, 0.7);
+  ExpectSameSession(*s, *loaded[0].session);
+  ExpectSameMap(*s, *loaded[0].session);
+}
+
+TEST_F(PersistenceTest, RemoveDeletesTheVehicleAndStaleWritesAreRefused) {
+  absl::StatusOr<std::unique_ptr<VehicleSession>> a =
+      VehicleSession::Create(session::SessionConfig{});
+  absl::StatusOr<std::unique_ptr<VehicleSession>> b =
+      VehicleSession::Create(session::SessionConfig{});
+  ASSERT_TRUE(a.ok() && b.ok());
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("a", **a).ok());
+  ASSERT_TRUE(store->Save("b", **b).ok());
+
+  ASSERT_TRUE(store->Remove("a").ok());
+  EXPECT_FALSE(fs::exists(store->VehicleDir("a")));
+  EXPECT_TRUE(store->Remove("a").ok());            // again: nothing to do
+  EXPECT_TRUE(store->Remove("never-saved").ok());  // never had a directory
+  EXPECT_THAT(ListDir(data_dir_ + "/vehicles"), ::testing::ElementsAre("b"));
+
+  // A record captured before the vehicle was deleted is not written.
+  absl::StatusOr<VehicleRecord> record = store->Capture("b", **b);
+  ASSERT_TRUE(record.ok()) << record.status();
+  EXPECT_EQ(record->vehicle_id(), "b");
+  EXPECT_GT(record->size_bytes(), 0u);
+  ASSERT_TRUE(store->Remove("b").ok());
+  EXPECT_EQ(store->Write(*record).code(), absl::StatusCode::kAborted);
+  EXPECT_FALSE(fs::exists(store->VehicleDir("b")));
+
+  std::vector<std::string> warnings;
+  EXPECT_TRUE(Reload(&store, &warnings).empty());
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  // The id can be used again.
+  ASSERT_TRUE(store->Save("b", **b).ok());
+  EXPECT_EQ(Reload(&store, &warnings).size(), 1u);
+}
+
+TEST_F(PersistenceTest, LoadAllOnAnEmptyDirectoryFindsNothing) {
+  data_dir_ = root_ + "/not/yet/there";
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  EXPECT_TRUE(fs::is_directory(data_dir_ + "/vehicles"));
+  std::vector<std::string> warnings;
+  absl::StatusOr<std::vector<StoredVehicle>> loaded =
+      store->LoadAll(session::SessionConfig{}, &warnings);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  EXPECT_TRUE(loaded->empty());
+  EXPECT_TRUE(warnings.empty());
+  // A null warnings vector is allowed.
+  EXPECT_TRUE(store->LoadAll(session::SessionConfig{}, nullptr).ok());
+}
+
+TEST_F(PersistenceTest, DamagedVehiclesAreSkippedWithAWarningNamingThem) {
+  std::unique_ptr<VehicleSession> flying = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(flying, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  for (const char* id : {"good", "short-map", "short-state", "flipped-map",
+                         "flipped-state", "bad-json"}) {
+    ASSERT_TRUE(store->Save(id, *flying).ok()) << id;
+  }
+  // Half a map; one byte of a map changed; a state.pb one byte short; one
+  // byte of a state.pb changed; a config replaced by text that is not JSON
+  // (caught by its checksum before the parser sees it).
+  const std::string short_map =
+      FindFile(store->VehicleDir("short-map"), "map.", ".bt");
+  std::string bytes = ReadFile(short_map);
+  WriteFile(short_map, bytes.substr(0, bytes.size() / 2));
+  const std::string flipped_map =
+      FindFile(store->VehicleDir("flipped-map"), "map.", ".bt");
+  bytes = ReadFile(flipped_map);
+  bytes[bytes.size() / 2] ^= 0x10;
+  WriteFile(flipped_map, bytes);
+  const std::string short_state =
+      store->VehicleDir("short-state") + "/state.pb";
+  bytes = ReadFile(short_state);
+  WriteFile(short_state, bytes.substr(0, bytes.size() - 1));
+  const std::string flipped_state =
+      store->VehicleDir("flipped-state") + "/state.pb";
+  bytes = ReadFile(flipped_state);
+  bytes[bytes.size() / 3] ^= 0x01;
+  WriteFile(flipped_state, bytes);
+  const std::string bad_json =
+      FindFile(store->VehicleDir("bad-json"), "config.", ".json");
+  WriteFile(bad_json, "{ not json");
+  // A directory whose first save never got to state.pb.
+  fs::create_directories(data_dir_ + "/vehicles/unfinished");
+  WriteFile(data_dir_ + "/vehicles/unfinished/map.1.bt", "partial");
+
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].vehicle_id, "good");
+  ExpectSameSession(*flying, *loaded[0].session);
+  ASSERT_EQ(warnings.size(), 6u) << ::testing::PrintToString(warnings);
+  // Sorted by id: bad-json, flipped-map, flipped-state, short-map,
+  // short-state, unfinished.
+  EXPECT_THAT(warnings[0], HasSubstr("'bad-json'"));
+  EXPECT_THAT(warnings[0], HasSubstr(fs::path(bad_json).filename().string()));
+  EXPECT_THAT(warnings[1], HasSubstr("'flipped-map'"));
+  EXPECT_THAT(warnings[1],
+              HasSubstr(fs::path(flipped_map).filename().string()));
+  EXPECT_THAT(warnings[2], HasSubstr("'flipped-state'"));
+  EXPECT_THAT(warnings[2], HasSubstr("state.pb"));
+  EXPECT_THAT(warnings[3], HasSubstr("'short-map'"));
+  EXPECT_THAT(warnings[3], HasSubstr(fs::path(short_map).filename().string()));
+  EXPECT_THAT(warnings[4], HasSubstr("'short-state'"));
+  EXPECT_THAT(warnings[4], HasSubstr("state.pb"));
+  EXPECT_THAT(warnings[5], HasSubstr("'unfinished'"));
+  EXPECT_THAT(warnings[5], HasSubstr("state.pb"));
+  // Skipped directories are left as they were, for a person to look at.
+  EXPECT_TRUE(fs::exists(short_map));
+  EXPECT_EQ(ReadFile(bad_json), "{ not json");
+}
+
+TEST_F(PersistenceTest, EveryTruncationOfStatePbIsRejected) {
+  absl::StatusOr<std::unique_ptr<VehicleSession>> s =
+      VehicleSession::Create(testing::WallWorldConfig(PlannerMode::kFramework));
+  ASSERT_TRUE(s.ok());
+  testing::SeedWallWorld(&(*s)->mutable_map());
+  ASSERT_TRUE(
+      (*s)->PlanInitial(At(Vector3d(0, 0, 1), 0.0), Vector3d(8, 0, 1)).ok());
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", **s).ok());
+  const std::string state = store->VehicleDir("v") + "/state.pb";
+  const std::string full = ReadFile(state);
+  ASSERT_GT(full.size(), 100u);
+  const size_t stride = std::max<size_t>(1, full.size() / 97);
+  for (size_t n = 0; n < full.size(); n += stride) {
+    WriteFile(state, full.substr(0, n));
+    std::vector<std::string> warnings;
+    absl::StatusOr<std::vector<StoredVehicle>> loaded =
+        store->LoadAll(session::SessionConfig{}, &warnings);
+    ASSERT_TRUE(loaded.ok());
+    EXPECT_TRUE(loaded->empty()) << n << " of " << full.size() << " bytes";
+    ASSERT_EQ(warnings.size(), 1u) << n;
+    EXPECT_THAT(warnings[0], HasSubstr("'v'"));
+  }
+  WriteFile(state, full);
+  EXPECT_EQ(store->LoadAll(session::SessionConfig{}, nullptr)->size(), 1u);
+}
+
+TEST_F(PersistenceTest, ConsistentButInvalidStatesAreSkippedWithTheReason) {
+  EXPECT_EQ(Fnv1a64("a"), 0xaf63dc4c8601ec8cull);  // the published vector
+  std::unique_ptr<VehicleSession> flying = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(flying, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  for (const char* id :
+       {"edited", "newer-format", "bad-config", "wrong-id", "bad-ids"}) {
+    ASSERT_TRUE(store->Save(id, *flying).ok()) << id;
+  }
+  // A valid edit loads, with the edit (the rewriting itself is sound).
+  RewriteState(store->VehicleDir("edited"), [](persist::VehicleSnapshot* s) {
+    s->mutable_counters()->set_discards(41);
+  });
+  RewriteState(store->VehicleDir("newer-format"),
+               [](persist::VehicleSnapshot* s) { s->set_format_version(99); });
+  RewriteState(store->VehicleDir("wrong-id"), [](persist::VehicleSnapshot* s) {
+    s->set_vehicle_id("someone-else");
+  });
+  RewriteState(store->VehicleDir("bad-ids"), [](persist::VehicleSnapshot* s) {
+    s->set_next_trajectory_id(s->active_trajectory().trajectory_id());
+  });
+  // A config whose file and checksum agree but whose value is out of range.
+  const std::string config_path =
+      FindFile(store->VehicleDir("bad-config"), "config.", ".json");
+  v1::VehicleConfig config;
+  ASSERT_TRUE(google::protobuf::util::JsonStringToMessage(ReadFile(config_path),
+                                                          &config)
+                  .ok());
+  config.mutable_map()->set_resolution_m(-0.1);
+  std::string json;
+  ASSERT_TRUE(google::protobuf::util::MessageToJsonString(config, &json).ok());
+  WriteFile(config_path, json);
+  RewriteState(store->VehicleDir("bad-config"),
+               [&json](persist::VehicleSnapshot* s) {
+                 s->mutable_config_file()->set_size_bytes(json.size());
+                 s->mutable_config_file()->set_fnv1a64(Fnv1a64(json));
+               });
+
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].vehicle_id, "edited");
+  EXPECT_EQ(loaded[0].session->counters().discards, 41);
+  ASSERT_EQ(warnings.size(), 4u) << ::testing::PrintToString(warnings);
+  // Sorted by id: bad-config, bad-ids, newer-format, wrong-id.
+  EXPECT_THAT(warnings[0], HasSubstr("'bad-config'"));
+  EXPECT_THAT(warnings[0], HasSubstr("resolution_m"));
+  EXPECT_THAT(warnings[1], HasSubstr("'bad-ids'"));
+  EXPECT_THAT(warnings[1], HasSubstr("next_trajectory_id"));
+  EXPECT_THAT(warnings[2], HasSubstr("'newer-format'"));
+  EXPECT_THAT(warnings[2], HasSubstr("format_version 99"));
+  EXPECT_THAT(warnings[3], HasSubstr("'wrong-id'"));
+  EXPECT_THAT(warnings[3], HasSubstr("someone-else"));
+}
+
+TEST_F(PersistenceTest, AMapFromAnotherSaveIsDetected) {
+  // The map file of one vehicle put in place of another's (what a crash
+  // between the map and state.pb would look like with fixed file names).
+  std::unique_ptr<VehicleSession> flying = MidFlight(PlannerMode::kFramework);
+  absl::StatusOr<std::unique_ptr<VehicleSession>> fresh =
+      VehicleSession::Create(testing::WallWorldConfig(PlannerMode::kFramework));
+  ASSERT_TRUE(flying != nullptr && fresh.ok());
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("a", *flying).ok());
+  ASSERT_TRUE(store->Save("b", **fresh).ok());
+  const std::string map_a = FindFile(store->VehicleDir("a"), "map.", ".bt");
+  WriteFile(map_a, ReadFile(FindFile(store->VehicleDir("b"), "map.", ".bt")));
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].vehicle_id, "b");
+  ASSERT_EQ(warnings.size(), 1u);
+  EXPECT_THAT(warnings[0], HasSubstr("'a'"));
+  EXPECT_THAT(warnings[0], HasSubstr(fs::path(map_a).filename().string()));
+}
+
+TEST_F(PersistenceTest, LeftoversOfACrashAreIgnoredAndCleanedUp) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  const std::string dir = store->VehicleDir("v");
+  const std::vector<std::string> committed = ListDir(dir);
+  // A save that crashed before its commit: temporaries of every file and a
+  // complete next generation of data files (here: another vehicle's).
+  absl::StatusOr<std::unique_ptr<VehicleSession>> other =
+      VehicleSession::Create(session::SessionConfig{});
+  ASSERT_TRUE(other.ok());
+  ASSERT_TRUE(store->Save("other", **other).ok());
+  WriteFile(dir + "/state.pb.tmp", "garbage");
+  WriteFile(dir + "/map.41.bt.tmp", "garbage");
+  WriteFile(dir + "/config.41.json.tmp", "{");
+  WriteFile(dir + "/map.40.bt",
+            ReadFile(FindFile(store->VehicleDir("other"), "map.", ".bt")));
+  WriteFile(dir + "/config.40.json",
+            ReadFile(FindFile(store->VehicleDir("other"), "config.", ".json")));
+  ASSERT_TRUE(store->Remove("other").ok());
+  // A removal that crashed after its rename.
+  fs::create_directories(data_dir_ + "/vehicles/gone~removing");
+  WriteFile(data_dir_ + "/vehicles/gone~removing/state.pb", "x");
+  // Something that is not the store's.
+  WriteFile(dir + "/NOTES.txt", "operator notes");
+
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].vehicle_id, "v");
+  ExpectSameSession(*s, *loaded[0].session);  // the old, complete state
+  ExpectSameMap(*s, *loaded[0].session);
+  EXPECT_FALSE(fs::exists(data_dir_ + "/vehicles/gone~removing"));  // Open
+
+  // The next save writes past every generation present and cleans up.
+  ASSERT_TRUE(store->Save("v", *loaded[0].session).ok());
+  std::vector<std::string> files = ListDir(dir);
+  EXPECT_EQ(files.size(), 4u) << ::testing::PrintToString(files);
+  EXPECT_THAT(files, ::testing::Contains("NOTES.txt"));
+  EXPECT_THAT(files, ::testing::Contains("state.pb"));
+  for (const std::string& name : committed) {
+    if (name != "state.pb") {
+      EXPECT_FALSE(fs::exists(dir + "/" + name)) << name;
+    }
+  }
+  loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  ExpectSameSession(*s, *loaded[0].session);
+}
+
+TEST_F(PersistenceTest, VehicleIdsWithDotsAndDashes) {
+  const std::vector<std::string> ids = {
+      "drone-1.a_b", ".hidden", "a..b", "-", "...", std::string(128, 'x')};
+  absl::StatusOr<std::unique_ptr<VehicleSession>> s =
+      VehicleSession::Create(session::SessionConfig{});
+  ASSERT_TRUE(s.ok());
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  for (const std::string& id : ids) {
+    ASSERT_TRUE(store->Save(id, **s).ok()) << id;
+  }
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  std::vector<std::string> loaded_ids;
+  for (const StoredVehicle& v : loaded) loaded_ids.push_back(v.vehicle_id);
+  std::vector<std::string> sorted = ids;
+  std::sort(sorted.begin(), sorted.end());
+  EXPECT_EQ(loaded_ids, sorted);
+
+  for (const std::string& bad :
+       {std::string(), std::string("."), std::string(".."), std::string("a/b"),
+        std::string("a b"), std::string("x~removing"), std::string(129, 'x')}) {
+    const absl::Status save = store->Save(bad, **s);
+    EXPECT_EQ(save.code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_THAT(std::string(save.message()), HasSubstr("vehicle_id")) << bad;
+    EXPECT_EQ(store->Remove(bad).code(), absl::StatusCode::kInvalidArgument)
+        << bad;
+  }
+  EXPECT_EQ(Reload(&store, &warnings).size(), ids.size());
+}
+
+TEST_F(PersistenceTest, OneStorePerDataDirectory) {
+  std::unique_ptr<VehicleStore> first = OpenStore();
+  ASSERT_NE(first, nullptr);
+  absl::StatusOr<std::unique_ptr<VehicleStore>> second =
+      VehicleStore::Open(data_dir_);
+  ASSERT_FALSE(second.ok());
+  EXPECT_EQ(second.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(second.status().message()), HasSubstr("LOCK"));
+  first.reset();
+  EXPECT_TRUE(VehicleStore::Open(data_dir_).ok());
+  EXPECT_EQ(VehicleStore::Open("").status().code(),
+            absl::StatusCode::kInvalidArgument);
+  // A data_dir that is a file.
+  WriteFile(root_ + "/file", "x");
+  EXPECT_FALSE(VehicleStore::Open(root_ + "/file").ok());
+}
+
+TEST_F(PersistenceTest, ConcurrentSavesOfManyVehicles) {
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  constexpr int kThreads = 4;
+  std::vector<std::unique_ptr<VehicleSession>> sessions;
+  for (int i = 0; i < kThreads; ++i) {
+    session::SessionConfig config;
+    config.goal_tolerance_m = 0.1 * (i + 1);  // tells them apart
+    absl::StatusOr<std::unique_ptr<VehicleSession>> s =
+        VehicleSession::Create(config);
+    ASSERT_TRUE(s.ok());
+    sessions.push_back(*std::move(s));
+  }
+  // Each thread saves its own vehicle and also "shared" (the store
+  // serializes saves of one vehicle; the session of each thread is its own).
+  std::vector<absl::Status> results(kThreads);
+  std::vector<std::thread> threads;
+  for (int i = 0; i < kThreads; ++i) {
+    threads.emplace_back([&, i] {
+      for (int round = 0; round < 3 && results[i].ok(); ++round) {
+        results[i] = store->Save("v" + std::to_string(i), *sessions[i]);
+        if (results[i].ok()) {
+          results[i] = store->Save("shared", *sessions[i]);
+        }
+      }
+    });
+  }
+  for (std::thread& t : threads) t.join();
+  for (int i = 0; i < kThreads; ++i) EXPECT_TRUE(results[i].ok()) << results[i];
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), kThreads + 1u);
+  EXPECT_EQ(loaded[0].vehicle_id, "shared");
+  // "shared" is one complete save of one of them.
+  const double shared_tolerance = loaded[0].session->config().goal_tolerance_m;
+  bool matches_one = false;
+  for (int i = 0; i < kThreads; ++i) {
+    EXPECT_EQ(loaded[i + 1].vehicle_id, "v" + std::to_string(i));
+    EXPECT_EQ(loaded[i + 1].session->config().goal_tolerance_m, 0.1 * (i + 1));
+    matches_one |= shared_tolerance == 0.1 * (i + 1);
+  }
+  EXPECT_TRUE(matches_one) << shared_tolerance;
+  EXPECT_EQ(ListDir(store->VehicleDir("shared")).size(), 3u);
+}
+
+}  // namespace
+}  // namespace blindspot::server
