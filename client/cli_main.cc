@@ -96,6 +96,15 @@ ABSL_FLAG(std::optional<Vec3Flag>, velocity, std::nullopt,
           "classify, best, step: the vehicle's velocity, m/s (default 0)");
 ABSL_FLAG(std::string, cloud, "",
           "step: a point cloud file (.ply or .xyz) fused first");
+ABSL_FLAG(std::string, tls_ca, "",
+          "TLS: PEM CA certificates that verify the server");
+ABSL_FLAG(std::string, tls_cert, "",
+          "mutual TLS: the client's PEM certificate chain (with --tls_key)");
+ABSL_FLAG(std::string, tls_key, "",
+          "mutual TLS: the client's PEM private key (with --tls_cert)");
+ABSL_FLAG(std::string, tls_server_name, "",
+          "TLS: the name the server's certificate must carry (default: the "
+          "host of --target)");
 
 namespace {
 
@@ -103,7 +112,9 @@ namespace v1 = blindspot::v1;
 
 constexpr char kUsage[] =
     R"(usage: blindspot-cli [--target=HOST:PORT] [--format=text|json]
-                     [--deadline_s=S] COMMAND [ARGS] [FLAGS]
+                     [--deadline_s=S] [--tls_ca=CA.pem [--tls_cert=C.pem
+                     --tls_key=C.key] [--tls_server_name=NAME]]
+                     COMMAND [ARGS] [FLAGS]
 
 commands:
   create VEHICLE [--config=FILE.json]     CreateVehicle (VehicleConfig JSON)
@@ -128,6 +139,9 @@ commands:
 defaults: --target=127.0.0.1:50051 --format=text --deadline_s=10;
   --from=0,0,0; --stamp_s of import-cloud and plan: the vehicle's last
   stamp (0 for a new vehicle); --velocity=0,0,0.
+tls: any of --tls_ca, --tls_cert/--tls_key (a client certificate, for a
+  server with mutual TLS) makes the channel TLS; without --tls_ca gRPC's
+  default roots verify the server. None: plaintext.
 output: --format=text a summary; --format=json the response message in
   protobuf JSON (proto field names); export-map and health print a small
   JSON object, delete {}.
@@ -135,7 +149,9 @@ exit status: 0 ok, 1 the call failed (CODE: message on stderr), 2 usage
   or input file error.
 )";
 
-constexpr const char* kGlobalFlags[] = {"target", "format", "deadline_s"};
+constexpr const char* kGlobalFlags[] = {
+    "target",   "format",  "deadline_s",     "tls_ca",
+    "tls_cert", "tls_key", "tls_server_name"};
 constexpr const char* kCommandFlags[] = {
     "config", "history",   "origin", "stamp_s",  "goal",
     "from",   "samples_s", "at",     "velocity", "cloud"};
@@ -895,6 +911,21 @@ int Main(int argc, char** argv) {
   blindspot::ClientOptions options;
   options.target = absl::GetFlag(FLAGS_target);
   options.default_deadline = absl::Seconds(deadline_s);
+  blindspot::TlsFiles tls;
+  tls.ca_file = absl::GetFlag(FLAGS_tls_ca);
+  tls.cert_file = absl::GetFlag(FLAGS_tls_cert);
+  tls.key_file = absl::GetFlag(FLAGS_tls_key);
+  tls.server_name_override = absl::GetFlag(FLAGS_tls_server_name);
+  if (!tls.ca_file.empty() || !tls.cert_file.empty() || !tls.key_file.empty()) {
+    if (absl::Status s = blindspot::ConfigureTls(tls, &options); !s.ok()) {
+      return ReportUsageError(
+          {absl::StrCat("--tls_ca/--tls_cert/--tls_key: ", s.message()),
+           /*show_usage=*/false});
+    }
+  } else if (!tls.server_name_override.empty()) {
+    return ReportUsageError(
+        {"--tls_server_name needs TLS (--tls_ca and/or --tls_cert/--tls_key)"});
+  }
   absl::StatusOr<std::unique_ptr<blindspot::Client>> client =
       blindspot::Client::Connect(options);
   if (!client.ok()) {

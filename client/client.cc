@@ -1,10 +1,16 @@
 #include "client/client.h"
 
 #include <grpcpp/grpcpp.h>
+#include <grpcpp/security/credentials.h>
+#include <sys/stat.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <climits>
 #include <cstddef>
+#include <cstring>
+#include <fstream>
+#include <sstream>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -56,7 +62,56 @@ absl::Status ValidateOptions(const ClientOptions& options) {
         absl::StrCat("max_message_bytes must be in [", 2 * kImportOverheadBytes,
                      ", ", INT_MAX, "], got ", options.max_message_bytes));
   }
+  if (!options.ssl_target_name_override.empty() &&
+      options.credentials == nullptr) {
+    return absl::InvalidArgumentError(
+        "ssl_target_name_override needs TLS credentials (credentials is "
+        "null: the channel is insecure)");
+  }
   return absl::OkStatus();
+}
+
+// The text of the PEM file `path` of TlsFiles field `field`: NOT_FOUND
+// when it does not exist, INVALID_ARGUMENT when it cannot be read or holds
+// no "-----BEGIN ..." line ending in `marker`.
+absl::StatusOr<std::string> ReadPemFile(const char* field,
+                                        const std::string& path,
+                                        const char* marker) {
+  struct stat info = {};
+  if (stat(path.c_str(), &info) != 0) {
+    const int error = errno;
+    const std::string message = absl::StrCat("TlsFiles.", field, " '", path,
+                                             "': ", std::strerror(error));
+    return error == ENOENT || error == ENOTDIR
+               ? absl::NotFoundError(message)
+               : absl::InvalidArgumentError(message);
+  }
+  if (!S_ISREG(info.st_mode)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "TlsFiles.", field, " '", path, "' is not a regular file"));
+  }
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream text;
+  if (in.is_open()) text << in.rdbuf();
+  if (!in.is_open() || in.bad()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("TlsFiles.", field, " '", path, "' cannot be read"));
+  }
+  std::string pem = text.str();
+  const size_t begin = pem.find("-----BEGIN ");
+  if (begin == std::string::npos ||
+      pem.find(absl::StrCat(marker, "-----"), begin) == std::string::npos) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("TlsFiles.", field, " '", path, "' holds no PEM ", marker,
+                     " (-----BEGIN ", marker, "-----)"));
+  }
+  if (pem.find("-----BEGIN ENCRYPTED PRIVATE KEY-----") != std::string::npos ||
+      pem.find("Proc-Type: 4,ENCRYPTED") != std::string::npos) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("TlsFiles.", field, " '", path,
+                     "' is encrypted; gRPC needs the key unencrypted"));
+  }
+  return pem;
 }
 
 // gRPC rejects (by aborting the process) header values with bytes outside
@@ -152,12 +207,59 @@ absl::StatusOr<Response> RunUnary(grpc::Channel* channel,
 
 }  // namespace
 
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> TlsChannelCredentials(
+    const TlsFiles& files) {
+  if (files.cert_file.empty() != files.key_file.empty()) {
+    const bool has_cert = !files.cert_file.empty();
+    return absl::InvalidArgumentError(
+        absl::StrCat("TlsFiles.", has_cert ? "key_file" : "cert_file",
+                     " is empty but ", has_cert ? "cert_file" : "key_file",
+                     " is set: a client certificate needs both (or neither)"));
+  }
+  grpc::SslCredentialsOptions ssl;
+  if (!files.ca_file.empty()) {
+    absl::StatusOr<std::string> ca =
+        ReadPemFile("ca_file", files.ca_file, "CERTIFICATE");
+    if (!ca.ok()) return ca.status();
+    ssl.pem_root_certs = *std::move(ca);
+  }
+  if (!files.cert_file.empty()) {
+    absl::StatusOr<std::string> cert =
+        ReadPemFile("cert_file", files.cert_file, "CERTIFICATE");
+    if (!cert.ok()) return cert.status();
+    absl::StatusOr<std::string> key =
+        ReadPemFile("key_file", files.key_file, "PRIVATE KEY");
+    if (!key.ok()) return key.status();
+    ssl.pem_cert_chain = *std::move(cert);
+    ssl.pem_private_key = *std::move(key);
+  }
+  std::shared_ptr<grpc::ChannelCredentials> credentials =
+      grpc::SslCredentials(ssl);
+  if (credentials == nullptr) {
+    return absl::InvalidArgumentError(
+        "TlsFiles: gRPC could not create SSL credentials from them");
+  }
+  return credentials;
+}
+
+absl::Status ConfigureTls(const TlsFiles& files, ClientOptions* options) {
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> credentials =
+      TlsChannelCredentials(files);
+  if (!credentials.ok()) return credentials.status();
+  options->credentials = *std::move(credentials);
+  options->ssl_target_name_override = files.server_name_override;
+  return absl::OkStatus();
+}
+
 absl::StatusOr<std::unique_ptr<Client>> Client::Connect(
     const ClientOptions& options) {
   if (absl::Status s = ValidateOptions(options); !s.ok()) return s;
   grpc::ChannelArguments args;
   args.SetMaxSendMessageSize(static_cast<int>(options.max_message_bytes));
   args.SetMaxReceiveMessageSize(static_cast<int>(options.max_message_bytes));
+  if (!options.ssl_target_name_override.empty()) {
+    args.SetSslTargetNameOverride(options.ssl_target_name_override);
+  }
   std::shared_ptr<grpc::ChannelCredentials> credentials =
       options.credentials != nullptr ? options.credentials
                                      : grpc::InsecureChannelCredentials();

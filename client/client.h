@@ -66,9 +66,50 @@ struct ClientOptions {
   absl::Duration max_backoff = absl::Seconds(2);
   // Largest message sent or received, bytes.
   int64_t max_message_bytes = 16 << 20;
-  // Null: insecure (loopback and test hosts).
+  // Null: insecure (loopback and test hosts). TLS: TlsChannelCredentials()
+  // or ConfigureTls() below.
   std::shared_ptr<grpc::ChannelCredentials> credentials;
+  // TLS: the name the server's certificate must carry, instead of the host
+  // of target (e.g. target 10.0.0.7:50051, certificate for
+  // planner.example). Empty: the host of target. Needs credentials
+  // (INVALID_ARGUMENT from Connect otherwise).
+  std::string ssl_target_name_override;
 };
+
+// PEM files for a TLS channel.
+struct TlsFiles {
+  // CA certificates that verify the server; empty: gRPC's default roots
+  // (GRPC_DEFAULT_SSL_ROOTS_FILE_PATH, else the system's).
+  std::string ca_file;
+  // The client's certificate chain and (unencrypted) private key, both or
+  // neither: the server's mutual TLS asks for them.
+  std::string cert_file;
+  std::string key_file;
+  // Sets ClientOptions::ssl_target_name_override (ConfigureTls only).
+  std::string server_name_override;
+};
+
+// SSL channel credentials from the files (server_name_override is not part
+// of credentials: see ConfigureTls). Reads the files now: NOT_FOUND naming
+// the field and file when one does not exist; INVALID_ARGUMENT when one
+// cannot be read or holds no PEM certificate / private key, or when only
+// one of cert_file and key_file is set. A certificate that does not verify,
+// or a key that does not match, shows at connect time: calls end
+// UNAVAILABLE.
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> TlsChannelCredentials(
+    const TlsFiles& files);
+
+// options->credentials = TlsChannelCredentials(files) and
+// options->ssl_target_name_override = files.server_name_override; changes
+// nothing on error (the errors of TlsChannelCredentials).
+//
+//   ClientOptions options;
+//   options.target = "127.0.0.1:50051";
+//   TlsFiles tls;
+//   tls.ca_file = "ca.pem";  // + cert_file, key_file for mutual TLS
+//   if (absl::Status s = ConfigureTls(tls, &options); !s.ok()) ...
+//   absl::StatusOr<std::unique_ptr<Client>> client = Client::Connect(options);
+absl::Status ConfigureTls(const TlsFiles& files, ClientOptions* options);
 
 // Per-call options.
 struct CallOptions {
@@ -81,7 +122,8 @@ class Client {
   // Creates the channel (does not wait for the server). INVALID_ARGUMENT
   // naming the option when options are out of range (empty target,
   // non-positive default_deadline, max_attempts < 1, negative backoffs,
-  // max_message_bytes outside [2048, INT_MAX]).
+  // max_message_bytes outside [2048, INT_MAX], ssl_target_name_override
+  // without credentials).
   static absl::StatusOr<std::unique_ptr<Client>> Connect(
       const ClientOptions& options);
   Client(std::shared_ptr<grpc::Channel> channel, const ClientOptions& options);

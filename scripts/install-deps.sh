@@ -10,8 +10,11 @@ PACKAGES=(
   libeigen3-dev liboctomap-dev libabsl-dev liblbfgspp-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
-  grpc-proto python3-grpcio python3-protobuf python3-pytest
+  grpc-proto python3-grpcio python3-protobuf python3-pytest python3-yaml
+  libcpp-httplib-dev
   clang-format
+  haproxy
+  openssl
 )
 
 missing=()

@@ -8,7 +8,10 @@
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
+#include <cstdio>
+#include <cstring>
 #include <filesystem>
+#include <limits>
 #include <optional>
 #include <system_error>
 #include <utility>
@@ -21,12 +24,11 @@
 #include "google/protobuf/util/json_util.h"
 #include "server/convert.h"
 
-// The map is stored with OccupancyMap::ToBtBytes / FromBtBytes (bytes in
-// memory: checksummed, and no file I/O under the vehicle's lock). The .bt
-// format keeps one bit of state per leaf, read back at the clamping
-// log-odds (persistence.h); OctoMap's full-probability .ot with
-// OccupancyMap::FromTree would keep the log-odds, at several times the
-// size and without octovis' .bt.
+// The map is stored with OccupancyMap::ToOtBytes / FromOtBytes (bytes in
+// memory: checksummed, and no file I/O under the vehicle's lock). The .ot
+// format keeps every leaf's log-odds, so snapshot + log replay equals the
+// live map cell by cell; .bt maps of stores written before the update log
+// still load (each cell at the clamping log-odds of its state).
 //
 // The restored map continues the saved revision (AdvanceRevision), so
 // clients never see it go backwards. A live candidate set's
@@ -47,6 +49,16 @@ constexpr char kTmpSuffix[] = ".tmp";
 // character, so such a name is never a vehicle.
 constexpr char kRemovingSuffix[] = "~removing";
 constexpr char kProbeName[] = "~write-probe";
+constexpr char kLeaseFileName[] = "LEASE";
+
+// "<hostname>:<pid>", the lease holder when StoreOptions::holder is empty.
+std::string DefaultHolder() {
+  char host[256] = {};
+  if (::gethostname(host, sizeof(host) - 1) != 0 || host[0] == '\0') {
+    std::snprintf(host, sizeof(host), "localhost");
+  }
+  return absl::StrCat(host, ":", ::getpid());
+}
 constexpr size_t kMaxVehicleIdLength = 128;
 
 // FNV-1a, 64 bits: detects truncation and damage of the data files (not an
@@ -152,7 +164,7 @@ absl::StatusOr<std::string> ReadWholeFile(const std::string& path) {
 // The generation number in "map.<n>.bt", "config.<n>.json" and their
 // temporaries; nullopt for other names.
 std::optional<uint64_t> GenerationOf(absl::string_view name) {
-  for (absl::string_view prefix : {"map.", "config."}) {
+  for (absl::string_view prefix : {"map.", "config.", "log."}) {
     if (!absl::ConsumePrefix(&name, prefix)) continue;
     const size_t dot = name.find('.');
     uint64_t generation = 0;
@@ -176,7 +188,59 @@ std::string ConfigFileName(uint64_t generation) {
   return absl::StrCat("config.", generation, ".json");
 }
 std::string MapFileName(uint64_t generation) {
-  return absl::StrCat("map.", generation, ".bt");
+  return absl::StrCat("map.", generation, ".ot");
+}
+std::string LogFileName(uint64_t generation) {
+  return absl::StrCat("log.", generation, ".wal");
+}
+bool IsLogFileName(absl::string_view name) {
+  return absl::StartsWith(name, "log.") && absl::EndsWith(name, ".wal");
+}
+
+// Update log framing: [u32 length][u64 FNV-1a 64 of the payload][payload],
+// little endian.
+constexpr size_t kRecordHeaderBytes = 12;
+
+void PutLe(uint64_t value, int bytes, char* out) {
+  for (int i = 0; i < bytes; ++i) {
+    out[i] = static_cast<char>((value >> (8 * i)) & 0xff);
+  }
+}
+uint64_t GetLe(const char* in, int bytes) {
+  uint64_t value = 0;
+  for (int i = 0; i < bytes; ++i) {
+    value |= uint64_t{static_cast<unsigned char>(in[i])} << (8 * i);
+  }
+  return value;
+}
+
+// Writes all of `bytes` at the end of fd (O_APPEND); the errno on failure.
+int WriteAll(int fd, absl::string_view bytes) {
+  size_t done = 0;
+  while (done < bytes.size()) {
+    const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      return errno;
+    }
+    done += static_cast<size_t>(n);
+  }
+  return 0;
+}
+
+// The log generations present in `dir` at or above `from`, ascending.
+std::vector<uint64_t> LogGenerations(const std::string& dir, uint64_t from) {
+  std::vector<uint64_t> out;
+  std::error_code ec;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end;
+       it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    if (!IsLogFileName(name)) continue;
+    const std::optional<uint64_t> g = GenerationOf(name);
+    if (g && *g >= from && name == LogFileName(*g)) out.push_back(*g);
+  }
+  std::sort(out.begin(), out.end());
+  return out;
 }
 
 // A file name recorded in state.pb: a plain name inside the directory.
@@ -337,14 +401,20 @@ absl::Status Prefixed(const absl::Status& status, absl::string_view prefix) {
 }
 
 // Best effort: deletes the store's own files in `dir` other than `keep`.
+// Update logs of generation >= min_log_generation are kept too.
 void RemoveStaleFiles(const std::string& dir,
-                      const std::vector<std::string>& keep) {
+                      const std::vector<std::string>& keep,
+                      uint64_t min_log_generation) {
   std::error_code ec;
   for (fs::directory_iterator it(dir, ec), end; !ec && it != end;
        it.increment(ec)) {
     const std::string name = it->path().filename().string();
     if (!IsStoreFile(name)) continue;
     if (std::find(keep.begin(), keep.end(), name) != keep.end()) continue;
+    if (IsLogFileName(name) && absl::EndsWith(name, ".wal")) {
+      const std::optional<uint64_t> g = GenerationOf(name);
+      if (g && *g >= min_log_generation) continue;
+    }
     std::error_code remove_ec;
     if (it->is_regular_file(remove_ec)) fs::remove(it->path(), remove_ec);
   }
@@ -381,19 +451,95 @@ uint64_t VehicleRecord::size_bytes() const {
   return config_json_.size() + map_bt_.size() + snapshot_.ByteSizeLong();
 }
 
-VehicleStore::VehicleStore(std::string data_dir, int lock_fd)
+VehicleStore::LogFile::~LogFile() {
+  if (fd >= 0) ::close(fd);
+}
+
+VehicleStore::VehicleStore(std::string data_dir, int lock_fd,
+                           const StoreOptions& options)
     : data_dir_(std::move(data_dir)),
       vehicles_dir_(JoinPath(data_dir_, "vehicles")),
-      lock_fd_(lock_fd) {}
+      lock_fd_(lock_fd),
+      options_(options) {
+  if (options_.durability == Durability::kBatched) {
+    flusher_ = std::thread([this] { FlusherLoop(); });
+  }
+}
 
 VehicleStore::~VehicleStore() {
+  if (flusher_.joinable()) {
+    {
+      absl::MutexLock lock(&mu_);
+      stop_flusher_ = true;
+    }
+    flusher_.join();
+  }
+  // Last flush: a clean close leaves every acknowledged record durable;
+  // then the leases go.
+  absl::MutexLock lock(&mu_);
+  for (auto& [id, slot] : slots_) {
+    absl::MutexLock slot_lock(&slot->mu);
+    {
+      absl::MutexLock log_lock(&slot->log_mu);
+      if (slot->log != nullptr && slot->log->unsynced) {
+        ::fdatasync(slot->log->fd);
+        slot->log->unsynced = false;
+      }
+      slot->log.reset();
+    }
+    if (slot->lease_fd >= 0) ::close(slot->lease_fd);
+    slot->lease_fd = -1;
+  }
   if (lock_fd_ >= 0) ::close(lock_fd_);  // releases the flock
+}
+
+void VehicleStore::FlusherLoop() {
+  for (;;) {
+    std::vector<std::shared_ptr<VehicleSlot>> slots;
+    {
+      absl::MutexLock lock(&mu_);
+      mu_.AwaitWithTimeout(absl::Condition(&stop_flusher_),
+                           options_.batch_interval);
+      if (stop_flusher_) return;
+      slots.reserve(slots_.size());
+      for (auto& [id, slot] : slots_) slots.push_back(slot);
+    }
+    for (const std::shared_ptr<VehicleSlot>& slot : slots) {
+      std::shared_ptr<LogFile> log;
+      {
+        absl::MutexLock lock(&slot->log_mu);
+        if (slot->log == nullptr || !slot->log->unsynced) continue;
+        log = slot->log;
+        log->unsynced = false;
+      }
+      log_syncs_.fetch_add(1);
+      if (::fdatasync(log->fd) != 0) {
+        const int error_number = errno;
+        std::fprintf(stderr,
+                     "blindspot-server: durability: cannot fdatasync '%s': "
+                     "%s; the vehicle is marked for a snapshot\n",
+                     log->path.c_str(), std::strerror(error_number));
+        absl::MutexLock lock(&slot->log_mu);
+        slot->needs_snapshot = true;
+      }
+    }
+  }
 }
 
 absl::StatusOr<std::unique_ptr<VehicleStore>> VehicleStore::Open(
     const std::string& data_dir_in) {
+  return Open(data_dir_in, StoreOptions());
+}
+
+absl::StatusOr<std::unique_ptr<VehicleStore>> VehicleStore::Open(
+    const std::string& data_dir_in, const StoreOptions& options) {
   if (data_dir_in.empty()) {
     return absl::InvalidArgumentError("data_dir must not be empty");
+  }
+  if (options.durability == Durability::kBatched &&
+      options.batch_interval <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError(
+        "durability batch interval must be > 0 with the batched policy");
   }
   std::string data_dir = data_dir_in;
   while (data_dir.size() > 1 && data_dir.back() == '/') data_dir.pop_back();
@@ -404,27 +550,18 @@ absl::StatusOr<std::unique_ptr<VehicleStore>> VehicleStore::Open(
       return ErrnoError(ec.value(), "cannot create data_dir", data_dir);
     }
   }
-  const std::string lock_path = JoinPath(data_dir, "LOCK");
-  const int lock_fd =
-      ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-  if (lock_fd < 0) return ErrnoError(errno, "cannot open", lock_path);
-  if (::flock(lock_fd, LOCK_EX | LOCK_NB) != 0) {
-    const int error_number = errno;
-    ::close(lock_fd);
-    if (error_number == EWOULDBLOCK) {
-      return absl::FailedPreconditionError(
-          absl::StrCat("data_dir '", data_dir, "' is in use: '", lock_path,
-                       "' is locked by another store"));
-    }
-    return ErrnoError(error_number, "cannot lock", lock_path);
-  }
-  // From here the store owns lock_fd.
-  std::unique_ptr<VehicleStore> store(new VehicleStore(data_dir, lock_fd));
+  // No lock on the whole directory: stores (replicas) may share it; each
+  // vehicle is written only under its lease (persistence.h).
+  StoreOptions effective = options;
+  if (effective.holder.empty()) effective.holder = DefaultHolder();
+  std::unique_ptr<VehicleStore> store(
+      new VehicleStore(data_dir, /*lock_fd=*/-1, effective));
   if (absl::Status s = MakeDir(store->vehicles_dir_, data_dir); !s.ok()) {
     return s;
   }
   // Writable: a probe file (the lock file may have existed already).
-  const std::string probe = JoinPath(store->vehicles_dir_, kProbeName);
+  const std::string probe =
+      JoinPath(store->vehicles_dir_, absl::StrCat(kProbeName, ".", ::getpid()));
   const int probe_fd =
       ::open(probe.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   if (probe_fd < 0) {
@@ -467,6 +604,9 @@ absl::StatusOr<VehicleRecord> VehicleStore::Capture(
   {
     const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
     absl::MutexLock lock(&slot->mu);
+    if (absl::Status s = AcquireLeaseLocked(vehicle_id, *slot); !s.ok()) {
+      return s;
+    }
     record.removals_seen_ = slot->removals;
   }
 
@@ -481,17 +621,51 @@ absl::StatusOr<VehicleRecord> VehicleStore::Capture(
                      "': cannot print the config: ", json_status.ToString()));
   }
 
-  absl::StatusOr<std::string> map_bt = session.mutable_map().ToBtBytes();
-  if (!map_bt.ok()) {
-    return Prefixed(map_bt.status(),
+  absl::StatusOr<std::string> map_ot = session.mutable_map().ToOtBytes();
+  if (!map_ot.ok()) {
+    return Prefixed(map_ot.status(),
                     absl::StrCat("vehicle '", vehicle_id, "'"));
   }
-  record.map_bt_ = *std::move(map_bt);
+  record.map_bt_ = *std::move(map_ot);
 
   record.snapshot_ = ToSnapshotProto(session.Snapshot());
   record.snapshot_.set_format_version(kFormatVersion);
   record.snapshot_.set_vehicle_id(vehicle_id);
   record.snapshot_.set_map_revision(session.map().revision());
+
+  // The next generation, and its (empty) update log: the updates after this
+  // capture go there, so snapshot + this log continues exactly from here.
+  const std::string dir = VehicleDir(vehicle_id);
+  if (absl::Status s = MakeDir(dir, vehicles_dir_); !s.ok()) return s;
+  const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
+  // Under log_mu: captures of one id get distinct, increasing generations.
+  absl::ReleasableMutexLock log_lock(&slot->log_mu);
+  uint64_t generation = slot->last_generation + 1;
+  {
+    std::error_code ec;
+    for (fs::directory_iterator it(dir, ec), end; !ec && it != end;
+         it.increment(ec)) {
+      if (std::optional<uint64_t> g =
+              GenerationOf(it->path().filename().string())) {
+        generation = std::max(generation, *g + 1);
+      }
+    }
+    if (ec) return ErrnoError(ec.value(), "cannot list", dir);
+  }
+  slot->last_generation = generation;
+  auto log = std::make_shared<LogFile>();
+  log->path = JoinPath(dir, LogFileName(generation));
+  log->fd = ::open(log->path.c_str(),
+                   O_WRONLY | O_CREAT | O_TRUNC | O_APPEND | O_CLOEXEC, 0644);
+  if (log->fd < 0) return ErrnoError(errno, "cannot create", log->path);
+  if (absl::Status s = FsyncDir(dir); !s.ok()) return s;
+  std::shared_ptr<LogFile> previous = std::move(slot->log);
+  slot->log = std::move(log);
+  log_lock.Release();
+  // Its records stay needed until the new state.pb is in place.
+  if (previous != nullptr && previous->unsynced) ::fdatasync(previous->fd);
+  record.generation_ = generation;
+  record.snapshot_.set_log_file(LogFileName(generation));
   return record;
 }
 
@@ -506,23 +680,24 @@ absl::Status VehicleStore::Write(const VehicleRecord& record) {
                      "' was removed after this record was captured; "
                      "not written"));
   }
+  if (slot->lease_fd < 0) {
+    return absl::AbortedError(
+        absl::StrCat("vehicle '", vehicle_id,
+                     "': its lease was released after this record was "
+                     "captured; not written"));
+  }
+  if (record.generation_ <= slot->committed_generation) {
+    // Superseded: a record captured later (it holds this one's state and
+    // more) is already in place.
+    return absl::OkStatus();
+  }
   const std::string dir = VehicleDir(vehicle_id);
   if (absl::Status s = MakeDir(dir, vehicles_dir_); !s.ok()) return s;
 
-  // A generation above every one present, so the committed files are never
-  // overwritten before state.pb names the new ones.
-  uint64_t generation = 1;
-  {
-    std::error_code ec;
-    for (fs::directory_iterator it(dir, ec), end; !ec && it != end;
-         it.increment(ec)) {
-      if (std::optional<uint64_t> g =
-              GenerationOf(it->path().filename().string())) {
-        generation = std::max(generation, *g + 1);
-      }
-    }
-    if (ec) return ErrnoError(ec.value(), "cannot list", dir);
-  }
+  // Capture chose a generation above every one present (its log is the
+  // newest file), so the committed files are never overwritten before
+  // state.pb names the new ones.
+  const uint64_t generation = record.generation_;
   const std::string config_name = ConfigFileName(generation);
   const std::string map_name = MapFileName(generation);
 
@@ -560,8 +735,10 @@ absl::Status VehicleStore::Write(const VehicleRecord& record) {
   }
   if (absl::Status s = FsyncDir(dir); !s.ok()) return s;
 
-  // 3. The previous generation and any leftovers.
-  RemoveStaleFiles(dir, {kStateFileName, config_name, map_name});
+  slot->committed_generation = generation;
+
+  // 3. The previous generation (its logs too) and any leftovers.
+  RemoveStaleFiles(dir, {kStateFileName, config_name, map_name}, generation);
   return absl::OkStatus();
 }
 
@@ -573,8 +750,23 @@ absl::Status VehicleStore::Save(const std::string& vehicle_id,
 }
 
 absl::StatusOr<StoredVehicle> VehicleStore::LoadOne(
-    const std::string& vehicle_id, const session::SessionConfig& defaults) {
+    const std::string& vehicle_id, const session::SessionConfig& defaults,
+    VehicleSlot& slot, std::vector<std::string>* warnings) {
   const std::string dir = VehicleDir(vehicle_id);
+  {
+    // Nothing stored: NotFound without creating anything.
+    struct stat st;
+    if (::stat(JoinPath(dir, kStateFileName).c_str(), &st) != 0 &&
+        errno == ENOENT) {
+      return absl::NotFoundError(
+          absl::StrCat("'", JoinPath(dir, kStateFileName),
+                       "' is missing (the vehicle is not stored, or its first "
+                       "save did not complete)"));
+    }
+  }
+  if (absl::Status s = AcquireLeaseLocked(vehicle_id, slot); !s.ok()) {
+    return s;
+  }
   const std::string state_path = JoinPath(dir, kStateFileName);
 
   // state.pb: present, intact, ours, and for this vehicle.
@@ -639,8 +831,15 @@ absl::StatusOr<StoredVehicle> VehicleStore::LoadOne(
       ReadVerified(dir, snapshot.map_file(), "map_file");
   if (!map_bytes.ok()) return map_bytes.status();
   const std::string map_path = JoinPath(dir, snapshot.map_file().name());
+  // A map of revision 0 was never changed, so it is empty: created as such
+  // it keeps revision 0 (a load counts as a change), and a replayed log
+  // gives the live revisions exactly.
   absl::StatusOr<map::OccupancyMap> map =
-      map::OccupancyMap::FromBtBytes(*map_bytes, session_config->map);
+      absl::EndsWith(snapshot.map_file().name(), ".bt")
+          ? map::OccupancyMap::FromBtBytes(*map_bytes, session_config->map)
+      : snapshot.map_revision() == 0
+          ? map::OccupancyMap::Create(session_config->map)
+          : map::OccupancyMap::FromOtBytes(*map_bytes, session_config->map);
   if (!map.ok()) {
     return absl::DataLossError(
         absl::StrCat("'", map_path, "': ", map.status().message()));
@@ -665,6 +864,111 @@ absl::StatusOr<StoredVehicle> VehicleStore::LoadOne(
                                              *session_snapshot->window_origin) {
     return absl::InternalError(absl::StrCat(
         "'", dir, "': the map's window was not restored to window_origin"));
+  }
+
+  // The update log: the named generation and every later one, in order.
+  std::shared_ptr<LogFile> active_log;
+  if (!snapshot.log_file().empty()) {
+    std::optional<uint64_t> first = GenerationOf(snapshot.log_file());
+    if (!first || snapshot.log_file() != LogFileName(*first)) {
+      return absl::DataLossError(absl::StrCat("'", state_path, "': log_file '",
+                                              snapshot.log_file(),
+                                              "' is not an update log name"));
+    }
+    const std::vector<uint64_t> generations = LogGenerations(dir, *first);
+    if (generations.empty() || generations.front() != *first) {
+      return absl::DataLossError(
+          absl::StrCat("'", JoinPath(dir, snapshot.log_file()), "' (named by ",
+                       kStateFileName, ") is missing"));
+    }
+    const FrameLimits limits{std::numeric_limits<int64_t>::max()};
+    for (size_t i = 0; i < generations.size(); ++i) {
+      const bool last = i + 1 == generations.size();
+      const std::string path = JoinPath(dir, LogFileName(generations[i]));
+      absl::StatusOr<std::string> bytes = ReadWholeFile(path);
+      if (!bytes.ok()) return bytes.status();
+      size_t offset = 0;
+      uint64_t index = 0;
+      while (offset < bytes->size()) {
+        const size_t left = bytes->size() - offset;
+        const char* head = bytes->data() + offset;
+        const uint64_t length = left >= kRecordHeaderBytes ? GetLe(head, 4) : 0;
+        const bool complete =
+            left >= kRecordHeaderBytes && length <= left - kRecordHeaderBytes;
+        const bool intact =
+            complete &&
+            Fnv1a64(absl::string_view(head + kRecordHeaderBytes, length)) ==
+                GetLe(head + 4, 8);
+        if (!intact) {
+          // The last record of the newest log may be torn by a crash
+          // mid-append (never acknowledged); anything else is damage.
+          const bool at_end =
+              !complete ||
+              offset + kRecordHeaderBytes + length == bytes->size();
+          if (last && at_end) {
+            if (warnings != nullptr) {
+              warnings->push_back(absl::StrCat(
+                  "vehicle '", vehicle_id, "': '", path, "': the last ", left,
+                  " bytes (record ", index,
+                  ") are a torn record (a crash mid-append); ignored"));
+            }
+            break;
+          }
+          return absl::DataLossError(absl::StrCat(
+              "'", path, "': record ", index, " at byte ", offset, " is ",
+              complete ? "damaged (checksum)" : "truncated",
+              " and is not the last record"));
+        }
+        persist::MapUpdateRecord update;
+        if (!update.ParseFromArray(head + kRecordHeaderBytes,
+                                   static_cast<int>(length))) {
+          return absl::DataLossError(
+              absl::StrCat("'", path, "': record ", index, " does not parse"));
+        }
+        OwnedSensorFrame frame;
+        absl::Status converted =
+            update.has_point_cloud()
+                ? ToSensorFrame(update.point_cloud(), limits, &frame)
+            : update.has_depth_image()
+                ? ToSensorFrame(update.depth_image(), limits, &frame)
+                : absl::InvalidArgumentError("no sensor data");
+        absl::Status applied = converted;
+        if (converted.ok()) {
+          (*restored)->mutable_map().SetWindowOrigin(map::Index3(
+              update.window_origin().x(), update.window_origin().y(),
+              update.window_origin().z()));
+          applied =
+              (*restored)->UpdateMap(frame.frame(), update.stamp_s()).status();
+        }
+        if (!applied.ok()) {
+          return absl::DataLossError(
+              absl::StrCat("'", path, "': record ", index,
+                           " does not replay: ", applied.message()));
+        }
+        offset += kRecordHeaderBytes + length;
+        ++index;
+      }
+      if (last) {
+        // Appends continue this log, after its last complete record.
+        active_log = std::make_shared<LogFile>();
+        active_log->path = path;
+        active_log->size = offset;
+        active_log->fd =
+            ::open(path.c_str(), O_WRONLY | O_APPEND | O_CLOEXEC, 0644);
+        if (active_log->fd < 0) return ErrnoError(errno, "cannot open", path);
+        if (offset != bytes->size() &&
+            (::ftruncate(active_log->fd, static_cast<off_t>(offset)) != 0 ||
+             ::fdatasync(active_log->fd) != 0)) {
+          return ErrnoError(errno, "cannot cut the torn record off", path);
+        }
+      }
+    }
+  }
+  slot.committed_generation = snapshot.generation();
+  {
+    absl::MutexLock lock(&slot.log_mu);
+    slot.log = std::move(active_log);  // null (old format): next append saves
+    slot.needs_snapshot = false;
   }
   StoredVehicle vehicle;
   vehicle.vehicle_id = vehicle_id;
@@ -692,7 +996,8 @@ absl::StatusOr<std::vector<StoredVehicle>> VehicleStore::LoadAll(
   for (const std::string& id : ids) {
     const std::shared_ptr<VehicleSlot> slot = Slot(id);
     absl::MutexLock lock(&slot->mu);  // no Write/Remove of it meanwhile
-    absl::StatusOr<StoredVehicle> vehicle = LoadOne(id, defaults);
+    absl::StatusOr<StoredVehicle> vehicle =
+        LoadOneOrLetGo(id, defaults, *slot, warnings);
     if (vehicle.ok()) {
       vehicles.push_back(*std::move(vehicle));
     } else if (warnings != nullptr) {
@@ -705,11 +1010,221 @@ absl::StatusOr<std::vector<StoredVehicle>> VehicleStore::LoadAll(
   return vehicles;
 }
 
+absl::Status VehicleStore::AcquireLeaseLocked(const std::string& vehicle_id,
+                                              VehicleSlot& slot) {
+  if (slot.lease_fd >= 0) return absl::OkStatus();
+  const std::string dir = VehicleDir(vehicle_id);
+  const std::string path = JoinPath(dir, kLeaseFileName);
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    if (absl::Status s = MakeDir(dir, vehicles_dir_); !s.ok()) return s;
+    const int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (fd < 0) return ErrnoError(errno, "cannot open", path);
+    if (::flock(fd, LOCK_EX | LOCK_NB) != 0) {
+      const int error_number = errno;
+      std::string holder(256, '\0');
+      const ssize_t n = ::pread(fd, holder.data(), holder.size(), 0);
+      holder.resize(n > 0 ? static_cast<size_t>(n) : 0);
+      while (!holder.empty() &&
+             (holder.back() == '\n' || holder.back() == '\0')) {
+        holder.pop_back();
+      }
+      ::close(fd);
+      if (error_number != EWOULDBLOCK) {
+        return ErrnoError(error_number, "cannot lock", path);
+      }
+      return absl::UnavailableError(absl::StrCat(
+          "vehicle '", vehicle_id, "' is held by replica '",
+          holder.empty() ? "(unknown)" : holder, "' ('", path,
+          "' is locked); it moves here when that replica releases it or "
+          "dies"));
+    }
+    // The file locked must still be the one at the path (a removal by
+    // another store may have renamed the directory meanwhile).
+    struct stat by_fd, by_path;
+    if (::fstat(fd, &by_fd) != 0 || ::stat(path.c_str(), &by_path) != 0 ||
+        by_fd.st_ino != by_path.st_ino || by_fd.st_dev != by_path.st_dev) {
+      ::close(fd);
+      continue;
+    }
+    const std::string content = absl::StrCat(options_.holder, "\n");
+    if (::ftruncate(fd, 0) != 0 ||
+        ::pwrite(fd, content.data(), content.size(), 0) !=
+            static_cast<ssize_t>(content.size())) {
+      // The lock is what counts; the name is for people.
+    }
+    slot.lease_fd = fd;
+    return absl::OkStatus();
+  }
+  return absl::UnavailableError(absl::StrCat(
+      "vehicle '", vehicle_id, "': '", path,
+      "' keeps changing (removed and created concurrently); try again"));
+}
+
+absl::Status VehicleStore::AcquireLease(const std::string& vehicle_id) {
+  if (absl::Status s = CheckVehicleId(vehicle_id); !s.ok()) return s;
+  const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
+  absl::MutexLock lock(&slot->mu);
+  return AcquireLeaseLocked(vehicle_id, *slot);
+}
+
+bool VehicleStore::HoldsLease(const std::string& vehicle_id) {
+  const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
+  absl::MutexLock lock(&slot->mu);
+  return slot->lease_fd >= 0;
+}
+
+void VehicleStore::ReleaseLease(const std::string& vehicle_id) {
+  const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
+  absl::MutexLock lock(&slot->mu);
+  {
+    absl::MutexLock log_lock(&slot->log_mu);
+    if (slot->log != nullptr && slot->log->unsynced) {
+      ::fdatasync(slot->log->fd);
+    }
+    slot->log.reset();
+    slot->needs_snapshot = false;
+  }
+  slot->committed_generation = 0;
+  if (slot->lease_fd >= 0) ::close(slot->lease_fd);
+  slot->lease_fd = -1;
+}
+
+bool VehicleStore::IsStored(const std::string& vehicle_id) const {
+  if (!IsValidStoredVehicleId(vehicle_id)) return false;
+  struct stat st;
+  return ::stat(JoinPath(VehicleDir(vehicle_id), kStateFileName).c_str(),
+                &st) == 0;
+}
+
+absl::StatusOr<StoredVehicle> VehicleStore::Load(
+    const std::string& vehicle_id, const session::SessionConfig& defaults,
+    std::vector<std::string>* warnings) {
+  if (absl::Status s = CheckVehicleId(vehicle_id); !s.ok()) return s;
+  const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
+  absl::MutexLock lock(&slot->mu);
+  return LoadOneOrLetGo(vehicle_id, defaults, *slot, warnings);
+}
+
+absl::StatusOr<StoredVehicle> VehicleStore::LoadOneOrLetGo(
+    const std::string& vehicle_id, const session::SessionConfig& defaults,
+    VehicleSlot& slot, std::vector<std::string>* warnings) {
+  const bool held = slot.lease_fd >= 0;
+  absl::StatusOr<StoredVehicle> vehicle =
+      LoadOne(vehicle_id, defaults, slot, warnings);
+  if (!vehicle.ok() && !held && slot.lease_fd >= 0) {
+    // Not loaded: not held either (another store may try).
+    ::close(slot.lease_fd);
+    slot.lease_fd = -1;
+  }
+  return vehicle;
+}
+
+void VehicleStore::MarkForSnapshot(const std::string& vehicle_id) {
+  const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
+  absl::MutexLock lock(&slot->log_mu);
+  slot->needs_snapshot = true;
+}
+
+absl::Status VehicleStore::AppendMapUpdate(
+    const std::string& vehicle_id, session::VehicleSession& session,
+    double stamp_s, const map::Index3& window_origin_before,
+    const v1::PointCloud* point_cloud, const v1::DepthImage* depth_image) {
+  if (absl::Status s = CheckVehicleId(vehicle_id); !s.ok()) return s;
+  if ((point_cloud == nullptr) == (depth_image == nullptr)) {
+    return absl::InvalidArgumentError(
+        "AppendMapUpdate: exactly one of point_cloud and depth_image");
+  }
+  const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
+  auto not_durable = [&](const absl::Status& cause) {
+    absl::MutexLock lock(&slot->log_mu);
+    slot->needs_snapshot = true;
+    return absl::UnavailableError(
+        absl::StrCat("vehicle '", vehicle_id,
+                     "': update applied but not durable: ", cause.message()));
+  };
+  bool snapshot_instead = false;
+  {
+    absl::MutexLock lock(&slot->log_mu);
+    snapshot_instead = slot->log == nullptr || slot->needs_snapshot;
+  }
+  if (snapshot_instead) {
+    // The session already holds the update: a snapshot makes it durable.
+    absl::Status saved = Save(vehicle_id, session);
+    if (!saved.ok()) return not_durable(saved);
+    absl::MutexLock lock(&slot->log_mu);
+    slot->needs_snapshot = false;
+    return absl::OkStatus();
+  }
+
+  persist::MapUpdateRecord update;
+  update.set_stamp_s(stamp_s);
+  update.mutable_window_origin()->set_x(window_origin_before.x());
+  update.mutable_window_origin()->set_y(window_origin_before.y());
+  update.mutable_window_origin()->set_z(window_origin_before.z());
+  if (point_cloud != nullptr) {
+    *update.mutable_point_cloud() = *point_cloud;
+  } else {
+    *update.mutable_depth_image() = *depth_image;
+  }
+  std::string framed(kRecordHeaderBytes, '\0');
+  if (!update.AppendToString(&framed) ||
+      framed.size() - kRecordHeaderBytes >
+          std::numeric_limits<uint32_t>::max()) {
+    return not_durable(absl::InternalError("cannot serialize the record"));
+  }
+  const absl::string_view payload =
+      absl::string_view(framed).substr(kRecordHeaderBytes);
+  PutLe(payload.size(), 4, &framed[0]);
+  PutLe(Fnv1a64(payload), 8, &framed[4]);
+
+  absl::MutexLock lock(&slot->log_mu);
+  LogFile& log = *slot->log;
+  if (const int error_number = WriteAll(log.fd, framed); error_number != 0) {
+    // Cut a partial record off, so later records are not behind it.
+    if (::ftruncate(log.fd, static_cast<off_t>(log.size)) != 0) {
+      // The log ends torn: the snapshot the mark forces replaces it.
+    }
+    slot->needs_snapshot = true;
+    return absl::UnavailableError(absl::StrCat(
+        "vehicle '", vehicle_id, "': update applied but not durable: ",
+        ErrnoError(error_number, "cannot append to", log.path).message()));
+  }
+  log.size += framed.size();
+  if (options_.durability == Durability::kEveryCall) {
+    log_syncs_.fetch_add(1);
+    if (::fdatasync(log.fd) != 0) {
+      const int error_number = errno;
+      slot->needs_snapshot = true;
+      return absl::UnavailableError(absl::StrCat(
+          "vehicle '", vehicle_id, "': update applied but not durable: ",
+          ErrnoError(error_number, "cannot fdatasync", log.path).message()));
+    }
+  } else {
+    log.unsynced = true;
+  }
+  return absl::OkStatus();
+}
+
 absl::Status VehicleStore::Remove(const std::string& vehicle_id) {
   if (absl::Status s = CheckVehicleId(vehicle_id); !s.ok()) return s;
   const std::shared_ptr<VehicleSlot> slot = Slot(vehicle_id);
   absl::MutexLock lock(&slot->mu);
   ++slot->removals;  // records captured before now are stale
+  slot->committed_generation = 0;
+  // Held through the removal (so no other store loads it meanwhile), then
+  // released: the file goes with the directory.
+  struct LeaseCloser {
+    VehicleSlot* slot;
+    ~LeaseCloser() ABSL_NO_THREAD_SAFETY_ANALYSIS {
+      if (slot->lease_fd >= 0) ::close(slot->lease_fd);
+      slot->lease_fd = -1;
+    }
+  } lease_closer{slot.get()};
+  {
+    absl::MutexLock log_lock(&slot->log_mu);
+    slot->log.reset();  // closes it; a new vehicle of this id starts over
+    slot->needs_snapshot = false;
+  }
   const std::string dir = VehicleDir(vehicle_id);
   struct stat st;
   if (::lstat(dir.c_str(), &st) != 0) {

@@ -10,6 +10,7 @@
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/time/clock.h"
 #include "server/convert.h"
 #include "server/status_convert.h"
 
@@ -31,6 +32,20 @@ constexpr int kMaxCreateAttempts = 4;
 
 double Ms(std::chrono::steady_clock::duration d) {
   return std::chrono::duration<double, std::milli>(d).count();
+}
+
+// DEADLINE_EXCEEDED / CANCELLED for a call that expired or was cancelled
+// before it started (calls without a vehicle queue).
+absl::Status CheckStarted(grpc::CallbackServerContext& ctx) {
+  if (std::chrono::system_clock::now() >= ctx.deadline()) {
+    return absl::DeadlineExceededError(
+        "the call's deadline passed before it started; nothing was done");
+  }
+  if (ctx.IsCancelled()) {
+    return absl::CancelledError(
+        "the caller cancelled before the call started; nothing was done");
+  }
+  return absl::OkStatus();
 }
 
 void FinishUnary(const char* rpc, const std::string& vehicle_id,
@@ -164,6 +179,13 @@ class PlannerService::VehicleCall {
       return absl::NotFoundError(
           absl::StrCat("vehicle '", entry_->id, "' not found (deleted)"));
     }
+    if (entry_->released) {
+      Unlock();
+      return absl::UnavailableError(absl::StrCat(
+          "vehicle '", entry_->id,
+          "' was given up by this replica (idle) while this call waited; "
+          "nothing was done: retry"));
+    }
     if (absl::Status s = CheckAlive("the vehicle was free"); !s.ok()) {
       Unlock();
       return s;
@@ -210,9 +232,18 @@ class PlannerService::VehicleCall {
   }
 
  private:
+  // A stage timed twice (convert: the request, then the response) is
+  // reported once, with the total.
   void AddStage(const char* name, Clock::duration d) {
-    stages_.emplace_back(name, Ms(d));
-    if (!locked_at_) pre_lock_ms_ += Ms(d);
+    const double ms = Ms(d);
+    auto same = std::find_if(stages_.begin(), stages_.end(),
+                             [name](const auto& s) { return s.first == name; });
+    if (same == stages_.end()) {
+      stages_.emplace_back(name, ms);
+    } else {
+      same->second += ms;
+    }
+    if (!locked_at_) pre_lock_ms_ += ms;
   }
 
   grpc::CallbackServerContext* const ctx_;
@@ -265,7 +296,19 @@ absl::StatusOr<std::shared_ptr<VehicleEntry>> PlannerService::Resolve(
     return absl::NotFoundError(
         absl::StrCat("vehicle '", vehicle_id, "' not found"));
   }
+  entry->last_call_ns.store(absl::GetCurrentTimeNanos());
   return entry;
+}
+
+absl::StatusOr<std::shared_ptr<VehicleEntry>> PlannerService::ResolveOrLoad(
+    const grpc::CallbackServerContext& ctx,
+    const std::string& vehicle_id) const {
+  absl::StatusOr<std::shared_ptr<VehicleEntry>> entry = Resolve(ctx, vehicle_id);
+  if (entry.ok() || !absl::IsNotFound(entry.status()) ||
+      !options_.load_vehicle) {
+    return entry;
+  }
+  return options_.load_vehicle(vehicle_id);
 }
 
 template <typename Request, typename Response>
@@ -278,22 +321,41 @@ grpc::ServerUnaryReactor* PlannerService::RunVehicleCall(
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
   absl::StatusOr<std::shared_ptr<VehicleEntry>> entry =
       Resolve(*ctx, request->vehicle_id());
+  auto run = [this, rpc, ctx, request, response, work, reactor,
+              arrival](std::shared_ptr<VehicleEntry> e) {
+    SerialQueue& queue = *e->queue;
+    queue.Submit([this, rpc, ctx, request, response, work, reactor,
+                  e = std::move(e), arrival] {
+      absl::Status status;
+      {
+        VehicleCall call(ctx, e, arrival);
+        status = call.CheckAlive();
+        if (status.ok()) status = (this->*work)(call, *request, response);
+      }  // unlocks the vehicle before finishing
+      FinishUnary(rpc, e->id, reactor, status);
+    });
+  };
+  if (!entry.ok() && absl::IsNotFound(entry.status()) &&
+      options_.load_vehicle) {
+    // Not held here: load it from the shared data dir, on a worker.
+    if (pool_->Submit([this, rpc, request, reactor, run] {
+          absl::StatusOr<std::shared_ptr<VehicleEntry>> loaded =
+              options_.load_vehicle(request->vehicle_id());
+          if (!loaded.ok()) {
+            FinishUnary(rpc, request->vehicle_id(), reactor, loaded.status());
+            return;
+          }
+          run(*std::move(loaded));
+        })) {
+      return reactor;
+    }
+    entry = absl::UnavailableError("the server is shutting down");
+  }
   if (!entry.ok()) {
     FinishUnary(rpc, request->vehicle_id(), reactor, entry.status());
     return reactor;
   }
-  std::shared_ptr<VehicleEntry> e = *std::move(entry);
-  SerialQueue& queue = *e->queue;
-  queue.Submit([this, rpc, ctx, request, response, work, reactor,
-                e = std::move(e), arrival] {
-    absl::Status status;
-    {
-      VehicleCall call(ctx, e, arrival);
-      status = call.CheckAlive();
-      if (status.ok()) status = (this->*work)(call, *request, response);
-    }  // unlocks the vehicle before finishing
-    FinishUnary(rpc, e->id, reactor, status);
-  });
+  run(*std::move(entry));
   return reactor;
 }
 
@@ -325,13 +387,8 @@ void PlannerService::DoCreateVehicle(grpc::CallbackServerContext* ctx,
   auto finish = [&](const absl::Status& s) {
     FinishUnary("CreateVehicle", id, reactor, s);
   };
-  if (std::chrono::system_clock::now() >= ctx->deadline()) {
-    return finish(absl::DeadlineExceededError(
-        "the call's deadline passed before it started; nothing was done"));
-  }
-  if (ctx->IsCancelled()) {
-    return finish(absl::CancelledError(
-        "the caller cancelled before the call started; nothing was done"));
+  if (absl::Status started = CheckStarted(*ctx); !started.ok()) {
+    return finish(started);
   }
   absl::StatusOr<session::SessionConfig> config =
       ToSessionConfig(request->config(), options_.vehicle_defaults);
@@ -345,6 +402,15 @@ void PlannerService::DoCreateVehicle(grpc::CallbackServerContext* ctx,
           "the server holds ", registry_->max_vehicles(),
           " vehicles, its limit (max_vehicles): delete one first")));
     }
+    if (options_.claim_vehicle) {
+      // Stored (here or by another replica): it exists; else its lease.
+      absl::StatusOr<std::shared_ptr<VehicleEntry>> claimed =
+          options_.claim_vehicle(id);
+      if (!claimed.ok()) return finish(claimed.status());
+      existing = *std::move(claimed);
+    }
+  }
+  if (existing == nullptr) {
     absl::StatusOr<std::unique_ptr<session::VehicleSession>> session =
         session::VehicleSession::Create(*config);
     if (!session.ok()) return finish(session.status());
@@ -488,14 +554,8 @@ grpc::ServerUnaryReactor* PlannerService::ListVehicles(
     v1::ListVehiclesResponse* response) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
   const bool queued = pool_->Submit([this, ctx, reactor, response] {
-    absl::Status status;
-    if (std::chrono::system_clock::now() >= ctx->deadline()) {
-      status = absl::DeadlineExceededError(
-          "the call's deadline passed before it started; nothing was done");
-    } else if (ctx->IsCancelled()) {
-      status = absl::CancelledError(
-          "the caller cancelled before the call started; nothing was done");
-    } else {
+    absl::Status status = CheckStarted(*ctx);
+    if (status.ok()) {
       for (const std::shared_ptr<VehicleEntry>& entry : registry_->All()) {
         absl::MutexLock lock(&entry->mu);
         if (entry->deleted) continue;
@@ -509,6 +569,53 @@ grpc::ServerUnaryReactor* PlannerService::ListVehicles(
                 absl::UnavailableError("the server is shutting down"));
   }
   return reactor;
+}
+
+// ------------------------------------------------------------- operations
+
+grpc::ServerUnaryReactor* PlannerService::GetServerStats(
+    grpc::CallbackServerContext* ctx, const v1::GetServerStatsRequest* request,
+    v1::ServerStats* response) {
+  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+  const bool queued = pool_->Submit([this, ctx, reactor, request, response] {
+    absl::Status status = CheckStarted(*ctx);
+    if (status.ok()) CollectServerStats(request->include_vehicles(), response);
+    FinishUnary("GetServerStats", "-", reactor, status);
+  });
+  if (!queued) {
+    FinishUnary("GetServerStats", "-", reactor,
+                absl::UnavailableError("the server is shutting down"));
+  }
+  return reactor;
+}
+
+void PlannerService::CollectServerStats(bool include_vehicles,
+                                        v1::ServerStats* stats) {
+  if (options_.metrics != nullptr) {
+    stats->set_replica_id(std::string(options_.metrics->replica_id().Get()));
+    options_.metrics->rpcs().FillRpcStats(stats);
+  }
+  stats->set_uptime_s(
+      std::chrono::duration<double>(Clock::now() - start_).count());
+  if (include_vehicles) {
+    for (const std::shared_ptr<VehicleEntry>& entry : registry_->All()) {
+      absl::MutexLock lock(&entry->mu);
+      if (entry->deleted) continue;
+      map::OccupancyMap& map = entry->session->mutable_map();
+      map.SyncOctree();  // the window's cells count as known too
+      v1::VehicleStats* vehicle = stats->add_vehicles();
+      vehicle->set_vehicle_id(entry->id);
+      vehicle->set_map_known_cells(map.KnownLeaves());
+      vehicle->set_map_memory_bytes(map.MemoryBytes());
+      vehicle->set_map_revision(map.revision());
+    }
+    stats->set_live_vehicles(stats->vehicles_size());
+  } else {
+    stats->set_live_vehicles(registry_->size());
+  }
+  stats->set_workers(pool_->num_threads());
+  stats->set_worker_queue_depth(pool_->queued());
+  stats->set_resident_memory_bytes(ResidentMemoryBytes());
 }
 
 // --------------------------------------------------------------- planning
@@ -537,12 +644,23 @@ absl::Status PlannerService::DoUpdateMap(VehicleCall& call,
   absl::StatusOr<session::VehicleSession*> session = call.Lock();
   if (!session.ok()) return session.status();
   absl::StatusOr<session::MapUpdateResult> update;
+  const map::Index3 window_origin_before = (*session)->map().window().origin();
   {
     auto stage = call.Stage("update_map");
     update = (*session)->UpdateMap(frame.frame(), request.stamp_s());
   }
   if (!update.ok()) return update.status();
-  *response->mutable_update() = ToProto(*update);
+  if (options_.log_map_update) {
+    auto stage = call.Stage("log");
+    BLINDSPOT_RETURN_IF_ERROR(options_.log_map_update(
+        call.entry(), request.stamp_s(), window_origin_before,
+        request.has_point_cloud() ? &request.point_cloud() : nullptr,
+        request.has_depth_image() ? &request.depth_image() : nullptr));
+  }
+  {
+    auto stage = call.Stage("convert");
+    *response->mutable_update() = ToProto(*update);
+  }
   call.FillTiming(response->mutable_timing());
   return absl::OkStatus();
 }
@@ -582,9 +700,12 @@ absl::Status PlannerService::DoPlanInitial(
     plan = (*session)->PlanInitial(*state, *goal);
   }
   if (!plan.ok()) return plan.status();
-  FillActiveTrajectory(**session, request.sample_interval_s(),
-                       response->mutable_trajectory());
-  *response->mutable_plan() = ToProto(plan->plan);
+  {
+    auto stage = call.Stage("convert");
+    FillActiveTrajectory(**session, request.sample_interval_s(),
+                         response->mutable_trajectory());
+    *response->mutable_plan() = ToProto(plan->plan);
+  }
   call.FillTiming(response->mutable_timing());
   return absl::OkStatus();
 }
@@ -614,13 +735,16 @@ absl::Status PlannerService::DoClassifyOcclusion(
     result = (*session)->ClassifyOcclusion(*state);
   }
   if (!result.ok()) return result.status();
-  *response->mutable_occlusion() = ToProto(result->occlusion);
-  response->set_trajectory_start_stamp_s(result->trajectory_start_stamp_s);
-  response->set_candidates_created(result->candidates_created);
-  if (result->candidates_created && (*session)->candidates()) {
-    *response->mutable_candidates() = ToProto(*(*session)->candidates());
+  {
+    auto stage = call.Stage("convert");
+    *response->mutable_occlusion() = ToProto(result->occlusion);
+    response->set_trajectory_start_stamp_s(result->trajectory_start_stamp_s);
+    response->set_candidates_created(result->candidates_created);
+    if (result->candidates_created && (*session)->candidates()) {
+      *response->mutable_candidates() = ToProto(*(*session)->candidates());
+    }
+    response->set_note(result->note);
   }
-  response->set_note(result->note);
   call.FillTiming(response->mutable_timing());
   return absl::OkStatus();
 }
@@ -652,12 +776,15 @@ absl::Status PlannerService::DoGetBestCandidate(
     decision = (*session)->GetBestCandidate(*state);
   }
   if (!decision.ok()) return decision.status();
-  if (decision->candidates) {
-    *response->mutable_candidates() = ToProto(*decision->candidates);
+  {
+    auto stage = call.Stage("convert");
+    if (decision->candidates) {
+      *response->mutable_candidates() = ToProto(*decision->candidates);
+    }
+    *response->mutable_decision() = ToProto(*decision);
+    FillActiveTrajectory(**session, request.sample_interval_s(),
+                         response->mutable_trajectory());
   }
-  *response->mutable_decision() = ToProto(*decision);
-  FillActiveTrajectory(**session, request.sample_interval_s(),
-                       response->mutable_trajectory());
   call.FillTiming(response->mutable_timing());
   return absl::OkStatus();
 }
@@ -705,11 +832,19 @@ absl::Status PlannerService::DoStep(VehicleCall& call,
                        *last_stamp_s, "): stamps must not go backwards"));
     }
     absl::StatusOr<session::MapUpdateResult> update;
+    const map::Index3 window_origin_before = session.map().window().origin();
     {
       auto stage = call.Stage("update_map");
       update = session.UpdateMap(frame.frame(), state->stamp_s);
     }
     if (!update.ok()) return update.status();
+    if (options_.log_map_update) {
+      auto stage = call.Stage("log");
+      BLINDSPOT_RETURN_IF_ERROR(options_.log_map_update(
+          call.entry(), state->stamp_s, window_origin_before,
+          request.has_point_cloud() ? &request.point_cloud() : nullptr,
+          request.has_depth_image() ? &request.depth_image() : nullptr));
+    }
     *response->mutable_map_update() = ToProto(*update);
     BLINDSPOT_RETURN_IF_ERROR(call.CheckAlive(
         "the planning stage (the map update of this step is applied)"));
@@ -720,29 +855,32 @@ absl::Status PlannerService::DoStep(VehicleCall& call,
     step = session.Step(nullptr, *state);
   }
   if (!step.ok()) return step.status();
-  double interval = request.sample_interval_s();
-  if (interval > 0.0 &&
-      !CheckSampleInterval(interval, step->trajectory.Duration(),
-                           "sample_interval_s")
-           .ok()) {
-    interval = 0.0;
+  {
+    auto stage = call.Stage("convert");
+    double interval = request.sample_interval_s();
+    if (interval > 0.0 &&
+        !CheckSampleInterval(interval, step->trajectory.Duration(),
+                             "sample_interval_s")
+             .ok()) {
+      interval = 0.0;
+    }
+    ToProto(step->trajectory, step->trajectory_start_stamp_s,
+            step->trajectory_id, interval, response->mutable_trajectory());
+    if (step->occlusion) {
+      *response->mutable_occlusion() = ToProto(*step->occlusion);
+    }
+    if (step->candidate_decision) {
+      *response->mutable_decision() = ToProto(*step->candidate_decision);
+    }
+    if (session.candidates()) {
+      *response->mutable_candidates() = ToProto(*session.candidates());
+    }
+    for (const session::DecisionRecord& record : step->decisions) {
+      *response->add_decisions() = ToProto(record);
+    }
+    response->set_goal_reached(step->goal_reached);
+    *response->mutable_counters() = ToProto(session.counters());
   }
-  ToProto(step->trajectory, step->trajectory_start_stamp_s, step->trajectory_id,
-          interval, response->mutable_trajectory());
-  if (step->occlusion) {
-    *response->mutable_occlusion() = ToProto(*step->occlusion);
-  }
-  if (step->candidate_decision) {
-    *response->mutable_decision() = ToProto(*step->candidate_decision);
-  }
-  if (session.candidates()) {
-    *response->mutable_candidates() = ToProto(*session.candidates());
-  }
-  for (const session::DecisionRecord& record : step->decisions) {
-    *response->add_decisions() = ToProto(record);
-  }
-  response->set_goal_reached(step->goal_reached);
-  *response->mutable_counters() = ToProto(session.counters());
   call.FillTiming(response->mutable_timing());
   return absl::OkStatus();
 }
@@ -763,7 +901,7 @@ class PlannerService::ExportMapReactor
                                                       : request->chunk_bytes(),
                           max_chunk);
     absl::StatusOr<std::shared_ptr<VehicleEntry>> entry =
-        service_->Resolve(*ctx_, vehicle_id_);
+        service_->ResolveOrLoad(*ctx_, vehicle_id_);
     if (!entry.ok()) {
       Done(entry.status());
       return;
@@ -856,7 +994,7 @@ class PlannerService::ImportMapReactor
     if (messages_ == 0) {
       vehicle_id_ = message_.vehicle_id();
       absl::StatusOr<std::shared_ptr<VehicleEntry>> entry =
-          service_->Resolve(*ctx_, vehicle_id_);
+          service_->ResolveOrLoad(*ctx_, vehicle_id_);
       if (!entry.ok()) {
         Done(entry.status());
         return;

@@ -14,7 +14,17 @@
 //   -> log a non-OK status (one line, status_convert.h), Finish.
 // gRPC's threads never run planning work; the reactor is finished from the
 // worker. CreateVehicle and ListVehicles run on the pool directly (they
-// have no vehicle queue yet / span all vehicles).
+// have no vehicle queue yet / span all vehicles), and so does
+// GetServerStats.
+//
+// GetServerStats (and the Prometheus text of metrics_http.h, through
+// CollectServerStats): the RPC figures of options.metrics (recorded by its
+// interceptor, metrics.h), live vehicles, workers and the worker queue,
+// resident memory, uptime and the replica id. With include_vehicles each
+// vehicle is locked in turn, briefly, to write its window back to the
+// octree (SyncOctree, which changes no cell) and read its octree leaves,
+// map memory and revision: a cost of one pass over the window and two over
+// the octree per vehicle, while that vehicle's calls wait.
 //
 // Step with sensor data checks the deadline a second time between its map
 // update and its planning stage: when the caller gave up there, the map
@@ -51,6 +61,7 @@
 #include "absl/status/statusor.h"
 #include "blindspot/v1/planner.grpc.pb.h"
 #include "core/session/vehicle_session.h"
+#include "server/metrics.h"
 #include "server/vehicle_registry.h"
 #include "server/worker_pool.h"
 
@@ -75,6 +86,38 @@ struct PlannerServiceOptions {
   // vehicle locked, before it leaves the registry. Null: nothing stored.
   std::function<absl::Status(const std::string& vehicle_id)>
       remove_stored_vehicle;
+  // Durability (persistence.h, update log): called with the vehicle
+  // locked, after its session accepted a map update (UpdateMap, Step with
+  // sensor data) and before the reply; a non-OK status (UNAVAILABLE
+  // "update applied but not durable") is the call's. `point_cloud` or
+  // `depth_image` is the frame as received (the other is null);
+  // `window_origin_before` the map window's origin before the update. Null:
+  // nothing is logged.
+  std::function<absl::Status(VehicleEntry& entry, double stamp_s,
+                             const map::Index3& window_origin_before,
+                             const v1::PointCloud* point_cloud,
+                             const v1::DepthImage* depth_image)>
+      log_map_update;
+  // Shared data dir (persistence.h, leases). load_vehicle: a call names a
+  // vehicle the registry does not hold: load it (taking its lease), insert
+  // it into the registry and return its entry; NOT_FOUND when it is not
+  // stored, UNAVAILABLE naming the holder when another replica holds it.
+  // Unary calls run it on the worker pool; ExportMap and ImportMap on
+  // gRPC's thread (a vehicle's first call on a replica is rarely a map
+  // transfer). claim_vehicle: CreateVehicle of an id the registry does not
+  // hold: the stored vehicle's entry when it is stored (it then counts as
+  // existing), else null after taking the new vehicle's lease; UNAVAILABLE
+  // when another replica holds it. Null: NOT_FOUND / create, as without a
+  // data dir.
+  std::function<absl::StatusOr<std::shared_ptr<VehicleEntry>>(
+      const std::string& vehicle_id)>
+      load_vehicle;
+  std::function<absl::StatusOr<std::shared_ptr<VehicleEntry>>(
+      const std::string& vehicle_id)>
+      claim_vehicle;
+  // GetServerStats: the RPC figures and the replica id. Null: the stats
+  // list no RPCs and an empty replica id. Must outlive the service.
+  const ServerMetrics* metrics = nullptr;
 };
 
 class PlannerService final : public v1::PlannerService::CallbackService {
@@ -125,6 +168,18 @@ class PlannerService final : public v1::PlannerService::CallbackService {
       grpc::CallbackServerContext* ctx,
       v1::ImportMapResponse* response) override;
 
+  grpc::ServerUnaryReactor* GetServerStats(
+      grpc::CallbackServerContext* ctx,
+      const v1::GetServerStatsRequest* request,
+      v1::ServerStats* response) override;
+
+  // What GetServerStats answers (file comment), on the calling thread:
+  // vehicles (sorted by id) only with include_vehicles, and then
+  // live_vehicles counts the ones listed; otherwise it is the registry's
+  // size. Locks each vehicle in turn (never two at once): must not be
+  // called with a vehicle's lock held.
+  void CollectServerStats(bool include_vehicles, v1::ServerStats* stats);
+
   // One call of a vehicle on a worker: deadline checks, the vehicle's lock
   // and the timing of the call. Public for the reactors in the .cc.
   class VehicleCall;
@@ -149,6 +204,10 @@ class PlannerService final : public v1::PlannerService::CallbackService {
                             const std::string& vehicle_id) const;
   // ValidateVehicleId, routing, then the registry lookup (NOT_FOUND).
   absl::StatusOr<std::shared_ptr<VehicleEntry>> Resolve(
+      const grpc::CallbackServerContext& ctx,
+      const std::string& vehicle_id) const;
+  // Resolve, then options_.load_vehicle on a miss (on the calling thread).
+  absl::StatusOr<std::shared_ptr<VehicleEntry>> ResolveOrLoad(
       const grpc::CallbackServerContext& ctx,
       const std::string& vehicle_id) const;
 
@@ -195,6 +254,7 @@ class PlannerService final : public v1::PlannerService::CallbackService {
   const PlannerServiceOptions options_;
   VehicleRegistry* const registry_;
   WorkerPool* const pool_;
+  const Clock::time_point start_ = Clock::now();  // for uptime_s
 };
 
 }  // namespace blindspot::server

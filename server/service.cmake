@@ -1,12 +1,23 @@
 # The gRPC service (planner_service.h), its registry and worker pool, the
-# server (server.h) and the blindspot-server binary. Included from
-# server/CMakeLists.txt (after persistence.cmake, if present).
+# server (server.h), its metrics (metrics.h, metrics_http.h) and the
+# blindspot-server binary. Included from server/CMakeLists.txt (after
+# persistence.cmake, if present).
+#
+# cpp-httplib (libcpp-httplib-dev) ships its implementation compiled as
+# libcpp-httplib.so with a pkg-config file whose Cflags carry the feature
+# macros (CPPHTTPLIB_OPENSSL_SUPPORT, ...) the library was built with; the
+# header's classes change layout with them, so they must come from there.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(CPP_HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+
 add_library(blindspot_server
   server.cc
   planner_service.cc
   vehicle_registry.cc
   worker_pool.cc
-  status_convert.cc)
+  status_convert.cc
+  metrics.cc
+  metrics_http.cc)
 target_include_directories(blindspot_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(blindspot_server
   PUBLIC blindspot_convert blindspot_session blindspot_api_proto
@@ -14,7 +25,7 @@ target_link_libraries(blindspot_server
          absl::status absl::statusor absl::synchronization absl::flat_hash_map
          absl::time
   PRIVATE blindspot_octomap absl::strings absl::str_format
-          protobuf::libprotobuf)
+          protobuf::libprotobuf PkgConfig::CPP_HTTPLIB)
 if(TARGET blindspot_persistence)
   target_link_libraries(blindspot_server PRIVATE blindspot_persistence)
   target_compile_definitions(blindspot_server PRIVATE BLINDSPOT_HAVE_PERSISTENCE=1)

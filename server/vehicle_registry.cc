@@ -4,6 +4,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
 
 namespace blindspot::server {
 
@@ -45,7 +46,8 @@ VehicleEntry::VehicleEntry(std::string vehicle_id,
                            WorkerPool* pool)
     : id(std::move(vehicle_id)),
       queue(std::make_shared<SerialQueue>(pool)),
-      session(std::move(s)) {}
+      session(std::move(s)),
+      last_call_ns(absl::GetCurrentTimeNanos()) {}
 
 VehicleRegistry::VehicleRegistry(int max_vehicles)
     : max_vehicles_(max_vehicles) {}

@@ -27,6 +27,7 @@
 #ifndef BLINDSPOT_SERVER_VEHICLE_REGISTRY_H_
 #define BLINDSPOT_SERVER_VEHICLE_REGISTRY_H_
 
+#include <atomic>
 #include <cstdint>
 #include <memory>
 #include <optional>
@@ -64,6 +65,13 @@ struct VehicleEntry {
   std::unique_ptr<session::VehicleSession> session ABSL_GUARDED_BY(mu);
   // Set by DeleteVehicle (the entry is then out of the registry).
   bool deleted ABSL_GUARDED_BY(mu) = false;
+  // Set when the server gave the vehicle up (saved, lease released, out of
+  // the registry: idle release); a call that still holds the entry answers
+  // UNAVAILABLE and the client's retry loads it again.
+  bool released ABSL_GUARDED_BY(mu) = false;
+  // When a call last resolved this vehicle (absl::GetCurrentTimeNanos),
+  // for the idle release.
+  std::atomic<int64_t> last_call_ns;
   // Bumped by calls that change what persistence keeps without changing
   // the map revision or the trajectory id (UpdateVehicleConfig, ImportMap,
   // whose map may restart the revision).

@@ -11,7 +11,8 @@
 // With --server every trial flies through that server (one vehicle per
 // trial, created at its start and deleted at its end; client/sim_backend.h)
 // and gives the same report as in-process, except the measured compute
-// times.
+// times. --tls_ca (and --tls_cert/--tls_key for mutual TLS,
+// --tls_server_name) make that channel TLS.
 //
 // Exit status: 0 when the simulation ran (whatever the outcomes), 2 for a bad
 // scenario file or flag (the message names the field), 1 for an internal
@@ -46,6 +47,15 @@ ABSL_FLAG(int, seed, -1, "seed of trial 0 (-1: the scenario's)");
 ABSL_FLAG(std::string, server, "",
           "HOST:PORT of a blindspot server to fly every trial through (empty: "
           "the in-process planner)");
+ABSL_FLAG(std::string, tls_ca, "",
+          "with --server: TLS, PEM CA certificates that verify the server");
+ABSL_FLAG(std::string, tls_cert, "",
+          "with --server: mutual TLS, the client's PEM certificate chain");
+ABSL_FLAG(std::string, tls_key, "",
+          "with --server: mutual TLS, the client's PEM private key");
+ABSL_FLAG(std::string, tls_server_name, "",
+          "with --server and TLS: the name the server's certificate must "
+          "carry (default: the host of --server)");
 ABSL_FLAG(std::string, report, "",
           "write the JSON report here; with several planners one file per "
           "planner, NAME.PLANNER.json");
@@ -91,9 +101,29 @@ int Run() {
   const std::string server = absl::GetFlag(FLAGS_server);
 #if BLINDSPOT_HAVE_SIM_REMOTE
   std::unique_ptr<blindspot::Client> client;
+  if (server.empty() && (!absl::GetFlag(FLAGS_tls_ca).empty() ||
+                         !absl::GetFlag(FLAGS_tls_cert).empty() ||
+                         !absl::GetFlag(FLAGS_tls_key).empty() ||
+                         !absl::GetFlag(FLAGS_tls_server_name).empty())) {
+    return Fail(2,
+                "--tls_ca/--tls_cert/--tls_key/--tls_server_name apply "
+                "only with --server");
+  }
   if (!server.empty()) {
     blindspot::ClientOptions client_options;
     client_options.target = server;
+    blindspot::TlsFiles tls;
+    tls.ca_file = absl::GetFlag(FLAGS_tls_ca);
+    tls.cert_file = absl::GetFlag(FLAGS_tls_cert);
+    tls.key_file = absl::GetFlag(FLAGS_tls_key);
+    tls.server_name_override = absl::GetFlag(FLAGS_tls_server_name);
+    if (!tls.ca_file.empty() || !tls.cert_file.empty() ||
+        !tls.key_file.empty()) {
+      if (absl::Status s = blindspot::ConfigureTls(tls, &client_options);
+          !s.ok()) {
+        return Fail(2, "--tls_*: " + s.ToString());
+      }
+    }
     auto connected = blindspot::Client::Connect(client_options);
     if (!connected.ok()) {
       return Fail(2, "--server: " + connected.status().ToString());
@@ -226,7 +256,8 @@ int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "Flies a scenario in the closed-loop simulator.\nUsage: blindspot-sim "
       "--scenario=FILE --planner=framework|optimistic|conservative|all "
-      "[--trials=N] [--seed=S] [--server=HOST:PORT] [--report=out.json] "
+      "[--trials=N] [--seed=S] [--server=HOST:PORT [--tls_ca=CA.pem "
+      "[--tls_cert=C.pem --tls_key=C.key]]] [--report=out.json] "
       "[--plot=out.svg]");
   absl::ParseCommandLine(argc, argv);
   return Run();

@@ -1283,6 +1283,37 @@ absl::StatusOr<std::string> OccupancyMap::ToBtBytes() {
   return std::move(out).str();
 }
 
+absl::StatusOr<OccupancyMap> OccupancyMap::FromOtBytes(
+    const std::string& bytes, const OccupancyMapConfig& config) {
+  if (absl::Status s = ValidateConfig(config); !s.ok()) return s;
+  std::istringstream in(bytes, std::ios::binary);
+  std::unique_ptr<octomap::AbstractOcTree> read;
+  if (!bytes.empty()) read.reset(octomap::AbstractOcTree::read(in));
+  auto* as_octree = dynamic_cast<octomap::OcTree*>(read.get());
+  if (as_octree == nullptr) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "the ", bytes.size(),
+        " bytes are not a readable OctoMap .ot stream of an OcTree"));
+  }
+  read.release();
+  std::unique_ptr<octomap::OcTree> source(as_octree);
+  source->setProbHit(config.prob_hit);
+  source->setProbMiss(config.prob_miss);
+  source->setClampingThresMin(config.clamping_min);
+  source->setClampingThresMax(config.clamping_max);
+  source->setOccupancyThres(config.occupancy_threshold);
+  return FromTree(std::move(source), config);
+}
+
+absl::StatusOr<std::string> OccupancyMap::ToOtBytes() {
+  SyncOctree();
+  std::ostringstream out(std::ios::binary);
+  if (!tree_->write(out)) {
+    return absl::InternalError("cannot serialise the map as .ot");
+  }
+  return std::move(out).str();
+}
+
 void OccupancyMap::SetWindowOrigin(const Index3& origin) {
   if (origin == window_->origin_) return;
   OccupancyMapImpl(config_, tree_.get(), window_.get()).MoveOrigin(origin);
@@ -1750,6 +1781,19 @@ void OccupancyMap::SyncOctree() {
 const octomap::OcTree& OccupancyMap::octree() {
   SyncOctree();
   return *tree_;
+}
+
+uint64_t OccupancyMap::KnownLeaves() const { return tree_->getNumLeafNodes(); }
+
+uint64_t OccupancyMap::MemoryBytes() const {
+  const LocalWindow& w = *window_;
+  const uint64_t window_bytes =
+      w.cells_.capacity() * sizeof(LocalWindow::Cell) +
+      w.scan_marks_.capacity() * sizeof(uint8_t) +
+      w.inflation_offsets_.capacity() * sizeof(Index3) +
+      w.inflation_slot_offsets_.capacity() * sizeof(int64_t) +
+      w.far_table_.capacity() * sizeof(uint64_t);
+  return tree_->memoryUsage() + window_bytes;
 }
 
 }  // namespace blindspot::map

@@ -157,6 +157,17 @@ class OccupancyMap {
   static absl::StatusOr<OccupancyMap> FromBtBytes(
       const std::string& bytes, const OccupancyMapConfig& config);
   absl::StatusOr<std::string> ToBtBytes();
+  // The map of record (after SyncOctree) as OctoMap's full-probability .ot
+  // stream (AbstractOcTree::write): every leaf keeps its exact log-odds, so
+  // FromOtBytes(ToOtBytes()) fuses later updates exactly as this map would
+  // (persistence). Far larger than the .bt (a float per node; about 16x for
+  // a map of 100 scans). FromOtBytes:
+  // InvalidArgument when `bytes` is not a readable .ot stream of an OcTree;
+  // the tree takes `config`'s fusion parameters. Cost: one pass over the
+  // tree.
+  static absl::StatusOr<OccupancyMap> FromOtBytes(
+      const std::string& bytes, const OccupancyMapConfig& config);
+  absl::StatusOr<std::string> ToOtBytes();
 
   const OccupancyMapConfig& config() const { return config_; }
   double resolution() const { return config_.resolution_m; }
@@ -244,6 +255,13 @@ class OccupancyMap {
   void SyncOctree();
   // The octree, synced first.
   const octomap::OcTree& octree();
+  // Leaves of the octree (known cells: free or occupied; a pruned block
+  // counts once). Window cells not yet written back are not counted: call
+  // SyncOctree() first for the current figure. Cost: one tree traversal.
+  uint64_t KnownLeaves() const;
+  // Bytes of the map: the octree's (OcTree::memoryUsage) and the dense
+  // window's storage. Cost: one tree traversal.
+  uint64_t MemoryBytes() const;
 
  private:
   // The map of record `source` (resampled when its resolution differs).

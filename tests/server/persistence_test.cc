@@ -3,7 +3,9 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <octomap/OcTree.h>
+#include <signal.h>
 #include <stdlib.h>
+#include <sys/resource.h>
 
 #include <algorithm>
 #include <cmath>
@@ -11,6 +13,7 @@
 #include <fstream>
 #include <functional>
 #include <iterator>
+#include <map>
 #include <set>
 #include <string>
 #include <thread>
@@ -18,6 +21,7 @@
 #include <vector>
 
 #include "absl/strings/match.h"
+#include "absl/time/clock.h"
 #include "google/protobuf/util/json_util.h"
 #include "google/protobuf/util/message_differencer.h"
 #include "server/convert.h"
@@ -143,7 +147,7 @@ std::vector<std::string> ListDir(const std::string& dir) {
   return names;
 }
 
-// The one committed file of a kind ("map." + ".bt", "config." + ".json").
+// The one committed file of a kind ("map." + ".ot", "config." + ".json").
 std::string FindFile(const std::string& dir, const std::string& prefix,
                      const std::string& suffix) {
   std::string found;
@@ -447,7 +451,7 @@ TEST_F(PersistenceTest, VehicleWithoutAPlanComesBackWithout) {
             absl::StatusCode::kFailedPrecondition);
 }
 
-TEST_F(PersistenceTest, FilesAreAnOctomapBtAndTheConfigAsJson) {
+TEST_F(PersistenceTest, FilesAreAnOctomapOtAndTheConfigAsJson) {
   std::unique_ptr<VehicleSession> original = MidFlight(PlannerMode::kFramework);
   ASSERT_NE(original, nullptr);
   std::unique_ptr<VehicleStore> store = OpenStore();
@@ -456,14 +460,19 @@ TEST_F(PersistenceTest, FilesAreAnOctomapBtAndTheConfigAsJson) {
   const std::string dir = store->VehicleDir("v");
   EXPECT_EQ(dir, data_dir_ + "/vehicles/v");
 
-  // map.*.bt: what SaveBt writes, and OctoMap reads it.
-  const std::string map_path = FindFile(dir, "map.", ".bt");
-  const std::string saved_bt = root_ + "/saved.bt";
-  ASSERT_TRUE(original->mutable_map().SaveBt(saved_bt).ok());
-  EXPECT_TRUE(ReadFile(map_path) == ReadFile(saved_bt));
-  octomap::OcTree tree(0.1);
-  ASSERT_TRUE(tree.readBinary(map_path));
-  EXPECT_GT(tree.getNumLeafNodes(), 0u);
+  // map.*.ot: what ToOtBytes gives (full probabilities), and OctoMap
+  // reads it.
+  const std::string map_path = FindFile(dir, "map.", ".ot");
+  absl::StatusOr<std::string> ot = original->mutable_map().ToOtBytes();
+  ASSERT_TRUE(ot.ok()) << ot.status();
+  EXPECT_TRUE(ReadFile(map_path) == *ot);
+  std::unique_ptr<octomap::AbstractOcTree> read(
+      octomap::AbstractOcTree::read(map_path));
+  auto* tree = dynamic_cast<octomap::OcTree*>(read.get());
+  ASSERT_NE(tree, nullptr);
+  EXPECT_GT(tree->getNumLeafNodes(), 0u);
+  // A fresh vehicle's log: there, empty.
+  EXPECT_EQ(fs::file_size(FindFile(dir, "log.", ".wal")), 0u);
 
   // config.*.json: protobuf JSON of the effective config.
   v1::VehicleConfig parsed;
@@ -480,7 +489,7 @@ TEST_F(PersistenceTest, SavingAgainReplacesTheStateAndKeepsOneGeneration) {
   std::unique_ptr<VehicleStore> store = OpenStore();
   ASSERT_NE(store, nullptr);
   ASSERT_TRUE(store->Save("v", *s).ok());
-  const std::string first_map = FindFile(store->VehicleDir("v"), "map.", ".bt");
+  const std::string first_map = FindFile(store->VehicleDir("v"), "map.", ".ot");
   // Fly on: new stamps, a cloud fused (the map changes), maybe a new plan.
   const std::vector<Eigen::Vector3f> points = FacePoints(
       AlignedBox3d(Vector3d(2.6, -1, 0.5), Vector3d(2.8, 1, 1.5)), 0.1);
@@ -490,7 +499,8 @@ TEST_F(PersistenceTest, SavingAgainReplacesTheStateAndKeepsOneGeneration) {
   ASSERT_TRUE(store->Save("v", *s).ok());
 
   const std::vector<std::string> files = ListDir(store->VehicleDir("v"));
-  ASSERT_EQ(files.size(), 3u) << ::testing::PrintToString(files);
+  // state.pb, config, map, log, LEASE.
+  ASSERT_EQ(files.size(), 5u) << ::testing::PrintToString(files);
   EXPECT_FALSE(fs::exists(first_map));  // the old generation is gone
 
   std::vector<std::string> warnings;
@@ -564,11 +574,11 @@ TEST_F(PersistenceTest, DamagedVehiclesAreSkippedWithAWarningNamingThem) {
   // byte of a state.pb changed; a config replaced by text that is not JSON
   // (caught by its checksum before the parser sees it).
   const std::string short_map =
-      FindFile(store->VehicleDir("short-map"), "map.", ".bt");
+      FindFile(store->VehicleDir("short-map"), "map.", ".ot");
   std::string bytes = ReadFile(short_map);
   WriteFile(short_map, bytes.substr(0, bytes.size() / 2));
   const std::string flipped_map =
-      FindFile(store->VehicleDir("flipped-map"), "map.", ".bt");
+      FindFile(store->VehicleDir("flipped-map"), "map.", ".ot");
   bytes = ReadFile(flipped_map);
   bytes[bytes.size() / 2] ^= 0x10;
   WriteFile(flipped_map, bytes);
@@ -709,8 +719,8 @@ TEST_F(PersistenceTest, AMapFromAnotherSaveIsDetected) {
   ASSERT_NE(store, nullptr);
   ASSERT_TRUE(store->Save("a", *flying).ok());
   ASSERT_TRUE(store->Save("b", **fresh).ok());
-  const std::string map_a = FindFile(store->VehicleDir("a"), "map.", ".bt");
-  WriteFile(map_a, ReadFile(FindFile(store->VehicleDir("b"), "map.", ".bt")));
+  const std::string map_a = FindFile(store->VehicleDir("a"), "map.", ".ot");
+  WriteFile(map_a, ReadFile(FindFile(store->VehicleDir("b"), "map.", ".ot")));
   std::vector<std::string> warnings;
   std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
   ASSERT_EQ(loaded.size(), 1u);
@@ -738,7 +748,7 @@ TEST_F(PersistenceTest, LeftoversOfACrashAreIgnoredAndCleanedUp) {
   WriteFile(dir + "/map.41.bt.tmp", "garbage");
   WriteFile(dir + "/config.41.json.tmp", "{");
   WriteFile(dir + "/map.40.bt",
-            ReadFile(FindFile(store->VehicleDir("other"), "map.", ".bt")));
+            ReadFile(FindFile(store->VehicleDir("other"), "map.", ".ot")));
   WriteFile(dir + "/config.40.json",
             ReadFile(FindFile(store->VehicleDir("other"), "config.", ".json")));
   ASSERT_TRUE(store->Remove("other").ok());
@@ -760,11 +770,11 @@ TEST_F(PersistenceTest, LeftoversOfACrashAreIgnoredAndCleanedUp) {
   // The next save writes past every generation present and cleans up.
   ASSERT_TRUE(store->Save("v", *loaded[0].session).ok());
   std::vector<std::string> files = ListDir(dir);
-  EXPECT_EQ(files.size(), 4u) << ::testing::PrintToString(files);
+  EXPECT_EQ(files.size(), 6u) << ::testing::PrintToString(files);
   EXPECT_THAT(files, ::testing::Contains("NOTES.txt"));
   EXPECT_THAT(files, ::testing::Contains("state.pb"));
   for (const std::string& name : committed) {
-    if (name != "state.pb") {
+    if (name != "state.pb" && name != "LEASE") {
       EXPECT_FALSE(fs::exists(dir + "/" + name)) << name;
     }
   }
@@ -804,23 +814,6 @@ TEST_F(PersistenceTest, VehicleIdsWithDotsAndDashes) {
         << bad;
   }
   EXPECT_EQ(Reload(&store, &warnings).size(), ids.size());
-}
-
-TEST_F(PersistenceTest, OneStorePerDataDirectory) {
-  std::unique_ptr<VehicleStore> first = OpenStore();
-  ASSERT_NE(first, nullptr);
-  absl::StatusOr<std::unique_ptr<VehicleStore>> second =
-      VehicleStore::Open(data_dir_);
-  ASSERT_FALSE(second.ok());
-  EXPECT_EQ(second.status().code(), absl::StatusCode::kFailedPrecondition);
-  EXPECT_THAT(std::string(second.status().message()), HasSubstr("LOCK"));
-  first.reset();
-  EXPECT_TRUE(VehicleStore::Open(data_dir_).ok());
-  EXPECT_EQ(VehicleStore::Open("").status().code(),
-            absl::StatusCode::kInvalidArgument);
-  // A data_dir that is a file.
-  WriteFile(root_ + "/file", "x");
-  EXPECT_FALSE(VehicleStore::Open(root_ + "/file").ok());
 }
 
 TEST_F(PersistenceTest, ConcurrentSavesOfManyVehicles) {
@@ -866,7 +859,470 @@ TEST_F(PersistenceTest, ConcurrentSavesOfManyVehicles) {
     matches_one |= shared_tolerance == 0.1 * (i + 1);
   }
   EXPECT_TRUE(matches_one) << shared_tolerance;
-  EXPECT_EQ(ListDir(store->VehicleDir("shared")).size(), 3u);
+  EXPECT_EQ(ListDir(store->VehicleDir("shared")).size(), 5u);
+}
+
+// ------------------------------------------------------------ update log
+
+// Every known cell of the octree (pruned leaves expanded) with its exact
+// log-odds.
+std::map<std::tuple<int, int, int>, float> CellLogOdds(
+    const octomap::OcTree& tree) {
+  std::map<std::tuple<int, int, int>, float> cells;
+  const double res = tree.getResolution();
+  for (auto it = tree.begin_leafs(); it != tree.end_leafs(); ++it) {
+    const int n = static_cast<int>(std::lround(it.getSize() / res));
+    const octomap::point3d c = it.getCoordinate();
+    const double half = it.getSize() / 2;
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) {
+        for (int k = 0; k < n; ++k) {
+          const octomap::OcTreeKey key = tree.coordToKey(
+              c.x() - half + (i + 0.5) * res, c.y() - half + (j + 0.5) * res,
+              c.z() - half + (k + 0.5) * res);
+          cells[{key[0], key[1], key[2]}] = it->getLogOdds();
+        }
+      }
+    }
+  }
+  return cells;
+}
+
+void ExpectSameLogOdds(VehicleSession& a, VehicleSession& b) {
+  const auto cells_a = CellLogOdds(a.mutable_map().octree());
+  const auto cells_b = CellLogOdds(b.mutable_map().octree());
+  EXPECT_GT(cells_a.size(), 1000u);
+  EXPECT_EQ(cells_a.size(), cells_b.size());
+  int64_t mismatches = 0;
+  for (const auto& [key, value] : cells_a) {
+    auto it = cells_b.find(key);
+    if (it == cells_b.end() || it->second != value) ++mismatches;
+  }
+  EXPECT_EQ(mismatches, 0) << "of " << cells_a.size() << " cells";
+  EXPECT_EQ(a.map().revision(), b.map().revision());
+}
+
+// The k-th update of a deterministic sequence: a cloud on a face of the
+// hidden box, seen from a sensor that moves along x.
+v1::PointCloud UpdateCloud(int k) {
+  v1::PointCloud cloud;
+  const double dx = 0.05 * k;
+  for (const Eigen::Vector3f& p :
+       FacePoints(AlignedBox3d(Vector3d(2.4 + dx, -1.5 + 0.1 * k, 0.3),
+                               Vector3d(2.6 + dx, 1.5, 1.8)),
+                  0.07)) {
+    cloud.add_points_xyz_m(p.x());
+    cloud.add_points_xyz_m(p.y());
+    cloud.add_points_xyz_m(p.z());
+  }
+  cloud.mutable_sensor_origin_m()->set_x(0.2 * k);
+  cloud.mutable_sensor_origin_m()->set_y(0.05 * k);
+  cloud.mutable_sensor_origin_m()->set_z(1.0);
+  return cloud;
+}
+
+// What the server does for one UpdateMap: the session fuses, then the
+// store logs.
+absl::Status UpdateAndLog(VehicleStore& store, const std::string& id,
+                          VehicleSession& s, int k, double stamp) {
+  const v1::PointCloud cloud = UpdateCloud(k);
+  OwnedSensorFrame frame;
+  if (absl::Status st = ToSensorFrame(cloud, FrameLimits{}, &frame); !st.ok()) {
+    return st;
+  }
+  const map::Index3 origin = s.map().window().origin();
+  absl::StatusOr<session::MapUpdateResult> r =
+      s.UpdateMap(frame.frame(), stamp);
+  if (!r.ok()) return r.status();
+  return store.AppendMapUpdate(id, s, stamp, origin, &cloud, nullptr);
+}
+
+TEST_F(PersistenceTest, OtBytesKeepEveryLogOddsExactly) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  for (int k = 1; k <= 6; ++k) {  // fused cells with in-between log-odds
+    const v1::PointCloud cloud = UpdateCloud(k);
+    OwnedSensorFrame frame;
+    ASSERT_TRUE(ToSensorFrame(cloud, FrameLimits{}, &frame).ok());
+    ASSERT_TRUE(s->UpdateMap(frame.frame(), 1.0 + k).ok());
+  }
+  map::OccupancyMap& live = s->mutable_map();
+  absl::StatusOr<std::string> ot = live.ToOtBytes();
+  ASSERT_TRUE(ot.ok()) << ot.status();
+  absl::StatusOr<map::OccupancyMap> back =
+      map::OccupancyMap::FromOtBytes(*ot, s->config().map);
+  ASSERT_TRUE(back.ok()) << back.status();
+  back->SetWindowOrigin(live.window().origin());
+  const auto cells_live = CellLogOdds(live.octree());
+  EXPECT_GT(cells_live.size(), 1000u);
+  EXPECT_TRUE(cells_live == CellLogOdds(back->octree()));
+  // Not all at the clamping values (what a .bt would have kept).
+  int in_between = 0;
+  for (const auto& [key, value] : cells_live) {
+    if (value > -1.9f && value < 3.4f) ++in_between;
+  }
+  EXPECT_GT(in_between, 0);
+  // The window (loaded from the octree) agrees cell by cell, and a further
+  // update fuses identically in both.
+  const map::LocalWindow& w = live.window();
+  int64_t mismatches = 0;
+  for (int z = 0; z < w.size().z(); ++z) {
+    for (int y = 0; y < w.size().y(); ++y) {
+      for (int x = 0; x < w.size().x(); ++x) {
+        const map::Index3 g = w.origin() + map::Index3(x, y, z);
+        if (live.State(g) != back->State(g)) ++mismatches;
+      }
+    }
+  }
+  EXPECT_EQ(mismatches, 0);
+  OwnedSensorFrame frame;
+  ASSERT_TRUE(ToSensorFrame(UpdateCloud(7), FrameLimits{}, &frame).ok());
+  const session::SensorFrame sensor = frame.frame();
+  const auto& cloud = std::get<session::PointCloudFrame>(sensor);
+  ASSERT_TRUE(
+      live.InsertPointCloud(*cloud.points_world, cloud.sensor_origin_world)
+          .ok());
+  ASSERT_TRUE(
+      back->InsertPointCloud(*cloud.points_world, cloud.sensor_origin_world)
+          .ok());
+  EXPECT_TRUE(CellLogOdds(live.octree()) == CellLogOdds(back->octree()));
+  // Not an .ot: InvalidArgument.
+  EXPECT_EQ(map::OccupancyMap::FromOtBytes("garbage", s->config().map)
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(PersistenceTest, LogReplayEqualsTheLiveMapAndGivesTheSameNextStep) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  const uint64_t syncs_before = store->log_syncs();
+  for (int k = 1; k <= 5; ++k) {
+    ASSERT_TRUE(UpdateAndLog(*store, "v", *s, k, 0.5 + 0.01 * k).ok());
+  }
+  EXPECT_EQ(store->log_syncs() - syncs_before, 5u);  // every_call
+  const std::string log = FindFile(store->VehicleDir("v"), "log.", ".wal");
+  EXPECT_GT(fs::file_size(log), 5 * 1000u);
+
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  VehicleSession& back = *loaded[0].session;
+  ExpectSameLogOdds(*s, back);
+  ExpectSameMap(*s, back);
+  EXPECT_EQ(back.Snapshot().last_map_stamp_s, s->Snapshot().last_map_stamp_s);
+  // The same next step (with a cloud, which the server logs as it does an
+  // UpdateMap's: update, log, then the cycle) on both.
+  const VehicleState st = OnActive(*s, 0.6);
+  ASSERT_TRUE(UpdateAndLog(*store, "v", back, 8, st.stamp_s).ok());
+  {
+    OwnedSensorFrame frame;
+    ASSERT_TRUE(ToSensorFrame(UpdateCloud(8), FrameLimits{}, &frame).ok());
+    ASSERT_TRUE(s->UpdateMap(frame.frame(), st.stamp_s).ok());
+  }
+  absl::StatusOr<StepResult> a = s->Step(nullptr, st);
+  absl::StatusOr<StepResult> b = back.Step(nullptr, st);
+  ASSERT_TRUE(a.ok() && b.ok()) << a.status() << b.status();
+  ExpectSameStep(*a, *b);
+  ExpectSameLogOdds(*s, back);
+
+  // The log continues after a load: more updates, reload, still equal.
+  for (int k = 6; k <= 7; ++k) {
+    ASSERT_TRUE(UpdateAndLog(*store, "v", back, k, 0.7 + 0.01 * k).ok());
+    ASSERT_TRUE(UpdateAndLog(*store, "other-untouched", *s, k, 0.7 + 0.01 * k)
+                    .ok());  // first append of a new id: a snapshot
+  }
+  loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 2u);
+  ExpectSameLogOdds(*s, *loaded[0].session);  // "other-untouched"
+  ExpectSameLogOdds(*s, *loaded[1].session);  // "v"
+}
+
+TEST_F(PersistenceTest, ATornLastRecordIsIgnoredWithAWarningAndCutOff) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  std::unique_ptr<VehicleSession> reference =
+      MidFlight(PlannerMode::kFramework);
+  ASSERT_TRUE(s != nullptr && reference != nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  for (int k = 1; k <= 3; ++k) {
+    ASSERT_TRUE(UpdateAndLog(*store, "v", *s, k, 0.5 + 0.01 * k).ok());
+    if (k < 3) {
+      ASSERT_TRUE(
+          UpdateAndLog(*store, "ref", *reference, k, 0.5 + 0.01 * k).ok());
+    }
+  }
+  // A crash in the middle of the third append.
+  const std::string log = FindFile(store->VehicleDir("v"), "log.", ".wal");
+  const uint64_t size = fs::file_size(log);
+  store.reset();
+  fs::resize_file(log, size - 100);
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  ASSERT_EQ(loaded.size(), 2u);
+  ASSERT_EQ(warnings.size(), 1u);
+  EXPECT_THAT(warnings[0], HasSubstr("'v'"));
+  EXPECT_THAT(warnings[0], HasSubstr("torn record"));
+  EXPECT_THAT(warnings[0], HasSubstr("record 2"));
+  ExpectSameLogOdds(*reference, *loaded[1].session);  // two updates, not 3
+  // Appends continue after the last complete record: no warning next time.
+  ASSERT_TRUE(UpdateAndLog(*store, "v", *loaded[1].session, 4, 0.6).ok());
+  ASSERT_TRUE(UpdateAndLog(*store, "ref", *reference, 4, 0.6).ok());
+  warnings.clear();
+  loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 2u);
+  ExpectSameLogOdds(*reference, *loaded[1].session);
+}
+
+TEST_F(PersistenceTest, ADamagedRecordBeforeTheEndIsDataLossForThatVehicle) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  ASSERT_TRUE(store->Save("fine", *s).ok());
+  for (int k = 1; k <= 3; ++k) {
+    ASSERT_TRUE(UpdateAndLog(*store, "v", *s, k, 0.5 + 0.01 * k).ok());
+  }
+  const std::string log = FindFile(store->VehicleDir("v"), "log.", ".wal");
+  store.reset();
+  std::string bytes = ReadFile(log);
+  bytes[40] ^= 0x20;  // inside the payload of record 0
+  WriteFile(log, bytes);
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].vehicle_id, "fine");
+  ASSERT_EQ(warnings.size(), 1u);
+  EXPECT_THAT(warnings[0], HasSubstr("'v' skipped: DATA_LOSS"));
+  EXPECT_THAT(warnings[0], HasSubstr("record 0"));
+  EXPECT_THAT(warnings[0], HasSubstr(fs::path(log).filename().string()));
+  EXPECT_EQ(ReadFile(log), bytes);  // left as it is
+}
+
+TEST_F(PersistenceTest, EachSaveCompactsTheLogAndRemovesTheOldOne) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  const std::string first_log =
+      FindFile(store->VehicleDir("v"), "log.", ".wal");
+  for (int k = 1; k <= 3; ++k) {
+    ASSERT_TRUE(UpdateAndLog(*store, "v", *s, k, 0.5 + 0.01 * k).ok());
+  }
+  EXPECT_GT(fs::file_size(first_log), 0u);
+  // A capture starts the next log; until its write commits, both logs are
+  // kept (a crash there replays the old snapshot, then both logs).
+  absl::StatusOr<VehicleRecord> record = store->Capture("v", *s);
+  ASSERT_TRUE(record.ok()) << record.status();
+  ASSERT_TRUE(UpdateAndLog(*store, "v", *s, 4, 0.6).ok());
+  EXPECT_TRUE(fs::exists(first_log));
+  {
+    // The crash: the old state.pb, two logs.
+    const std::string copy = root_ + "/crashed";
+    fs::copy(data_dir_, copy, fs::copy_options::recursive);
+    absl::StatusOr<std::unique_ptr<VehicleStore>> other =
+        VehicleStore::Open(copy);
+    ASSERT_TRUE(other.ok()) << other.status();
+    std::vector<std::string> warnings;
+    absl::StatusOr<StoredVehicle> v =
+        (*other)->Load("v", session::SessionConfig{}, &warnings);
+    ASSERT_TRUE(v.ok()) << v.status();
+    EXPECT_THAT(warnings, ::testing::IsEmpty());
+    ExpectSameLogOdds(*s, *v->session);
+  }
+  ASSERT_TRUE(store->Write(*record).ok());
+  EXPECT_FALSE(fs::exists(first_log));
+  const std::vector<std::string> files = ListDir(store->VehicleDir("v"));
+  EXPECT_EQ(files.size(), 5u) << ::testing::PrintToString(files);
+  const std::string second_log =
+      FindFile(store->VehicleDir("v"), "log.", ".wal");
+  EXPECT_NE(second_log, first_log);
+  EXPECT_GT(fs::file_size(second_log), 0u);  // update 4
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  ExpectSameLogOdds(*s, *loaded[0].session);
+  // A save with nothing logged since: an empty log.
+  ASSERT_TRUE(store->Save("v", *loaded[0].session).ok());
+  EXPECT_EQ(fs::file_size(FindFile(store->VehicleDir("v"), "log.", ".wal")),
+            0u);
+}
+
+TEST_F(PersistenceTest, TheBatchedPolicyWritesAtOnceAndSyncsWithinTheInterval) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  StoreOptions options;
+  options.durability = Durability::kBatched;
+  options.batch_interval = absl::Milliseconds(20);
+  absl::StatusOr<std::unique_ptr<VehicleStore>> opened =
+      VehicleStore::Open(data_dir_, options);
+  ASSERT_TRUE(opened.ok()) << opened.status();
+  std::unique_ptr<VehicleStore> store = *std::move(opened);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  const std::string log = FindFile(store->VehicleDir("v"), "log.", ".wal");
+  const uint64_t syncs_before = store->log_syncs();
+  for (int k = 1; k <= 3; ++k) {
+    ASSERT_TRUE(UpdateAndLog(*store, "v", *s, k, 0.5 + 0.01 * k).ok());
+  }
+  // In the file (the page cache) when the append returns: what a process
+  // crash keeps. A copy taken now stands for the disk after kill -9.
+  const std::string copy = root_ + "/killed";
+  fs::copy(data_dir_, copy, fs::copy_options::recursive);
+  // The flusher syncs within a few intervals (bounded wait).
+  const absl::Time deadline = absl::Now() + absl::Seconds(5);
+  while (store->log_syncs() == syncs_before && absl::Now() < deadline) {
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  EXPECT_GT(store->log_syncs(), syncs_before);
+  EXPECT_LE(store->log_syncs() - syncs_before, 3u);  // batched, not per call
+  absl::StatusOr<std::unique_ptr<VehicleStore>> other =
+      VehicleStore::Open(copy);
+  ASSERT_TRUE(other.ok()) << other.status();
+  absl::StatusOr<StoredVehicle> v =
+      (*other)->Load("v", session::SessionConfig{}, nullptr);
+  ASSERT_TRUE(v.ok()) << v.status();
+  ExpectSameLogOdds(*s, *v->session);
+  // A zero interval is refused.
+  options.batch_interval = absl::ZeroDuration();
+  EXPECT_EQ(VehicleStore::Open(root_ + "/x", options).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(PersistenceTest, MarkForSnapshotMakesTheNextAppendASave) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  ASSERT_TRUE(UpdateAndLog(*store, "v", *s, 1, 0.5).ok());
+  const std::string log = FindFile(store->VehicleDir("v"), "log.", ".wal");
+  store->MarkForSnapshot("v");
+  ASSERT_TRUE(UpdateAndLog(*store, "v", *s, 2, 0.51).ok());
+  EXPECT_FALSE(fs::exists(log));  // compacted into a new snapshot
+  EXPECT_EQ(fs::file_size(FindFile(store->VehicleDir("v"), "log.", ".wal")),
+            0u);
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  ASSERT_EQ(loaded.size(), 1u);
+  ExpectSameLogOdds(*s, *loaded[0].session);
+}
+
+TEST_F(PersistenceTest, StoresShareADirectoryButEachVehicleHasOneHolder) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  StoreOptions options_a, options_b;
+  options_a.holder = "replica-a";
+  options_b.holder = "replica-b";
+  absl::StatusOr<std::unique_ptr<VehicleStore>> a =
+      VehicleStore::Open(data_dir_, options_a);
+  absl::StatusOr<std::unique_ptr<VehicleStore>> b =
+      VehicleStore::Open(data_dir_, options_b);
+  ASSERT_TRUE(a.ok() && b.ok()) << a.status() << b.status();
+  ASSERT_TRUE((*a)->Save("v", *s).ok());  // takes the lease
+  EXPECT_TRUE((*a)->HoldsLease("v"));
+  EXPECT_EQ(ReadFile((*a)->VehicleDir("v") + "/LEASE"), "replica-a\n");
+  EXPECT_TRUE((*b)->IsStored("v"));
+  EXPECT_FALSE((*b)->IsStored("nothing"));
+  // b can neither load nor write it while a holds it.
+  absl::StatusOr<StoredVehicle> held =
+      (*b)->Load("v", session::SessionConfig{}, nullptr);
+  ASSERT_EQ(held.status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_THAT(std::string(held.status().message()), HasSubstr("'replica-a'"));
+  EXPECT_EQ((*b)->Save("v", *s).code(), absl::StatusCode::kUnavailable);
+  EXPECT_FALSE((*b)->HoldsLease("v"));
+  std::vector<std::string> warnings;
+  absl::StatusOr<std::vector<StoredVehicle>> all =
+      (*b)->LoadAll(session::SessionConfig{}, &warnings);
+  ASSERT_TRUE(all.ok());
+  EXPECT_TRUE(all->empty());
+  ASSERT_EQ(warnings.size(), 1u);
+  EXPECT_THAT(warnings[0], HasSubstr("'replica-a'"));
+  // An update a logged, then a gives it up: b loads it with that update.
+  ASSERT_TRUE(UpdateAndLog(**a, "v", *s, 1, 0.5).ok());
+  (*a)->ReleaseLease("v");
+  EXPECT_FALSE((*a)->HoldsLease("v"));
+  absl::StatusOr<StoredVehicle> moved =
+      (*b)->Load("v", session::SessionConfig{}, nullptr);
+  ASSERT_TRUE(moved.ok()) << moved.status();
+  ExpectSameLogOdds(*s, *moved->session);
+  EXPECT_EQ(ReadFile((*b)->VehicleDir("v") + "/LEASE"), "replica-b\n");
+  // Now a cannot write (a record a captured before the release is refused
+  // too: see Write), and a store that goes away releases its leases.
+  EXPECT_EQ((*a)->Save("v", *s).code(), absl::StatusCode::kUnavailable);
+  b->reset();
+  EXPECT_TRUE((*a)->Load("v", session::SessionConfig{}, nullptr).ok());
+  // Loading what is not stored: NotFound, and nothing is created.
+  EXPECT_EQ((*a)->Load("ghost", session::SessionConfig{}, nullptr)
+                .status()
+                .code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_FALSE(fs::exists((*a)->VehicleDir("ghost")));
+
+  EXPECT_EQ(VehicleStore::Open("").status().code(),
+            absl::StatusCode::kInvalidArgument);
+  // A data_dir that is a file.
+  WriteFile(root_ + "/file", "x");
+  EXPECT_FALSE(VehicleStore::Open(root_ + "/file").ok());
+}
+
+TEST_F(PersistenceTest, ARecordCapturedBeforeTheReleaseIsNotWritten) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<VehicleRecord> record = store->Capture("v", *s);
+  ASSERT_TRUE(record.ok());
+  store->ReleaseLease("v");
+  EXPECT_EQ(store->Write(*record).code(), absl::StatusCode::kAborted);
+  EXPECT_FALSE(store->IsStored("v"));
+}
+
+
+TEST_F(PersistenceTest, AFailedAppendIsUnavailableAndTheNextAppendSnapshots) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  ASSERT_TRUE(UpdateAndLog(*store, "v", *s, 1, 0.5).ok());
+  const std::string log = FindFile(store->VehicleDir("v"), "log.", ".wal");
+  const uint64_t size = fs::file_size(log);
+  // Files of this process may not grow past the log's size: the next
+  // append's write() fails (EFBIG; SIGXFSZ ignored), and so does the
+  // snapshot the failure asks for.
+  struct rlimit saved_limit;
+  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &saved_limit), 0);
+  void (*saved_handler)(int) = signal(SIGXFSZ, SIG_IGN);
+  struct rlimit limit = saved_limit;
+  limit.rlim_cur = size + 64;
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &limit), 0);
+  const absl::Status failed = UpdateAndLog(*store, "v", *s, 2, 0.51);
+  const absl::Status failed_again = UpdateAndLog(*store, "v", *s, 3, 0.52);
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &saved_limit), 0);
+  signal(SIGXFSZ, saved_handler);
+  EXPECT_EQ(failed.code(), absl::StatusCode::kUnavailable);
+  EXPECT_THAT(std::string(failed.message()),
+              HasSubstr("update applied but not durable"));
+  EXPECT_EQ(failed_again.code(), absl::StatusCode::kUnavailable);
+  EXPECT_EQ(fs::file_size(log), size);  // the partial record was cut off
+  // Space again: the next append writes a snapshot (holding updates 2-4).
+  ASSERT_TRUE(UpdateAndLog(*store, "v", *s, 4, 0.53).ok());
+  EXPECT_FALSE(fs::exists(log));
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  ExpectSameLogOdds(*s, *loaded[0].session);
 }
 
 }  // namespace

@@ -226,7 +226,15 @@ class QueuedDeadlineTest : public ::testing::Test {
     }));
     busy_.WaitForNotification();
   }
-  void ReleaseTheWorker() { release_.Notify(); }
+  // The server learns of a client's deadline or cancel asynchronously (its
+  // own copy of the deadline runs a transit time behind the client's, a
+  // cancel arrives as a stream reset): give it far more than a loopback
+  // transit before the queued calls are dequeued and checked. This orders
+  // events; nothing is timed or asserted on the clock.
+  void ReleaseTheWorker() {
+    absl::SleepFor(absl::Milliseconds(100));
+    release_.Notify();
+  }
 
   std::unique_ptr<TestServer> server_;
   VehicleSnapshot before_;

@@ -323,6 +323,7 @@ TEST(ServerPersistenceTest, VehiclesComeBackAfterARestart) {
   ServerOptions options;
   options.data_dir = dir;
   v1::Vehicle saved;
+  std::string saved_map;
   {
     TestServer s(options);
     ASSERT_TRUE(s.ok());
@@ -331,19 +332,34 @@ TEST(ServerPersistenceTest, VehiclesComeBackAfterARestart) {
     ASSERT_TRUE(s.Plan(PlanRequest("keep", kStart, 0.0, Vec(8, 0, 1))).ok());
     ASSERT_TRUE(s.Create("gone", WallWorldConfig()).ok());
     ASSERT_TRUE(s.Get("keep", &saved).ok());
+    ASSERT_TRUE(s.ExportMap("keep", &saved_map).ok());
     s.Stop();  // saves every vehicle
   }
   {
     TestServer s(options);
     ASSERT_TRUE(s.ok());
-    EXPECT_EQ(s.server().num_vehicles(), 2);
+    // Nothing loads at start (a shared data dir): vehicles load on their
+    // first call.
+    EXPECT_EQ(s.server().num_vehicles(), 0);
     v1::Vehicle restored;
     ASSERT_TRUE(s.Get("keep", &restored).ok());
+    EXPECT_EQ(s.server().num_vehicles(), 1);
     EXPECT_TRUE(testing::SameMessage(restored.config(), saved.config()));
     EXPECT_TRUE(restored.status().has_trajectory());
     EXPECT_EQ(restored.status().trajectory_id(),
               saved.status().trajectory_id());
+    EXPECT_EQ(restored.status().map_revision(), saved.status().map_revision());
     EXPECT_EQ(restored.status().counters().plans(), 1);
+    std::string restored_map;
+    ASSERT_TRUE(s.ExportMap("keep", &restored_map).ok());
+    EXPECT_TRUE(restored_map == saved_map);
+    // An existing stored vehicle counts as existing for CreateVehicle.
+    v1::CreateVehicleResponse again;
+    v1::CreateVehicleRequest create;
+    create.set_vehicle_id("gone");
+    *create.mutable_config() = WallWorldConfig();
+    ASSERT_TRUE(s.Call(&Stub::CreateVehicle, create, &again).ok());
+    EXPECT_FALSE(again.created());
     v1::DeleteVehicleRequest del;
     del.set_vehicle_id("gone");
     v1::DeleteVehicleResponse deleted;
@@ -352,10 +368,61 @@ TEST(ServerPersistenceTest, VehiclesComeBackAfterARestart) {
   }
   TestServer s(options);
   ASSERT_TRUE(s.ok());
-  EXPECT_EQ(s.server().num_vehicles(), 1);
   v1::Vehicle vehicle;
   EXPECT_EQ(s.Get("gone", &vehicle).error_code(), grpc::StatusCode::NOT_FOUND);
   EXPECT_TRUE(s.Get("keep", &vehicle).ok());
+  EXPECT_EQ(s.server().num_vehicles(), 1);
+}
+
+// Two servers on one data dir: a vehicle is held by one at a time; the
+// other answers UNAVAILABLE naming the holder, and takes it over when the
+// holder gives it up (idle release) with every acknowledged map update.
+TEST(ServerPersistenceTest, ReplicasShareADataDirWithLeases) {
+  const std::string dir = TempPath("shared");
+  std::filesystem::remove_all(dir);
+  ServerOptions a_options;
+  a_options.data_dir = dir;
+  a_options.replica_id = "replica-a";
+  a_options.save_interval_s = 0.05;  // also the idle-release check
+  a_options.vehicle_idle_release_s = 0.3;
+  ServerOptions b_options;
+  b_options.data_dir = dir;
+  b_options.replica_id = "replica-b";
+  TestServer a(a_options);
+  TestServer b(b_options);
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_TRUE(a.Create("uav", WallWorldConfig()).ok());
+  v1::UpdateMapResponse update;
+  ASSERT_TRUE(a.UpdateMap(WallUpdate("uav", 3.0, kStart, 0.0), &update).ok());
+  ASSERT_TRUE(a.UpdateMap(WallUpdate("uav", 3.2, kStart, 0.1), &update).ok());
+  std::string map_a;
+  ASSERT_TRUE(a.ExportMap("uav", &map_a).ok());
+  // b: held by a (also for CreateVehicle).
+  v1::Vehicle vehicle;
+  grpc::Status held = b.Get("uav", &vehicle);
+  EXPECT_EQ(held.error_code(), grpc::StatusCode::UNAVAILABLE);
+  EXPECT_THAT(held.error_message(), ::testing::HasSubstr("'replica-a'"));
+  EXPECT_EQ(b.Create("uav", WallWorldConfig()).error_code(),
+            grpc::StatusCode::UNAVAILABLE);
+  EXPECT_EQ(b.Get("nobody", &vehicle).error_code(),
+            grpc::StatusCode::NOT_FOUND);
+  EXPECT_EQ(b.server().num_vehicles(), 0);
+  // a gives it up when idle (bounded wait), b loads it.
+  const absl::Time give_up = absl::Now() + absl::Seconds(20);
+  while (a.server().num_vehicles() > 0 && absl::Now() < give_up) {
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  ASSERT_EQ(a.server().num_vehicles(), 0);
+  ASSERT_TRUE(b.Get("uav", &vehicle).ok());
+  EXPECT_EQ(vehicle.status().map_revision(), update.update().map_revision());
+  std::string map_b;
+  ASSERT_TRUE(b.ExportMap("uav", &map_b).ok());
+  EXPECT_TRUE(map_a == map_b);
+  // Now a cannot have it back while b holds it.
+  EXPECT_EQ(a.Get("uav", &vehicle).error_code(),
+            grpc::StatusCode::UNAVAILABLE);
+  b.Stop();  // saves and releases
+  EXPECT_TRUE(a.Get("uav", &vehicle).ok());
 }
 
 TEST(ServerPersistenceTest, TheSaverWritesChangedVehicles) {

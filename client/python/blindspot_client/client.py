@@ -250,17 +250,34 @@ class PlannerClient:
 
     def __init__(self, target="127.0.0.1:50051", timeout_s=10.0,
                  max_attempts=4, initial_backoff_s=0.05,
-                 max_message_bytes=16 << 20, channel=None):
+                 max_message_bytes=16 << 20, channel=None,
+                 root_certificates=None, private_key=None,
+                 certificate_chain=None, server_name_override=None):
         """target: host:port. timeout_s: deadline of each call (each
         attempt) unless the call passes its own. max_attempts and
         initial_backoff_s: retries of idempotent calls on UNAVAILABLE (the
         backoff doubles after each attempt). channel: an existing
-        grpc.Channel to use instead of an insecure one to target."""
+        grpc.Channel to use instead of an insecure one to target.
+
+        TLS (as grpc.ssl_channel_credentials, PEM bytes, not file names):
+        root_certificates verify the server (None: gRPC's default roots);
+        private_key and certificate_chain, both or neither, are the client
+        certificate a server with mutual TLS asks for. Any of the three
+        makes the channel TLS; server_name_override is the name the
+        server's certificate must carry instead of the host of target."""
         self.target = target
         self.timeout_s = float(timeout_s)
         self.max_attempts = max(1, int(max_attempts))
         self.initial_backoff_s = float(initial_backoff_s)
         self._owns_channel = channel is None
+        tls = (root_certificates, private_key, certificate_chain)
+        if channel is not None and (any(x is not None for x in tls) or
+                                    server_name_override is not None):
+            raise ValueError("channel and TLS arguments exclude each other")
+        if (private_key is None) != (certificate_chain is None):
+            raise ValueError("private_key and certificate_chain go together")
+        if server_name_override is not None and all(x is None for x in tls):
+            raise ValueError("server_name_override needs TLS arguments")
         if channel is None:
             options = [
                 ("grpc.max_send_message_length", int(max_message_bytes)),
@@ -270,7 +287,18 @@ class PlannerClient:
             if host in _LOOPBACK_HOSTS:
                 # A proxy from the environment must not see loopback calls.
                 options.append(("grpc.enable_http_proxy", 0))
-            channel = grpc.insecure_channel(target, options=options)
+            if any(x is not None for x in tls):
+                if server_name_override is not None:
+                    options.append(("grpc.ssl_target_name_override",
+                                    server_name_override))
+                credentials = grpc.ssl_channel_credentials(
+                    root_certificates=root_certificates,
+                    private_key=private_key,
+                    certificate_chain=certificate_chain)
+                channel = grpc.secure_channel(target, credentials,
+                                              options=options)
+            else:
+                channel = grpc.insecure_channel(target, options=options)
         self.channel = channel
         self.stub = planner_pb2_grpc.PlannerServiceStub(channel)
         if _health_pb2 is not None:
