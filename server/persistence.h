@@ -53,12 +53,11 @@
 // position), the active trajectory bit for bit (segments, id, start stamp),
 // the live candidate set, goal, stamps, counters and the next trajectory id;
 // the next call on the restored session decides what the original's would
-// have. Not kept: the decision history. Two known differences, both from
-// the map format and API (see persistence.cc): the .bt format stores each
-// cell as free or occupied, so a restored cell carries the clamped log-odds
-// of its state (later fusion may flip a cell after a different number of
-// hits or misses than the original would have), and the map revision
-// restarts at 1 (it is recorded in state.pb, but OccupancyMap has no setter).
+// have. Not kept: the decision history. The map keeps every cell's exact
+// log-odds (.ot) and continues its revision (AdvanceRevision; a map of
+// revision 0, never changed, comes back empty at 0). Stores written before
+// the update log hold a .bt map: its cells come back at the clamped
+// log-odds of their state.
 //
 // Usage (server):
 //   absl::StatusOr<std::unique_ptr<VehicleStore>> store =

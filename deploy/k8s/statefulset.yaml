@@ -3,12 +3,15 @@
 # which the balancer (haproxy.yaml) names one server line each: a replica
 # keeps its place on the hash ring across restarts.
 #
-# Data: one ReadWriteMany volume shared by all replicas (the PVC below).
-# Until durability lands (issue 7: UpdateMap log, leases, loading vehicles
-# from the shared dir), each replica keeps its vehicles in its own
-# subdirectory, /var/lib/blindspot/<pod name>: a data dir is locked by the
-# server that opens it (<data_dir>/LOCK), so two replicas cannot share one,
-# and a restarted pod reloads only its own vehicles.
+# Data: one ReadWriteMany volume shared by all replicas (the PVC below),
+# one data dir for all: every acknowledged UpdateMap is in the vehicle's
+# log there before the reply, a replica holds a vehicle under a per-vehicle
+# lease (<data_dir>/vehicles/<id>/LEASE, flock), and a replica that gets a
+# vehicle it does not hold loads it from the shared dir (snapshot + log).
+# When a pod dies its leases go with it, so its vehicles continue on the
+# replicas the balancer now hashes them to. The volume's filesystem must
+# honour flock across nodes (NFSv4 with locking, CephFS): see
+# docs/DEPLOY.md.
 #
 # Sizing: about 50 MB per vehicle (map window, octree, session; see
 # docs/BENCHMARKS.md), so 4 GiB holds --max_vehicles=64 with room for the
@@ -75,7 +78,7 @@ spec:
           command: ["/usr/local/bin/blindspot-server"]
           args:
             - --listen=0.0.0.0:50051
-            - --data_dir=/var/lib/blindspot/$(POD_NAME)
+            - --data_dir=/var/lib/blindspot
             - --replica_id=$(POD_NAME)
             - --require_routing_header
             - --workers=2

@@ -76,9 +76,9 @@ def test_statefulset(objects):
     args = c["args"]
     assert "--require_routing_header" in args
     assert "--replica_id=$(POD_NAME)" in args
-    # Each replica in its own subdirectory of the shared volume (a data dir
-    # is locked by one server) until durability lands.
-    assert "--data_dir=/var/lib/blindspot/$(POD_NAME)" in args
+    # One data dir shared by every replica (per-vehicle leases, failover
+    # loads a vehicle from it).
+    assert "--data_dir=/var/lib/blindspot" in args
     # Enough room for the vehicles at ~50 MB each, plus the process.
     (max_vehicles,) = [int(a.split("=")[1]) for a in args
                        if a.startswith("--max_vehicles=")]

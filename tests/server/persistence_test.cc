@@ -1262,10 +1262,9 @@ TEST_F(PersistenceTest, StoresShareADirectoryButEachVehicleHasOneHolder) {
   b->reset();
   EXPECT_TRUE((*a)->Load("v", session::SessionConfig{}, nullptr).ok());
   // Loading what is not stored: NotFound, and nothing is created.
-  EXPECT_EQ((*a)->Load("ghost", session::SessionConfig{}, nullptr)
-                .status()
-                .code(),
-            absl::StatusCode::kNotFound);
+  EXPECT_EQ(
+      (*a)->Load("ghost", session::SessionConfig{}, nullptr).status().code(),
+      absl::StatusCode::kNotFound);
   EXPECT_FALSE(fs::exists((*a)->VehicleDir("ghost")));
 
   EXPECT_EQ(VehicleStore::Open("").status().code(),
@@ -1286,7 +1285,6 @@ TEST_F(PersistenceTest, ARecordCapturedBeforeTheReleaseIsNotWritten) {
   EXPECT_EQ(store->Write(*record).code(), absl::StatusCode::kAborted);
   EXPECT_FALSE(store->IsStored("v"));
 }
-
 
 TEST_F(PersistenceTest, AFailedAppendIsUnavailableAndTheNextAppendSnapshots) {
   std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
@@ -1323,6 +1321,48 @@ TEST_F(PersistenceTest, AFailedAppendIsUnavailableAndTheNextAppendSnapshots) {
   EXPECT_THAT(warnings, ::testing::IsEmpty());
   ASSERT_EQ(loaded.size(), 1u);
   ExpectSameLogOdds(*s, *loaded[0].session);
+}
+
+TEST_F(PersistenceTest, DepthImageRecordsReplayToTheSameMap) {
+  std::unique_ptr<VehicleSession> s = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(s, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("v", *s).ok());
+  for (int k = 1; k <= 3; ++k) {
+    v1::DepthImage image;
+    image.mutable_intrinsics()->set_width(32);
+    image.mutable_intrinsics()->set_height(24);
+    image.mutable_intrinsics()->set_fx(20);
+    image.mutable_intrinsics()->set_fy(20);
+    image.mutable_intrinsics()->set_cx(16);
+    image.mutable_intrinsics()->set_cy(12);
+    image.set_encoding(v1::DEPTH_ENCODING_FLOAT32_M);
+    std::string data;
+    for (int i = 0; i < 32 * 24; ++i) {
+      const float depth_m = 1.2f + 0.1f * k + 0.001f * (i % 32);
+      data.append(reinterpret_cast<const char*>(&depth_m), sizeof(depth_m));
+    }
+    image.set_data(data);
+    image.mutable_camera_pose()->mutable_position_m()->set_x(0.3 * k);
+    image.mutable_camera_pose()->mutable_position_m()->set_z(1.0);
+    image.mutable_camera_pose()->mutable_orientation()->set_w(1.0);
+    OwnedSensorFrame frame;
+    ASSERT_TRUE(ToSensorFrame(image, FrameLimits{}, &frame).ok());
+    const map::Index3 origin = s->map().window().origin();
+    const uint64_t revision = s->map().revision();
+    ASSERT_TRUE(s->UpdateMap(frame.frame(), 0.5 + 0.01 * k).ok());
+    EXPECT_GT(s->map().revision(), revision);
+    ASSERT_TRUE(
+        store->AppendMapUpdate("v", *s, 0.5 + 0.01 * k, origin, nullptr, &image)
+            .ok());
+  }
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  ExpectSameLogOdds(*s, *loaded[0].session);
+  ExpectSameMap(*s, *loaded[0].session);
 }
 
 }  // namespace
