@@ -3,10 +3,13 @@
 #include <grpcpp/grpcpp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
+#include <thread>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/notification.h"
 #include "absl/time/time.h"
 
 namespace blindspot::load {
@@ -71,7 +74,6 @@ GrpcFleet::GrpcFleet(const FleetOptions& options, Clock* clock,
     clients_.push_back(std::make_unique<Client>(channel, client_options));
     channels_.push_back(std::move(channel));
   }
-  created_.assign(static_cast<size_t>(options_.vehicles), false);
 }
 
 GrpcFleet::~GrpcFleet() {
@@ -83,15 +85,160 @@ GrpcFleet::~GrpcFleet() {
       this));
 }
 
-std::string GrpcFleet::VehicleId(int vehicle) const {
-  return absl::StrCat(options_.id_prefix, "-", vehicle);
+std::string GrpcFleet::VehicleId(int vehicle, int64_t generation) const {
+  if (generation == 0) return absl::StrCat(options_.id_prefix, "-", vehicle);
+  return absl::StrCat(options_.id_prefix, "-", vehicle, ".", generation);
 }
 
 int GrpcFleet::ChannelOf(int vehicle) const {
   return vehicle % static_cast<int>(channels_.size());
 }
 
-absl::Status GrpcFleet::Setup(std::vector<double>* start_t_s, bool plan) {
+void GrpcFleet::CountSetup(const std::string& rpc, int64_t n) {
+  absl::MutexLock lock(&mu_);
+  setup_calls_[rpc] += n;
+}
+
+std::map<std::string, int64_t> GrpcFleet::setup_calls() const {
+  absl::MutexLock lock(&mu_);
+  return setup_calls_;
+}
+
+absl::Status GrpcFleet::CreateOne(int k, int64_t generation) {
+  api::CreateVehicleRequest create;
+  create.set_vehicle_id(VehicleId(k, generation));
+  *create.mutable_config() = flights_[k]->config;
+  CountSetup("CreateVehicle");
+  {
+    absl::MutexLock lock(&mu_);
+    live_.emplace(std::make_pair(k, generation), 0);
+  }
+  absl::StatusOr<api::CreateVehicleResponse> created =
+      clients_[ChannelOf(k)]->CreateVehicle(create);
+  if (!created.ok()) {
+    return absl::Status(created.status().code(),
+                        absl::StrCat("CreateVehicle ", create.vehicle_id(),
+                                     ": ", created.status().message()));
+  }
+  if (!created->created()) {
+    absl::MutexLock lock(&mu_);
+    live_.erase(std::make_pair(k, generation));  // not ours to delete
+    return absl::AlreadyExistsError(
+        absl::StrCat("vehicle ", create.vehicle_id(),
+                     " exists already on the server (another run?)"));
+  }
+  return absl::OkStatus();
+}
+
+CallOutcome GrpcFleet::SendAndWait(const PlannedCall& call) {
+  absl::Notification done;
+  CallOutcome out;
+  Send(call, [&](const CallOutcome& outcome) {
+    out = outcome;
+    done.Notify();
+  });
+  done.WaitForNotification();
+  return out;
+}
+
+absl::Status GrpcFleet::SetupVehicle(int k, double* start_t_s, SetupMode mode,
+                                     const LapPlan* lap) {
+  if (absl::Status s = CreateOne(k, 0); !s.ok()) return s;
+  const RecordedFlight& flight = *flights_[k];
+  const double start = *start_t_s;
+  if (mode == SetupMode::kReplay) {
+    if (lap != nullptr && lap->create_t_s && start >= *lap->create_t_s - 1e-9) {
+      if (absl::Status s = CreateOne(k, 1); !s.ok()) return s;
+    }
+    // The flight from its start: frame 0, the initial plan, then every
+    // event of lap 0 up to the vehicle's start, in order.
+    std::vector<PlannedCall> calls;
+    PlannedCall first;
+    first.vehicle = k;
+    first.rpc = Rpc::kUpdateMap;
+    calls.push_back(first);
+    first.rpc = Rpc::kPlanInitial;
+    calls.push_back(first);
+    if (lap != nullptr) {
+      for (const LapEvent& e : lap->events) {
+        if (e.lap_start || e.rpc == Rpc::kCreateVehicle) continue;
+        if (e.t_s > start + 1e-9) break;
+        PlannedCall c;
+        c.vehicle = k;
+        c.rpc = e.rpc;
+        c.index = e.index;
+        c.stamp_s = e.t_s;
+        calls.push_back(c);
+      }
+    }
+    for (const PlannedCall& c : calls) {
+      CountSetup(RpcName(c.rpc));
+      const CallOutcome outcome = SendAndWait(c);
+      if (outcome.code != absl::StatusCode::kOk) {
+        return absl::FailedPreconditionError(absl::StrCat(
+            "replaying the flight of ", VehicleId(k), " up to t = ", start,
+            " s: ", RpcName(c.rpc), " at ", c.stamp_s, " s ended ",
+            absl::StatusCodeToString(outcome.code)));
+      }
+    }
+    return absl::OkStatus();
+  }
+  if (mode != SetupMode::kCreateAndPlan) return absl::OkStatus();
+
+  // The first state at or after the vehicle's start, and the last frame
+  // before it.
+  size_t j = 0;
+  while (j + 1 < flight.states.size() && flight.states[j].t_s < start - 1e-9) {
+    ++j;
+  }
+  size_t f = 0;
+  while (f + 1 < flight.frames.size() &&
+         flight.frames[f + 1].t_s <= flight.states[j].t_s + 1e-9) {
+    ++f;
+  }
+  PlannedCall look;
+  look.vehicle = k;
+  look.rpc = Rpc::kUpdateMap;
+  look.index = static_cast<int>(f);
+  look.stamp_s = flight.frames[f].t_s;
+  CountSetup("UpdateMap");
+  const CallOutcome looked = SendAndWait(look);
+  if (looked.code != absl::StatusCode::kOk) {
+    return absl::Status(looked.code,
+                        absl::StrCat("UpdateMap of ", VehicleId(k), " failed"));
+  }
+  Client& client = *clients_[ChannelOf(k)];
+  absl::Status planned = absl::UnknownError("not tried");
+  for (int attempt = 0; attempt < kPlanAttempts && j < flight.states.size();
+       ++attempt, ++j) {
+    api::PlanInitialRequest request;
+    request.set_vehicle_id(VehicleId(k));
+    *request.mutable_state() = flight.states[j].state;
+    request.mutable_state()->set_stamp_s(flight.states[j].t_s);
+    *request.mutable_goal_m() = flight.goal_m;
+    CountSetup("PlanInitial");
+    planned = client.PlanInitial(request).status();
+    if (planned.ok()) {
+      *start_t_s = flight.states[j].t_s;
+      break;
+    }
+    const absl::StatusCode code = planned.code();
+    if (code == absl::StatusCode::kUnavailable ||
+        code == absl::StatusCode::kDeadlineExceeded ||
+        code == absl::StatusCode::kNotFound) {
+      break;  // not the planner's verdict
+    }
+  }
+  if (!planned.ok()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("PlanInitial of ", VehicleId(k), " near t = ", start,
+                     " s of its flight: ", planned.ToString()));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status GrpcFleet::Setup(std::vector<double>* start_t_s, SetupMode mode,
+                              const std::vector<const LapPlan*>& laps) {
   const auto deadline = DeadlineIn(options_.connect_timeout_s);
   for (const std::shared_ptr<grpc::Channel>& channel : channels_) {
     if (!channel->WaitForConnected(deadline)) {
@@ -100,81 +247,35 @@ absl::Status GrpcFleet::Setup(std::vector<double>* start_t_s, bool plan) {
                        options_.connect_timeout_s, " s"));
     }
   }
-  if (!options_.create_vehicles) return absl::OkStatus();
-  for (int k = 0; k < options_.vehicles; ++k) {
-    const RecordedFlight& flight = *flights_[k];
-    Client& client = *clients_[ChannelOf(k)];
-    api::CreateVehicleRequest create;
-    create.set_vehicle_id(VehicleId(k));
-    *create.mutable_config() = flight.config;
-    ++setup_calls_["CreateVehicle"];
-    absl::StatusOr<api::CreateVehicleResponse> created =
-        client.CreateVehicle(create);
-    if (!created.ok()) {
-      return absl::Status(created.status().code(),
-                          absl::StrCat("CreateVehicle ", VehicleId(k), ": ",
-                                       created.status().message()));
-    }
-    if (!created->created()) {
-      return absl::AlreadyExistsError(
-          absl::StrCat("vehicle ", VehicleId(k),
-                       " exists already on the server (another run?)"));
-    }
-    created_[k] = true;
-    if (!plan) continue;
-
-    // The first state at or after the vehicle's start, and the last frame
-    // before it.
-    const double start = (*start_t_s)[k];
-    size_t j = 0;
-    while (j + 1 < flight.states.size() &&
-           flight.states[j].t_s < start - 1e-9) {
-      ++j;
-    }
-    size_t f = 0;
-    while (f + 1 < flight.frames.size() &&
-           flight.frames[f + 1].t_s <= flight.states[j].t_s + 1e-9) {
-      ++f;
-    }
-    api::UpdateMapRequest look;
-    look.set_vehicle_id(VehicleId(k));
-    look.set_stamp_s(flight.frames[f].t_s);
-    *look.mutable_depth_image() = flight.frames[f].image;
-    ++setup_calls_["UpdateMap"];
-    absl::StatusOr<api::UpdateMapResponse> looked = client.UpdateMap(look);
-    if (!looked.ok()) {
-      return absl::Status(looked.status().code(),
-                          absl::StrCat("UpdateMap of ", VehicleId(k), ": ",
-                                       looked.status().message()));
-    }
-    absl::Status planned = absl::UnknownError("not tried");
-    for (int attempt = 0; attempt < kPlanAttempts && j < flight.states.size();
-         ++attempt, ++j) {
-      api::PlanInitialRequest request;
-      request.set_vehicle_id(VehicleId(k));
-      *request.mutable_state() = flight.states[j].state;
-      request.mutable_state()->set_stamp_s(flight.states[j].t_s);
-      *request.mutable_goal_m() = flight.goal_m;
-      ++setup_calls_["PlanInitial"];
-      planned = client.PlanInitial(request).status();
-      if (planned.ok()) {
-        (*start_t_s)[k] = flight.states[j].t_s;
-        break;
-      }
-      const absl::StatusCode code = planned.code();
-      if (code == absl::StatusCode::kUnavailable ||
-          code == absl::StatusCode::kDeadlineExceeded ||
-          code == absl::StatusCode::kNotFound) {
-        break;  // not the planner's verdict
-      }
-    }
-    if (!planned.ok()) {
-      return absl::FailedPreconditionError(
-          absl::StrCat("PlanInitial of ", VehicleId(k), " near t = ", start,
-                       " s of its flight: ", planned.ToString()));
-    }
+  if (mode == SetupMode::kConnectOnly || !options_.create_vehicles) {
+    return absl::OkStatus();
   }
-  return absl::OkStatus();
+  // Vehicles in parallel, each in order; the first error wins.
+  std::atomic<int> next{0};
+  absl::Mutex error_mu;
+  absl::Status first_error;
+  auto work = [&] {
+    for (int k = next++; k < options_.vehicles; k = next++) {
+      {
+        absl::MutexLock lock(&error_mu);
+        if (!first_error.ok()) return;
+      }
+      const LapPlan* lap =
+          k < static_cast<int>(laps.size()) ? laps[k] : nullptr;
+      absl::Status s = SetupVehicle(k, &(*start_t_s)[k], mode, lap);
+      if (!s.ok()) {
+        absl::MutexLock lock(&error_mu);
+        if (first_error.ok()) first_error = s;
+        return;
+      }
+    }
+  };
+  const int threads =
+      std::max(1, std::min(options_.setup_threads, options_.vehicles));
+  std::vector<std::thread> pool;
+  for (int t = 0; t < threads; ++t) pool.emplace_back(work);
+  for (std::thread& t : pool) t.join();
+  return first_error;
 }
 
 absl::StatusOr<api::ServerStats> GrpcFleet::GetServerStats() {
@@ -182,7 +283,7 @@ absl::StatusOr<api::ServerStats> GrpcFleet::GetServerStats() {
   ctx.set_deadline(DeadlineIn(options_.deadline_s));
   api::GetServerStatsRequest request;
   api::ServerStats response;
-  ++setup_calls_["GetServerStats"];
+  CountSetup("GetServerStats");
   const grpc::Status s = stubs_[0]->GetServerStats(&ctx, request, &response);
   if (!s.ok()) {
     return absl::Status(static_cast<absl::StatusCode>(s.error_code()),
@@ -236,35 +337,44 @@ int64_t GrpcFleet::server_stats_polls() const {
 }
 
 absl::StatusOr<ServerTotals> GrpcFleet::Teardown() {
+  std::map<std::pair<int, int64_t>, uint64_t> live;
+  {
+    absl::MutexLock lock(&mu_);
+    live = live_;
+  }
   ServerTotals totals;
   absl::Status first;
-  for (int k = 0; k < options_.vehicles; ++k) {
-    if (!created_[k]) continue;
+  for (const auto& [key, map_updates] : live) {
+    const auto [k, generation] = key;
+    const std::string id = VehicleId(k, generation);
     Client& client = *clients_[ChannelOf(k)];
     api::GetVehicleRequest get;
-    get.set_vehicle_id(VehicleId(k));
-    ++setup_calls_["GetVehicle"];
+    get.set_vehicle_id(id);
+    CountSetup("GetVehicle");
     absl::StatusOr<api::Vehicle> vehicle = client.GetVehicle(get);
     if (vehicle.ok()) {
       const api::VehicleStatus& s = vehicle->status();
       ++totals.vehicles;
       totals.map_revisions += s.map_revision();
+      totals.map_revisions_expected += map_updates;
       totals.plans += s.counters().plans();
       totals.replans += s.counters().replans();
       totals.switches += s.counters().switches();
       totals.emergency_stops += s.counters().emergency_stops();
       totals.goals_reached += s.goal_reached() ? 1 : 0;
-    } else if (first.ok()) {
+    } else if (vehicle.status().code() != absl::StatusCode::kNotFound &&
+               first.ok()) {
       first = vehicle.status();
     }
-    ++setup_calls_["DeleteVehicle"];
-    absl::Status deleted = client.DeleteVehicle(VehicleId(k));
-    if (deleted.ok()) {
-      created_[k] = false;
+    CountSetup("DeleteVehicle");
+    absl::Status deleted = client.DeleteVehicle(id);
+    if (deleted.ok() || deleted.code() == absl::StatusCode::kNotFound) {
+      absl::MutexLock lock(&mu_);
+      live_.erase(key);
     } else if (first.ok()) {
-      first = absl::Status(deleted.code(),
-                           absl::StrCat("DeleteVehicle ", VehicleId(k), ": ",
-                                        deleted.message()));
+      first = absl::Status(
+          deleted.code(),
+          absl::StrCat("DeleteVehicle ", id, ": ", deleted.message()));
     }
   }
   if (!first.ok()) return first;
@@ -277,7 +387,7 @@ void GrpcFleet::Finished() {
 }
 
 template <typename Request, typename Response, typename Start, typename Timing>
-void GrpcFleet::StartCall(int vehicle, bool routed, Request request,
+void GrpcFleet::StartCall(const std::string& routing_id, Request request,
                           Start start, Timing timing, Done done) {
   struct Call {
     grpc::ClientContext ctx;
@@ -287,7 +397,7 @@ void GrpcFleet::StartCall(int vehicle, bool routed, Request request,
   auto* call = new Call;
   call->request = std::move(request);
   call->ctx.set_deadline(DeadlineIn(options_.deadline_s));
-  if (routed) call->ctx.AddMetadata(kRoutingHeader, VehicleId(vehicle));
+  if (!routing_id.empty()) call->ctx.AddMetadata(kRoutingHeader, routing_id);
   {
     absl::MutexLock lock(&mu_);
     ++in_flight_;
@@ -307,7 +417,8 @@ void GrpcFleet::StartCall(int vehicle, bool routed, Request request,
 void GrpcFleet::Send(const PlannedCall& call, Done done) {
   api::PlannerService::Stub* stub = stubs_[ChannelOf(call.vehicle)].get();
   const RecordedFlight* flight = flights_[call.vehicle];
-  const std::string id = VehicleId(call.vehicle);
+  const std::string id = VehicleId(call.vehicle, call.generation);
+  const auto key = std::make_pair(call.vehicle, call.generation);
   auto state = [&]() {
     api::VehicleState s = flight->states[call.index].state;
     s.set_stamp_s(call.stamp_s);
@@ -319,8 +430,17 @@ void GrpcFleet::Send(const PlannedCall& call, Done done) {
       r.set_vehicle_id(id);
       r.set_stamp_s(call.stamp_s);
       *r.mutable_depth_image() = flight->frames[call.index].image;
+      // Count the accepted updates of each server vehicle.
+      done = [this, key, done = std::move(done)](const CallOutcome& o) {
+        if (o.code == absl::StatusCode::kOk) {
+          absl::MutexLock lock(&mu_);
+          auto it = live_.find(key);
+          if (it != live_.end()) ++it->second;
+        }
+        done(o);
+      };
       StartCall<api::UpdateMapRequest, api::UpdateMapResponse>(
-          call.vehicle, true, std::move(r),
+          id, std::move(r),
           [stub](grpc::ClientContext* c, const api::UpdateMapRequest* q,
                  api::UpdateMapResponse* a,
                  Callback cb) { stub->async()->UpdateMap(c, q, a, cb); },
@@ -333,7 +453,7 @@ void GrpcFleet::Send(const PlannedCall& call, Done done) {
       *r.mutable_state() = state();
       *r.mutable_goal_m() = flight->goal_m;
       StartCall<api::PlanInitialRequest, api::PlanInitialResponse>(
-          call.vehicle, true, std::move(r),
+          id, std::move(r),
           [stub](grpc::ClientContext* c, const api::PlanInitialRequest* q,
                  api::PlanInitialResponse* a,
                  Callback cb) { stub->async()->PlanInitial(c, q, a, cb); },
@@ -345,7 +465,7 @@ void GrpcFleet::Send(const PlannedCall& call, Done done) {
       r.set_vehicle_id(id);
       *r.mutable_state() = state();
       StartCall<api::ClassifyOcclusionRequest, api::ClassifyOcclusionResponse>(
-          call.vehicle, true, std::move(r),
+          id, std::move(r),
           [stub](grpc::ClientContext* c, const api::ClassifyOcclusionRequest* q,
                  api::ClassifyOcclusionResponse* a, Callback cb) {
             stub->async()->ClassifyOcclusion(c, q, a, cb);
@@ -358,7 +478,7 @@ void GrpcFleet::Send(const PlannedCall& call, Done done) {
       r.set_vehicle_id(id);
       *r.mutable_state() = state();
       StartCall<api::GetBestCandidateRequest, api::GetBestCandidateResponse>(
-          call.vehicle, true, std::move(r),
+          id, std::move(r),
           [stub](grpc::ClientContext* c, const api::GetBestCandidateRequest* q,
                  api::GetBestCandidateResponse* a,
                  Callback cb) { stub->async()->GetBestCandidate(c, q, a, cb); },
@@ -370,7 +490,7 @@ void GrpcFleet::Send(const PlannedCall& call, Done done) {
       r.set_vehicle_id(id);
       *r.mutable_state() = state();
       StartCall<api::StepRequest, api::StepResponse>(
-          call.vehicle, true, std::move(r),
+          id, std::move(r),
           [stub](grpc::ClientContext* c, const api::StepRequest* q,
                  api::StepResponse* a,
                  Callback cb) { stub->async()->Step(c, q, a, cb); },
@@ -381,10 +501,44 @@ void GrpcFleet::Send(const PlannedCall& call, Done done) {
       api::GetVehicleRequest r;
       r.set_vehicle_id(id);
       StartCall<api::GetVehicleRequest, api::Vehicle>(
-          call.vehicle, true, std::move(r),
+          id, std::move(r),
           [stub](grpc::ClientContext* c, const api::GetVehicleRequest* q,
                  api::Vehicle* a,
                  Callback cb) { stub->async()->GetVehicle(c, q, a, cb); },
+          NoTiming, std::move(done));
+      return;
+    }
+    case Rpc::kCreateVehicle: {
+      api::CreateVehicleRequest r;
+      r.set_vehicle_id(id);
+      *r.mutable_config() = flight->config;
+      {
+        absl::MutexLock lock(&mu_);
+        live_.emplace(key, 0);
+      }
+      StartCall<api::CreateVehicleRequest, api::CreateVehicleResponse>(
+          id, std::move(r),
+          [stub](grpc::ClientContext* c, const api::CreateVehicleRequest* q,
+                 api::CreateVehicleResponse* a,
+                 Callback cb) { stub->async()->CreateVehicle(c, q, a, cb); },
+          NoTiming, std::move(done));
+      return;
+    }
+    case Rpc::kDeleteVehicle: {
+      api::DeleteVehicleRequest r;
+      r.set_vehicle_id(id);
+      done = [this, key, done = std::move(done)](const CallOutcome& o) {
+        if (o.code == absl::StatusCode::kOk) {
+          absl::MutexLock lock(&mu_);
+          live_.erase(key);
+        }
+        done(o);
+      };
+      StartCall<api::DeleteVehicleRequest, api::DeleteVehicleResponse>(
+          id, std::move(r),
+          [stub](grpc::ClientContext* c, const api::DeleteVehicleRequest* q,
+                 api::DeleteVehicleResponse* a,
+                 Callback cb) { stub->async()->DeleteVehicle(c, q, a, cb); },
           NoTiming, std::move(done));
       return;
     }
@@ -394,7 +548,7 @@ void GrpcFleet::Send(const PlannedCall& call, Done done) {
       grpc::health::v1::HealthCheckRequest r;
       StartCall<grpc::health::v1::HealthCheckRequest,
                 grpc::health::v1::HealthCheckResponse>(
-          call.vehicle, false, std::move(r),
+          std::string(), std::move(r),
           [health](grpc::ClientContext* c,
                    const grpc::health::v1::HealthCheckRequest* q,
                    grpc::health::v1::HealthCheckResponse* a,

@@ -4,20 +4,23 @@
 // object, not a thread, so thousands may be in flight while one thread
 // drives the schedule; completions run on gRPC's own threads.
 //
-// Each vehicle k is "<id_prefix>-<k>" with the configuration of its
+// Simulated vehicle k flies server vehicles "<id_prefix>-<k>" (generation
+// 0) and "<id_prefix>-<k>.<g>" (generation g >= 1: the full mix's fresh
+// vehicle per lap, schedule.h), each with the configuration of k's
 // recorded flight (server::ToProto of sim::SessionConfigFor), and sends
 // its flight's frames and states (recorded_flight.h) restamped on its
 // clock, with the routing header x-blindspot-vehicle. Vehicles are spread
 // over `channels` channels, each with its own connection (a local
 // subchannel pool), as a fleet of separate clients would be.
 //
-// Setup, the stats snapshots and teardown are synchronous (the client
-// library, client/client.h, with its retries of idempotent calls); they
-// are not part of the measured run and are counted apart (setup_calls).
+// Setup, the stats snapshots and teardown are synchronous (setup and
+// teardown through the client library, client/client.h, with its retries
+// of idempotent calls); they are not part of the measured run and are
+// counted apart (setup_calls).
 //
 // Usage:
 //   GrpcFleet fleet(options, &clock, flights);
-//   absl::Status s = fleet.Setup(start_t_s, /*plan=*/true);
+//   absl::Status s = fleet.Setup(&start_t_s, SetupMode::kReplay, laps);
 //   LoadRunner runner(run_options, &clock, &fleet);
 //   RunResult r = runner.Run(plans);
 //   absl::StatusOr<ServerTotals> totals = fleet.Teardown();
@@ -59,6 +62,8 @@ struct FleetOptions {
   std::string id_prefix = "load";
   // Whether the vehicles exist on the server (false for Check alone).
   bool create_vehicles = true;
+  // Vehicles set up at once (threads), to keep a large setup short.
+  int setup_threads = 4;
   // How long Setup waits for the first connection.
   double connect_timeout_s = 10.0;
 };
@@ -70,11 +75,30 @@ struct ServerTotals {
   // Sums over the vehicles: the map revision (one per accepted map
   // update, the setup's included) and the session counters.
   uint64_t map_revisions = 0;
+  // The map updates the fleet saw accepted (OK) by those vehicles, setup
+  // and run: equal to map_revisions when the server applied exactly the
+  // updates it acknowledged.
+  uint64_t map_revisions_expected = 0;
   int64_t plans = 0;
   int64_t replans = 0;
   int64_t switches = 0;
   int64_t emergency_stops = 0;
   int64_t goals_reached = 0;
+};
+
+// What Setup does for each vehicle.
+enum class SetupMode {
+  kConnectOnly,  // no vehicles (Check alone)
+  kCreate,       // create only (UpdateMap / GetVehicle alone)
+  // Create, look (UpdateMap of the last frame at or before the start) and
+  // plan from the state at the start (the state RPCs alone).
+  kCreateAndPlan,
+  // The full mix: create, then replay the recorded flight up to the start
+  // (frame 0 and PlanInitial from state 0, then every event of the lap up
+  // to start_t_s in order), so that the server vehicle is exactly where
+  // the in-process flight was; also create generation 1 when the start is
+  // past the lap's CreateVehicle.
+  kReplay,
 };
 
 class GrpcFleet : public Transport {
@@ -88,19 +112,18 @@ class GrpcFleet : public Transport {
   GrpcFleet& operator=(const GrpcFleet&) = delete;
 
   // Connects (UNAVAILABLE naming the target when the server cannot be
-  // reached within connect_timeout_s) and, with create_vehicles, creates
-  // every vehicle (ALREADY_EXISTS when one exists: a leftover of another
-  // run). With `plan`, each vehicle then looks (UpdateMap of the last frame
-  // at or before its start_t_s[k]) and plans from its state at start_t_s[k]
-  // (PlanInitial, stamped on its clock); when that plan fails the next
-  // states are tried (up to 10) and start_t_s[k] moves to the one that
-  // planned. A planner error on all of them is FAILED_PRECONDITION.
-  absl::Status Setup(std::vector<double>* start_t_s, bool plan);
+  // reached within connect_timeout_s) and sets the vehicles up (`mode`;
+  // laps[k] is vehicle k's LapPlan, for kReplay). Creating a vehicle that
+  // exists is ALREADY_EXISTS (a leftover of another run). kCreateAndPlan:
+  // when the plan at start_t_s[k] fails the next states are tried (up to
+  // 10) and start_t_s[k] moves to the one that planned; a planner error on
+  // all of them is FAILED_PRECONDITION. kReplay: a call of the replay that
+  // fails is FAILED_PRECONDITION naming it.
+  absl::Status Setup(std::vector<double>* start_t_s, SetupMode mode,
+                     const std::vector<const LapPlan*>& laps);
 
   // Calls made by Setup and Teardown, by RPC name (never measured).
-  const std::map<std::string, int64_t>& setup_calls() const {
-    return setup_calls_;
-  }
+  std::map<std::string, int64_t> setup_calls() const;
 
   // GetServerStats (UNIMPLEMENTED from a server that has no stats).
   absl::StatusOr<::blindspot::v1::ServerStats> GetServerStats();
@@ -111,9 +134,10 @@ class GrpcFleet : public Transport {
   uint64_t resident_memory_bytes_max() const;
   int64_t server_stats_polls() const;
 
-  // GetVehicle of every vehicle, then DeleteVehicle of every vehicle (all
-  // are tried; the first error is returned, with the totals of the
-  // vehicles that answered when none failed).
+  // GetVehicle, then DeleteVehicle, of every server vehicle the fleet may
+  // have created and not deleted (all are tried; NOT_FOUND is no error:
+  // a CreateVehicle that failed may not have created it). The first other
+  // error is returned; else the totals of the vehicles that answered.
   absl::StatusOr<ServerTotals> Teardown();
 
   // Transport: builds the call's request from the vehicle's flight and
@@ -121,15 +145,25 @@ class GrpcFleet : public Transport {
   void Send(const PlannedCall& call,
             std::function<void(const CallOutcome&)> done) override;
 
-  std::string VehicleId(int vehicle) const;
+  // "<id_prefix>-<vehicle>", with ".<generation>" from generation 1 on.
+  std::string VehicleId(int vehicle, int64_t generation = 0) const;
 
  private:
   template <typename Request, typename Response, typename Start,
             typename Timing>
-  void StartCall(int vehicle, bool routed, Request request, Start start,
+  // Starts the call with the deadline and, unless routing_id is empty, the
+  // routing header.
+  void StartCall(const std::string& routing_id, Request request, Start start,
                  Timing timing, std::function<void(const CallOutcome&)> done);
   void Finished();
   int ChannelOf(int vehicle) const;
+  // Setup of vehicle k (any thread).
+  absl::Status SetupVehicle(int k, double* start_t_s, SetupMode mode,
+                            const LapPlan* lap);
+  absl::Status CreateOne(int k, int64_t generation);
+  // Send, waiting for the outcome.
+  CallOutcome SendAndWait(const PlannedCall& call);
+  void CountSetup(const std::string& rpc, int64_t n = 1);
 
   const FleetOptions options_;
   Clock* const clock_;
@@ -138,10 +172,11 @@ class GrpcFleet : public Transport {
   std::vector<std::unique_ptr<::blindspot::v1::PlannerService::Stub>> stubs_;
   std::vector<std::unique_ptr<grpc::health::v1::Health::Stub>> health_;
   std::vector<std::unique_ptr<Client>> clients_;
-  std::map<std::string, int64_t> setup_calls_;
-  std::vector<bool> created_;
-
   mutable absl::Mutex mu_;
+  std::map<std::string, int64_t> setup_calls_ ABSL_GUARDED_BY(mu_);
+  // Server vehicles (vehicle, generation) that may exist, and the map
+  // updates each acknowledged.
+  std::map<std::pair<int, int64_t>, uint64_t> live_ ABSL_GUARDED_BY(mu_);
   int64_t in_flight_ ABSL_GUARDED_BY(mu_) = 0;
   bool poll_in_flight_ ABSL_GUARDED_BY(mu_) = false;
   int64_t polls_ ABSL_GUARDED_BY(mu_) = 0;

@@ -342,12 +342,19 @@ absl::StatusOr<LevelReport> RunLevel(const LoadOptions& options,
     needs_plan |= IsStateRpc(rpc);
   }
   fleet_options.create_vehicles = needs_vehicles;
-  const bool plan = needs_vehicles && needs_plan;
+  SetupMode mode = SetupMode::kConnectOnly;
+  if (options.mix.only.empty()) {
+    mode = SetupMode::kReplay;
+  } else if (needs_vehicles) {
+    mode = needs_plan ? SetupMode::kCreateAndPlan : SetupMode::kCreate;
+  }
+  std::vector<const LapPlan*> laps(static_cast<size_t>(n));
+  for (int k = 0; k < n; ++k) laps[k] = &prepared.laps[k % flights];
   SteadyClock clock;
   GrpcFleet fleet(fleet_options, &clock, flight_of);
 
   const double setup_t0 = WallS();
-  absl::Status setup = fleet.Setup(&start_t, plan);
+  absl::Status setup = fleet.Setup(&start_t, mode, laps);
   level.setup_s = WallS() - setup_t0;
   if (!setup.ok()) {
     fleet.Teardown().IgnoreError();
@@ -361,7 +368,7 @@ absl::StatusOr<LevelReport> RunLevel(const LoadOptions& options,
 
   std::vector<VehiclePlan> plans(static_cast<size_t>(n));
   for (int k = 0; k < n; ++k) {
-    plans[k].lap = &prepared.laps[k % flights];
+    plans[k].lap = laps[k];
     plans[k].start_t_s = start_t[k];
     plans[k].phase_s =
         options.stagger ? static_cast<double>(k) / n / options.step_hz : 0.0;

@@ -234,6 +234,8 @@ void WriteLevelDetails(JsonWriter& w, const LevelReport& level) {
     w.BeginObject();
     w.Int("vehicles", t.vehicles);
     w.Int("map_revisions", static_cast<int64_t>(t.map_revisions));
+    w.Int("map_revisions_expected",
+          static_cast<int64_t>(t.map_revisions_expected));
     w.Int("plans", t.plans);
     w.Int("replans", t.replans);
     w.Int("switches", t.switches);

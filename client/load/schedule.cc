@@ -12,6 +12,7 @@
 namespace blindspot::load {
 namespace {
 
+// The RPCs ParseRpc accepts.
 constexpr Rpc kAllRpcs[] = {Rpc::kUpdateMap,
                             Rpc::kPlanInitial,
                             Rpc::kClassifyOcclusion,
@@ -19,6 +20,9 @@ constexpr Rpc kAllRpcs[] = {Rpc::kUpdateMap,
                             Rpc::kStep,
                             Rpc::kGetVehicle,
                             Rpc::kCheck};
+// The next generation is created this long before the lap ends (at least
+// half a lap before), so that it exists when the lap-start calls arrive.
+constexpr double kCreateAheadS = 1.0;
 // Events this close count as simultaneous.
 constexpr double kSameTimeS = 1e-9;
 
@@ -40,6 +44,10 @@ const char* RpcName(Rpc rpc) {
       return "GetVehicle";
     case Rpc::kCheck:
       return "Check";
+    case Rpc::kCreateVehicle:
+      return "CreateVehicle";
+    case Rpc::kDeleteVehicle:
+      return "DeleteVehicle";
   }
   return "?";
 }
@@ -67,6 +75,17 @@ bool IsStateRpc(Rpc rpc) {
   }
 }
 
+int64_t GenerationOf(Rpc rpc, int64_t lap) {
+  switch (rpc) {
+    case Rpc::kCreateVehicle:
+      return lap + 1;
+    case Rpc::kDeleteVehicle:
+      return lap - 1;
+    default:
+      return lap;
+  }
+}
+
 double LapLength(double end_t_s, double step_hz) {
   const double slots = std::floor(end_t_s * step_hz + kSameTimeS) + 1.0;
   return slots / step_hz;
@@ -87,9 +106,23 @@ LapPlan BuildLapPlan(const LapShape& shape, const TrafficMix& mix) {
   }
   if (full) state_rpcs = mix.cycle;
   const bool states = !state_rpcs.empty();
+  // Full mix: the state slot of the next generation's CreateVehicle.
+  std::optional<int> create_j;
+  if (full && shape.states > 1) {
+    const double at = std::max(shape.lap_s / 2, shape.lap_s - kCreateAheadS);
+    create_j = shape.states - 1;
+    for (int j = 1; j < shape.states; ++j) {
+      if (j / shape.step_hz >= at - kSameTimeS) {
+        create_j = j;
+        break;
+      }
+    }
+    plan.create_t_s = *create_j / shape.step_hz;
+  }
   if (full) {
     plan.events.push_back({0.0, Rpc::kUpdateMap, 0, true});
     plan.events.push_back({0.0, Rpc::kPlanInitial, 0, true});
+    plan.events.push_back({0.0, Rpc::kDeleteVehicle, 0, true});
   } else {
     if (maps && shape.frames > 0) {
       plan.events.push_back({0.0, Rpc::kUpdateMap, 0, true});
@@ -114,6 +147,9 @@ LapPlan BuildLapPlan(const LapShape& shape, const TrafficMix& mix) {
     }
     if (t_step <= t + kSameTimeS) {
       for (Rpc rpc : state_rpcs) plan.events.push_back({t_step, rpc, j, false});
+      if (create_j == j) {
+        plan.events.push_back({t_step, Rpc::kCreateVehicle, j, false});
+      }
       ++j;
     }
   }
@@ -305,6 +341,7 @@ RunResult LoadRunner::Run(const std::vector<VehiclePlan>& vehicles) {
         call.vehicle = top.vehicle;
         call.index = e.index;
         call.lap = c.lap;
+        call.generation = v.lap->create_t_s ? GenerationOf(e.rpc, c.lap) : 0;
         call.stamp_s = static_cast<double>(c.lap) * v.lap->lap_s + e.t_s;
         const double intended_s = Intended(top.vehicle, c);
         const double sent_s = now;

@@ -18,7 +18,12 @@
 // the run's start, and carries the stamp L * lap_s + t on the vehicle's
 // clock (strictly increasing per stream). Events at t <= start_t_s of lap 0
 // are not sent (the vehicle's setup stands for them), nor lap-start events
-// of lap 0.
+// of lap 0. In the full mix every lap flies a fresh server vehicle
+// (generation L of the simulated vehicle): created during lap L - 1
+// (CreateVehicle), first used by the lap-start calls of lap L, deleted
+// (DeleteVehicle of generation L - 1) right after them; so every lap is
+// the recorded flight again, on a fresh map, and the server does exactly
+// the work the in-process flight did.
 //
 // Usage:
 //   LapPlan lap = BuildLapPlan(shape, mix);
@@ -59,10 +64,15 @@ enum class Rpc {
   kStep,
   kGetVehicle,
   kCheck,
+  // Scheduled by the full mix only (a fresh vehicle per lap); not
+  // accepted by ParseRpc.
+  kCreateVehicle,
+  kDeleteVehicle,
 };
 // "UpdateMap", "PlanInitial", ..., "Check" (the method name).
 const char* RpcName(Rpc rpc);
-// InvalidArgument listing the accepted names.
+// The RPCs a user may drive (--rpc, --cycle); InvalidArgument listing the
+// accepted names.
 absl::StatusOr<Rpc> ParseRpc(const std::string& name);
 // Whether the RPC sends a vehicle state (and so needs a trajectory on the
 // server, except PlanInitial).
@@ -77,7 +87,10 @@ struct TrafficMix {
   // Empty: the full mix: UpdateMap at every frame, `cycle` at every state
   // (in this order, at the same intended time), and every lap from the
   // second on starts with UpdateMap of frame 0 and PlanInitial from state
-  // 0 (the vehicle is back at the start).
+  // 0 (the vehicle is back at the start), on a fresh server vehicle
+  // (CreateVehicle of the next generation at the first state slot at or
+  // after max(lap_s / 2, lap_s - 1 s), DeleteVehicle of the previous one
+  // after the lap-start calls).
   std::vector<Rpc> only;
   std::vector<Rpc> cycle = {Rpc::kStep};
 };
@@ -104,9 +117,18 @@ struct LapEvent {
   bool lap_start = false;
 };
 
+// The server vehicle (generation) an event of lap `lap` addresses when
+// every lap flies a fresh vehicle (the full mix): CreateVehicle the next
+// lap's, DeleteVehicle the previous lap's, every other call this lap's.
+// (RPCs alone keep generation 0 for every lap.)
+int64_t GenerationOf(Rpc rpc, int64_t lap);
+
 struct LapPlan {
   std::vector<LapEvent> events;  // by t_s; simultaneous: frames first
   double lap_s = 0.0;
+  // The time of the CreateVehicle event when every lap flies a fresh
+  // vehicle (the full mix); unset: every lap flies generation 0.
+  std::optional<double> create_t_s;
 };
 
 // Frame events (k >= 1), state events (j >= 1) and the lap-start events at
@@ -120,6 +142,8 @@ struct PlannedCall {
   int vehicle = 0;
   int index = 0;  // LapEvent::index
   int64_t lap = 0;
+  // GenerationOf(rpc, lap) with fresh vehicles per lap, else 0.
+  int64_t generation = 0;
   double stamp_s = 0.0;  // on the vehicle's clock: lap * lap_s + t_s
 };
 

@@ -108,31 +108,39 @@ TEST(ScheduleTest, FullMixLapOrdersFramesFirst) {
   shape.step_hz = 10;
   shape.lap_s = 0.4;
   const LapPlan lap = BuildLapPlan(shape, TrafficMix{});
-  ASSERT_EQ(lap.events.size(), 7u);
+  // The next generation is created at the first state slot at or after
+  // max(lap / 2, lap - 1 s) = 0.2 s.
+  ASSERT_TRUE(lap.create_t_s.has_value());
+  EXPECT_NEAR(*lap.create_t_s, 0.2, 1e-12);
+  ASSERT_EQ(lap.events.size(), 9u);
   struct Want {
     Rpc rpc;
     int index;
     bool lap_start;
   };
   const Want want[] = {
-      {Rpc::kUpdateMap, 0, true},  {Rpc::kPlanInitial, 0, true},
-      {Rpc::kUpdateMap, 1, false}, {Rpc::kStep, 1, false},
-      {Rpc::kUpdateMap, 2, false}, {Rpc::kUpdateMap, 3, false},
-      {Rpc::kStep, 2, false}};
-  for (size_t i = 0; i < 7; ++i) {
+      {Rpc::kUpdateMap, 0, true},     {Rpc::kPlanInitial, 0, true},
+      {Rpc::kDeleteVehicle, 0, true}, {Rpc::kUpdateMap, 1, false},
+      {Rpc::kStep, 1, false},         {Rpc::kUpdateMap, 2, false},
+      {Rpc::kUpdateMap, 3, false},    {Rpc::kStep, 2, false},
+      {Rpc::kCreateVehicle, 2, false}};
+  for (size_t i = 0; i < 9; ++i) {
     EXPECT_EQ(lap.events[i].rpc, want[i].rpc) << i;
     EXPECT_EQ(lap.events[i].index, want[i].index) << i;
     EXPECT_EQ(lap.events[i].lap_start, want[i].lap_start) << i;
   }
-  EXPECT_NEAR(lap.events[5].t_s, 0.2, 1e-12);
   EXPECT_NEAR(lap.events[6].t_s, 0.2, 1e-12);
+  EXPECT_NEAR(lap.events[7].t_s, 0.2, 1e-12);
+  EXPECT_EQ(GenerationOf(Rpc::kCreateVehicle, 3), 4);
+  EXPECT_EQ(GenerationOf(Rpc::kDeleteVehicle, 3), 2);
+  EXPECT_EQ(GenerationOf(Rpc::kStep, 3), 3);
 
   TrafficMix split;
   split.cycle = {Rpc::kClassifyOcclusion, Rpc::kGetBestCandidate};
   const LapPlan two = BuildLapPlan(shape, split);
-  ASSERT_EQ(two.events.size(), 9u);
-  EXPECT_EQ(two.events[3].rpc, Rpc::kClassifyOcclusion);
-  EXPECT_EQ(two.events[4].rpc, Rpc::kGetBestCandidate);
+  ASSERT_EQ(two.events.size(), 11u);
+  EXPECT_EQ(two.events[4].rpc, Rpc::kClassifyOcclusion);
+  EXPECT_EQ(two.events[5].rpc, Rpc::kGetBestCandidate);
 
   TrafficMix only;
   only.only = {Rpc::kCheck};
@@ -149,6 +157,7 @@ TEST(ScheduleTest, FullMixLapOrdersFramesFirst) {
   EXPECT_EQ(both.events[2].rpc, Rpc::kCheck);
   EXPECT_EQ(both.events[3].rpc, Rpc::kGetBestCandidate);
   EXPECT_EQ(both.events[2].t_s, both.events[3].t_s);
+  EXPECT_FALSE(both.create_t_s.has_value());  // alone: no fresh vehicles
 }
 
 TEST(ScheduleTest, ParsesRpcNames) {
@@ -292,6 +301,32 @@ TEST(LoadRunnerTest, ClosedLoopHidesTheQueue) {
   EXPECT_TRUE(r.closed_loop);
 }
 
+TEST(LoadRunnerTest, RpcsAloneKeepTheirVehicleOverLaps) {
+  // Without fresh vehicles per lap every call addresses generation 0, in
+  // every lap.
+  LapShape shape;
+  shape.states = 3;  // 0, 0.1, 0.2
+  shape.step_hz = 10;
+  shape.lap_s = LapLength(0.2, 10);  // 0.3
+  TrafficMix mix;
+  mix.only = {Rpc::kGetBestCandidate};
+  const LapPlan lap = BuildLapPlan(shape, mix);
+  FakeClock clock;
+  FakeSerialServer server(&clock, 0.0001);
+  {
+    LoadRunner runner(FakeRun(0.95, false), &clock, &server);
+    runner.Run({{&lap, 0.0, 0.0}});
+  }
+  // Laps 0 (0.1, 0.2), 1 (0.3, 0.4, 0.5), 2 (0.6, 0.7, 0.8), 3 (0.9).
+  ASSERT_EQ(server.calls.size(), 9u);
+  for (const PlannedCall& call : server.calls) {
+    EXPECT_EQ(call.rpc, Rpc::kGetBestCandidate);
+    EXPECT_EQ(call.generation, 0);
+  }
+  EXPECT_EQ(server.calls.back().lap, 3);
+  EXPECT_NEAR(server.calls.back().stamp_s, 0.9, 1e-12);
+}
+
 TEST(LoadRunnerTest, MaxCallsBoundsTheRun) {
   FakeClock clock;
   FakeSerialServer server(&clock, 0.001);
@@ -346,34 +381,40 @@ TEST(LoadRunnerTest, LapsStartFromTheVehiclesOffsetAndRestampUp) {
     LoadRunner runner(FakeRun(0.65, false), &clock, &server);
     r = runner.Run({{&lap, 0.1, 0.003}});
   }
-  // Lap 0 after t = 0.1: U2 (0.1333), S2 (0.2); lap 1 (stamps from 0.3):
-  // U0, P0, U1, S1, U2, S2; lap 2 (from 0.6) up to stamp 0.747 (intended
-  // 0.65 - 0.003 + 0.1): U0, P0, U1, S1, U2.
-  const std::vector<std::pair<Rpc, double>> want = {
-      {Rpc::kUpdateMap, 2.0 / 15},
-      {Rpc::kStep, 0.2},
-      {Rpc::kUpdateMap, 0.3},
-      {Rpc::kPlanInitial, 0.3},
-      {Rpc::kUpdateMap, 0.3 + 1.0 / 15},
-      {Rpc::kStep, 0.4},
-      {Rpc::kUpdateMap, 0.3 + 2.0 / 15},
-      {Rpc::kStep, 0.5},
-      {Rpc::kUpdateMap, 0.6},
-      {Rpc::kPlanInitial, 0.6},
-      {Rpc::kUpdateMap, 0.6 + 1.0 / 15},
-      {Rpc::kStep, 0.7},
-      {Rpc::kUpdateMap, 0.6 + 2.0 / 15}};
+  // Lap 0 after t = 0.1: U2 (0.1333), S2 (0.2), CreateVehicle of
+  // generation 1 (0.2); lap 1 (stamps from 0.3) on generation 1: U0, P0,
+  // DeleteVehicle of generation 0, U1, S1, U2, S2, CreateVehicle of
+  // generation 2; lap 2 (from 0.6) up to stamp 0.747 (intended 0.65 -
+  // 0.003 + 0.1): U0, P0, DeleteVehicle of generation 1, U1, S1, U2.
+  struct Want {
+    Rpc rpc;
+    double stamp_s;
+    int64_t generation;
+  };
+  const std::vector<Want> want = {
+      {Rpc::kUpdateMap, 2.0 / 15, 0},       {Rpc::kStep, 0.2, 0},
+      {Rpc::kCreateVehicle, 0.2, 1},        {Rpc::kUpdateMap, 0.3, 1},
+      {Rpc::kPlanInitial, 0.3, 1},          {Rpc::kDeleteVehicle, 0.3, 0},
+      {Rpc::kUpdateMap, 0.3 + 1.0 / 15, 1}, {Rpc::kStep, 0.4, 1},
+      {Rpc::kUpdateMap, 0.3 + 2.0 / 15, 1}, {Rpc::kStep, 0.5, 1},
+      {Rpc::kCreateVehicle, 0.5, 2},        {Rpc::kUpdateMap, 0.6, 2},
+      {Rpc::kPlanInitial, 0.6, 2},          {Rpc::kDeleteVehicle, 0.6, 1},
+      {Rpc::kUpdateMap, 0.6 + 1.0 / 15, 2}, {Rpc::kStep, 0.7, 2},
+      {Rpc::kUpdateMap, 0.6 + 2.0 / 15, 2}};
   ASSERT_EQ(server.calls.size(), want.size());
   for (size_t i = 0; i < want.size(); ++i) {
-    EXPECT_EQ(server.calls[i].rpc, want[i].first) << i;
-    EXPECT_NEAR(server.calls[i].stamp_s, want[i].second, 1e-12) << i;
+    EXPECT_EQ(server.calls[i].rpc, want[i].rpc) << i;
+    EXPECT_NEAR(server.calls[i].stamp_s, want[i].stamp_s, 1e-12) << i;
+    EXPECT_EQ(server.calls[i].generation, want[i].generation) << i;
     // Intended (= sent, open loop) at stamp - 0.1 + 0.003.
-    EXPECT_NEAR(server.send_times_s[i], want[i].second - 0.1 + 0.003, 1e-12)
+    EXPECT_NEAR(server.send_times_s[i], want[i].stamp_s - 0.1 + 0.003, 1e-12)
         << i;
   }
   EXPECT_EQ(r.rpcs.at("UpdateMap").calls, 7);
   EXPECT_EQ(r.rpcs.at("PlanInitial").calls, 2);
   EXPECT_EQ(r.rpcs.at("Step").calls, 4);
+  EXPECT_EQ(r.rpcs.at("CreateVehicle").calls, 2);
+  EXPECT_EQ(r.rpcs.at("DeleteVehicle").calls, 2);
 }
 
 // ----------------------------------------------------------------- report
@@ -544,7 +585,9 @@ class LoadRunTest : public ::testing::Test {
 };
 
 TEST_F(LoadRunTest, ThreeVehiclesCountsMatchTheServer) {
-  absl::StatusOr<LoadReport> report = RunLoad(Options(3, 2.0));
+  // 4 s: the vehicles start spread over their flights, so at least one
+  // reaches the end of its lap and flies the next one on a fresh vehicle.
+  absl::StatusOr<LoadReport> report = RunLoad(Options(3, 4.0));
   ASSERT_TRUE(report.ok()) << report.status();
   ASSERT_EQ(report->levels.size(), 1u);
   const LevelReport& level = report->levels[0];
@@ -556,30 +599,38 @@ TEST_F(LoadRunTest, ThreeVehiclesCountsMatchTheServer) {
   const RpcResult& step = level.run.rpcs.at("Step");
   const RpcResult& map = level.run.rpcs.at("UpdateMap");
   // The schedule is open loop: every intended call is sent. Per vehicle
-  // 2 s of states at 10 Hz and frames at 15 Hz (give or take the one at
-  // the window's edge, and lap restarts).
-  EXPECT_GE(step.calls, 3 * 19 - 6);
-  EXPECT_LE(step.calls, 3 * 20);
-  EXPECT_GE(map.calls, 3 * 29 - 6);
-  EXPECT_LE(map.calls, 3 * 30 + 3);
-  EXPECT_EQ(level.run.sent, step.calls + map.calls +
-                                (level.run.rpcs.count("PlanInitial")
-                                     ? level.run.rpcs.at("PlanInitial").calls
-                                     : 0));
+  // 4 s of states at 10 Hz and frames at 15 Hz (give or take the one at
+  // the window's edge; a lap start replaces a Step by a PlanInitial).
+  EXPECT_GE(step.calls, 3 * 39 - 3);
+  EXPECT_LE(step.calls, 3 * 40);
+  EXPECT_GE(map.calls, 3 * 59 - 3);
+  EXPECT_LE(map.calls, 3 * 60 + 3);
+  ASSERT_TRUE(level.run.rpcs.count("CreateVehicle"));
+  ASSERT_TRUE(level.run.rpcs.count("DeleteVehicle"));
+  ASSERT_TRUE(level.run.rpcs.count("PlanInitial"));
+  EXPECT_EQ(level.run.rpcs.at("DeleteVehicle").calls,
+            level.run.rpcs.at("PlanInitial").calls);  // one per lap start
+  int64_t calls = 0;
   for (const auto& [name, r] : level.run.rpcs) {
     EXPECT_TRUE(r.errors.empty()) << name;
-    EXPECT_EQ(r.timed_calls, r.ok) << name;  // planning calls carry timing
     EXPECT_EQ(r.latency.count, r.calls) << name;
+    calls += r.calls;
+    if (name != "CreateVehicle" && name != "DeleteVehicle") {
+      EXPECT_EQ(r.timed_calls, r.ok) << name;  // planning calls carry timing
+    }
   }
+  EXPECT_EQ(level.run.sent, calls);
   ExpectServerCountsEqual(level);
   // The server's own record of the map updates: one revision per accepted
-  // update, the setup's included.
+  // update (the setup's replay included) of each vehicle alive at the end.
   ASSERT_TRUE(level.server_totals.has_value()) << level.teardown_error;
-  EXPECT_EQ(level.server_totals->vehicles, 3);
-  EXPECT_EQ(static_cast<int64_t>(level.server_totals->map_revisions),
-            level.setup_calls.at("UpdateMap") + map.ok);
-  EXPECT_EQ(level.setup_calls.at("CreateVehicle"), 3);
-  EXPECT_EQ(level.setup_calls.at("DeleteVehicle"), 3);
+  EXPECT_GE(level.server_totals->vehicles, 3);
+  EXPECT_GT(level.server_totals->map_revisions, 0u);
+  EXPECT_EQ(level.server_totals->map_revisions,
+            level.server_totals->map_revisions_expected);
+  EXPECT_GE(level.setup_calls.at("CreateVehicle"), 3);
+  EXPECT_EQ(level.setup_calls.at("DeleteVehicle"),
+            level.server_totals->vehicles);
   // Every vehicle was deleted.
   EXPECT_EQ(server_->num_vehicles(), 0);
 
