@@ -6,22 +6,34 @@
 // ClassifyOcclusion, GetBestCandidate) at the replanning rate (step_hz).
 // The frames and states come from flights of the scenario flown ahead of
 // time in-process (recorded_flight.h), so the generator's own work during
-// the run is sending; vehicle k flies flight k % flights, lap after lap
-// (every lap after the first starts again with a look and a PlanInitial).
-// With `stagger` the vehicles start at evenly spread points of their
-// flight (as an unsynchronised fleet would be) and within one replanning
-// period of each other; without it every vehicle starts at the start.
+// the run is sending; vehicle k flies flight k % flights, lap after lap.
+// In the full mix every lap is a fresh server vehicle that starts again
+// with a look and a PlanInitial (schedule.h), so each lap costs the server
+// what the recorded flight cost in-process. With `stagger` vehicle k
+// starts k / n of the way through its flight (the setup replays the flight
+// up to there, so the server vehicle is where the recorded one was) and
+// k / n of a replanning period into the schedule, as an unsynchronised
+// fleet would be; without it every vehicle starts at the start, in step.
+//
+// The server does not order concurrent calls of one vehicle: a frame and a
+// Step due at the same instant are sent in that order but may be applied
+// the other way round (then the server's plan drifts from the recorded
+// one), and two calls of one stream sent back to back after a stall may
+// be reordered (FAILED_PRECONDITION: stamps going backwards).
 //
 // The schedule is open loop by default (schedule.h: latency counts from
 // each call's intended send time, so queueing cannot hide); closed loop is
 // an option. A run is bounded by duration_s and max_calls, and only
 // loopback and private targets are accepted (target.h).
 //
-// Each run: connect, create the vehicles ("load-<pid>-<k>") and give each
-// its first look and plan (setup, not measured), snapshot the server's
+// Each run: connect, create the vehicles ("load-<pid>-<k>", later laps
+// "load-<pid>-<k>.<lap>") and give each its first look and plan (setup,
+// not measured), snapshot the server's
 // stats (GetServerStats, when the server has it), run the schedule, drain,
 // snapshot again (the per-RPC deltas go into the report next to the
-// generator's own counts), read each vehicle's status and delete it.
+// generator's own counts), read each live vehicle's status and delete it.
+// Under overload the calls in flight hold their requests until their
+// deadline (a 160x120 frame is 38 KB: 750 frames/s for 5 s is 140 MB).
 //
 // Ramp: runs with vehicles, vehicles + ramp_step, ... (at most
 // ramp_max_vehicles) until the ramp RPC's p99 exceeds p99_bound_ms or a
