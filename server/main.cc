@@ -102,8 +102,7 @@ int main(int argc, char** argv) {
   options.save_interval_s = absl::GetFlag(FLAGS_save_interval_s);
   options.durability = absl::GetFlag(FLAGS_durability);
   options.durability_batch_ms = absl::GetFlag(FLAGS_durability_batch_ms);
-  options.vehicle_idle_release_s =
-      absl::GetFlag(FLAGS_vehicle_idle_release_s);
+  options.vehicle_idle_release_s = absl::GetFlag(FLAGS_vehicle_idle_release_s);
   options.vehicle_defaults_file = absl::GetFlag(FLAGS_vehicle_defaults);
   options.require_routing_header = absl::GetFlag(FLAGS_require_routing_header);
   options.replica_id = absl::GetFlag(FLAGS_replica_id);

@@ -303,7 +303,8 @@ absl::StatusOr<std::shared_ptr<VehicleEntry>> PlannerService::Resolve(
 absl::StatusOr<std::shared_ptr<VehicleEntry>> PlannerService::ResolveOrLoad(
     const grpc::CallbackServerContext& ctx,
     const std::string& vehicle_id) const {
-  absl::StatusOr<std::shared_ptr<VehicleEntry>> entry = Resolve(ctx, vehicle_id);
+  absl::StatusOr<std::shared_ptr<VehicleEntry>> entry =
+      Resolve(ctx, vehicle_id);
   if (entry.ok() || !absl::IsNotFound(entry.status()) ||
       !options_.load_vehicle) {
     return entry;

@@ -472,8 +472,8 @@ absl::StatusOr<std::shared_ptr<VehicleEntry>> PlannerServer::Impl::LoadVehicle(
 #endif
 }
 
-absl::StatusOr<std::shared_ptr<VehicleEntry>>
-PlannerServer::Impl::ClaimVehicle(const std::string& vehicle_id) {
+absl::StatusOr<std::shared_ptr<VehicleEntry>> PlannerServer::Impl::ClaimVehicle(
+    const std::string& vehicle_id) {
 #if BLINDSPOT_HAVE_PERSISTENCE
   if (store->IsStored(vehicle_id)) return LoadVehicle(vehicle_id);
   absl::ReleasableMutexLock lock(&load_mu);
@@ -581,9 +581,9 @@ absl::StatusOr<std::unique_ptr<PlannerServer>> PlannerServer::BuildAndStart(
                 const v1::DepthImage* depth_image)
             ABSL_NO_THREAD_SAFETY_ANALYSIS {
               if (entry.saved && entry.saved->edits == entry.edits) {
-                return store->AppendMapUpdate(entry.id, *entry.session,
-                                              stamp_s, window_origin_before,
-                                              point_cloud, depth_image);
+                return store->AppendMapUpdate(entry.id, *entry.session, stamp_s,
+                                              window_origin_before, point_cloud,
+                                              depth_image);
               }
               // Never saved, or changed since: the session holds the
               // update, a snapshot makes it (and the change) durable.

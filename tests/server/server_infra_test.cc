@@ -419,8 +419,7 @@ TEST(ServerPersistenceTest, ReplicasShareADataDirWithLeases) {
   ASSERT_TRUE(b.ExportMap("uav", &map_b).ok());
   EXPECT_TRUE(map_a == map_b);
   // Now a cannot have it back while b holds it.
-  EXPECT_EQ(a.Get("uav", &vehicle).error_code(),
-            grpc::StatusCode::UNAVAILABLE);
+  EXPECT_EQ(a.Get("uav", &vehicle).error_code(), grpc::StatusCode::UNAVAILABLE);
   b.Stop();  // saves and releases
   EXPECT_TRUE(a.Get("uav", &vehicle).ok());
 }
