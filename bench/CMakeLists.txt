@@ -10,3 +10,9 @@ target_link_libraries(blindspot-bench PRIVATE
   benchmark::benchmark_main)
 target_compile_definitions(blindspot-bench PRIVATE
   BLINDSPOT_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# The flight replay needs the recorded flights of the load generator.
+if(TARGET blindspot_load)
+  target_sources(blindspot-bench PRIVATE flight_bench.cc)
+  target_link_libraries(blindspot-bench PRIVATE blindspot_load blindspot_convert)
+endif()

@@ -424,6 +424,8 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
     BLINDSPOT_APPLY(a, m, "map", clamping_max, &mc.clamping_max);
     BLINDSPOT_APPLY(a, m, "map", occupancy_threshold, &mc.occupancy_threshold);
     BLINDSPOT_APPLY(a, m, "map", inflation_radius_m, &mc.inflation_radius_m);
+    BLINDSPOT_APPLY(a, m, "map", free_ray_stop_after_seen_cells,
+                    &mc.free_ray_stop_after_seen_cells);
     if (a.status().ok() && m.has_window_size_m()) {
       absl::StatusOr<Vector3d> size =
           FromProto(m.window_size_m(), "config.map.window_size_m");
@@ -600,6 +602,7 @@ v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   m->set_clamping_max(c.map.clamping_max);
   m->set_occupancy_threshold(c.map.occupancy_threshold);
   m->set_inflation_radius_m(c.map.inflation_radius_m);
+  m->set_free_ray_stop_after_seen_cells(c.map.free_ray_stop_after_seen_cells);
   v1::Box* box = m->mutable_bounds_m();
   if (c.map.bounds_m.isEmpty()) {
     *box->mutable_min_m() = ToProto(Vector3d::Constant(-kInf));

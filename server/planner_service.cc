@@ -312,6 +312,19 @@ absl::StatusOr<std::shared_ptr<VehicleEntry>> PlannerService::ResolveOrLoad(
   return options_.load_vehicle(vehicle_id);
 }
 
+namespace {
+
+// The calls whose answer flies a vehicle run before map updates and
+// lifecycle calls of other vehicles (WorkerPool::Priority).
+WorkerPool::Priority PriorityOf(absl::string_view rpc) {
+  return rpc == "Step" || rpc == "PlanInitial" || rpc == "ClassifyOcclusion" ||
+                 rpc == "GetBestCandidate"
+             ? WorkerPool::Priority::kPlanning
+             : WorkerPool::Priority::kNormal;
+}
+
+}  // namespace
+
 template <typename Request, typename Response>
 grpc::ServerUnaryReactor* PlannerService::RunVehicleCall(
     const char* rpc, grpc::CallbackServerContext* ctx, const Request* request,
@@ -325,16 +338,18 @@ grpc::ServerUnaryReactor* PlannerService::RunVehicleCall(
   auto run = [this, rpc, ctx, request, response, work, reactor,
               arrival](std::shared_ptr<VehicleEntry> e) {
     SerialQueue& queue = *e->queue;
-    queue.Submit([this, rpc, ctx, request, response, work, reactor,
-                  e = std::move(e), arrival] {
-      absl::Status status;
-      {
-        VehicleCall call(ctx, e, arrival);
-        status = call.CheckAlive();
-        if (status.ok()) status = (this->*work)(call, *request, response);
-      }  // unlocks the vehicle before finishing
-      FinishUnary(rpc, e->id, reactor, status);
-    });
+    queue.Submit(
+        [this, rpc, ctx, request, response, work, reactor, e = std::move(e),
+         arrival] {
+          absl::Status status;
+          {
+            VehicleCall call(ctx, e, arrival);
+            status = call.CheckAlive();
+            if (status.ok()) status = (this->*work)(call, *request, response);
+          }  // unlocks the vehicle before finishing
+          FinishUnary(rpc, e->id, reactor, status);
+        },
+        PriorityOf(rpc));
   };
   if (!entry.ok() && absl::IsNotFound(entry.status()) &&
       options_.load_vehicle) {

@@ -14,10 +14,11 @@ WorkerPool::WorkerPool(int num_threads) {
 
 WorkerPool::~WorkerPool() { Stop(); }
 
-bool WorkerPool::Submit(Task task) {
+bool WorkerPool::Submit(Task task, Priority priority) {
   absl::MutexLock lock(&mu_);
   if (stopping_) return false;
-  tasks_.push_back(std::move(task));
+  (priority == Priority::kPlanning ? planning_tasks_ : tasks_)
+      .push_back(std::move(task));
   return true;
 }
 
@@ -33,7 +34,7 @@ void WorkerPool::Stop() {
 
 int WorkerPool::queued() const {
   absl::MutexLock lock(&mu_);
-  return static_cast<int>(tasks_.size());
+  return static_cast<int>(planning_tasks_.size() + tasks_.size());
 }
 
 void WorkerPool::Run() {
@@ -42,45 +43,75 @@ void WorkerPool::Run() {
     {
       absl::MutexLock lock(&mu_);
       auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-        return stopping_ || !tasks_.empty();
+        return stopping_ || !planning_tasks_.empty() || !tasks_.empty();
       };
       mu_.Await(absl::Condition(&ready));
-      if (tasks_.empty()) return;  // stopping and drained
-      task = std::move(tasks_.front());
-      tasks_.pop_front();
+      std::deque<Task>& from =
+          !planning_tasks_.empty() ? planning_tasks_ : tasks_;
+      if (from.empty()) return;  // stopping and drained
+      task = std::move(from.front());
+      from.pop_front();
     }
     task();
   }
 }
 
-void SerialQueue::Submit(WorkerPool::Task task) {
+void SerialQueue::Submit(WorkerPool::Task task, WorkerPool::Priority priority) {
+  bool refused;
   {
     absl::MutexLock lock(&mu_);
-    tasks_.push_back(std::move(task));
-    if (scheduled_) return;
-    scheduled_ = true;
+    tasks_.push_back(Entry{std::move(task), priority});
+    if (priority == WorkerPool::Priority::kPlanning) ++planning_queued_;
+    refused = !ScheduleIfNeeded();
   }
-  std::shared_ptr<SerialQueue> self = shared_from_this();
-  if (!pool_->Submit([self] { self->RunOne(); })) RunAllHere();
+  if (refused) RunAllHere();
 }
 
-void SerialQueue::RunOne() {
+WorkerPool::Priority SerialQueue::Wanted() const {
+  return planning_queued_ > 0 ? WorkerPool::Priority::kPlanning
+                              : WorkerPool::Priority::kNormal;
+}
+
+bool SerialQueue::ScheduleIfNeeded() {
+  // A running task asks for the next turn when it ends.
+  if (running_ || tasks_.empty()) return true;
+  const WorkerPool::Priority wanted = Wanted();
+  const bool boost =
+      wanted == WorkerPool::Priority::kPlanning && !planning_turn_pending_;
+  if (pending_turns_ > 0 && !boost) return true;
+  std::shared_ptr<SerialQueue> self = shared_from_this();
+  if (!pool_->Submit([self, wanted] { self->RunOne(wanted); }, wanted)) {
+    return false;
+  }
+  ++pending_turns_;
+  if (wanted == WorkerPool::Priority::kPlanning) planning_turn_pending_ = true;
+  return true;
+}
+
+void SerialQueue::RunOne(WorkerPool::Priority turn) {
   WorkerPool::Task task;
   {
     absl::MutexLock lock(&mu_);
-    task = std::move(tasks_.front());
+    --pending_turns_;
+    if (turn == WorkerPool::Priority::kPlanning) {
+      planning_turn_pending_ = false;
+    }
+    if (running_ || tasks_.empty()) return;  // made redundant by a boost
+    running_ = true;
+    if (tasks_.front().priority == WorkerPool::Priority::kPlanning) {
+      --planning_queued_;
+    }
+    task = std::move(tasks_.front().task);
     tasks_.pop_front();
   }
   task();
+  bool refused;
   {
     absl::MutexLock lock(&mu_);
-    if (tasks_.empty()) {
-      scheduled_ = false;
-      return;
-    }
+    running_ = false;
+    refused = !ScheduleIfNeeded();
   }
-  std::shared_ptr<SerialQueue> self = shared_from_this();
-  if (!pool_->Submit([self] { self->RunOne(); })) RunAllHere();
+  if (refused) RunAllHere();
 }
 
 void SerialQueue::RunAllHere() {
@@ -88,14 +119,18 @@ void SerialQueue::RunAllHere() {
     WorkerPool::Task task;
     {
       absl::MutexLock lock(&mu_);
-      if (tasks_.empty()) {
-        scheduled_ = false;
-        return;
+      // Another thread is running (and will drain) this queue.
+      if (running_ || tasks_.empty()) return;
+      running_ = true;
+      if (tasks_.front().priority == WorkerPool::Priority::kPlanning) {
+        --planning_queued_;
       }
-      task = std::move(tasks_.front());
+      task = std::move(tasks_.front().task);
       tasks_.pop_front();
     }
     task();
+    absl::MutexLock lock(&mu_);
+    running_ = false;
   }
 }
 

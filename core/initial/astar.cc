@@ -1,5 +1,7 @@
 #include "core/initial/astar.h"
 
+#include <sys/mman.h>
+
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -75,6 +77,25 @@ float Octile(const Index3& a, const Index3& b) {
   return kSqrt3 * d[0] + kSqrt2 * (d[1] - d[0]) + (d[2] - d[1]);
 }
 
+// The global index of the window cell stored in `slot`: the inverse of
+// LocalWindow::Slot over the cells the window contains.
+Index3 CellOfSlot(const map::LocalWindow& window, int64_t slot) {
+  const Index3& size = window.size();
+  const Index3& origin = window.origin();
+  const int64_t plane = int64_t{size.x()} * size.y();
+  const int s[3] = {static_cast<int>(slot % size.x()),
+                    static_cast<int>((slot / size.x()) % size.y()),
+                    static_cast<int>(slot / plane)};
+  Index3 cell;
+  for (int ax = 0; ax < 3; ++ax) {
+    // The cell g in [origin, origin + size) with g = s (mod size).
+    int d = (s[ax] - origin[ax]) % size[ax];
+    if (d < 0) d += size[ax];
+    cell[ax] = origin[ax] + d;
+  }
+  return cell;
+}
+
 using HeapEntry = std::pair<float, int32_t>;
 struct HeapGreater {
   bool operator()(const HeapEntry& a, const HeapEntry& b) const {
@@ -83,6 +104,49 @@ struct HeapGreater {
 };
 
 }  // namespace
+
+AstarSearch::NodeStorage::NodeStorage(NodeStorage&& other) noexcept
+    : nodes_(other.nodes_), count_(other.count_), bytes_(other.bytes_) {
+  other.nodes_ = nullptr;
+  other.count_ = 0;
+  other.bytes_ = 0;
+}
+
+AstarSearch::NodeStorage& AstarSearch::NodeStorage::operator=(
+    NodeStorage&& other) noexcept {
+  if (this != &other) {
+    Release();
+    std::swap(nodes_, other.nodes_);
+    std::swap(count_, other.count_);
+    std::swap(bytes_, other.bytes_);
+  }
+  return *this;
+}
+
+AstarSearch::NodeStorage::~NodeStorage() { Release(); }
+
+void AstarSearch::NodeStorage::Release() {
+  if (nodes_ != nullptr) munmap(nodes_, bytes_);
+  nodes_ = nullptr;
+  count_ = 0;
+  bytes_ = 0;
+}
+
+bool AstarSearch::NodeStorage::Reset(int64_t count) {
+  Release();
+  if (count <= 0) return true;
+  const size_t bytes = static_cast<size_t>(count) * sizeof(Node);
+  // Anonymous private mappings read as zero: all-zero nodes are unreached.
+  // Populated at once: one batch is far cheaper than a page fault per page
+  // first touched by later searches.
+  void* p = mmap(nullptr, bytes, PROT_READ | PROT_WRITE,
+                 MAP_PRIVATE | MAP_ANONYMOUS | MAP_POPULATE, -1, 0);
+  if (p == MAP_FAILED) return false;
+  nodes_ = static_cast<Node*>(p);
+  count_ = count;
+  bytes_ = bytes;
+  return true;
+}
 
 bool AstarSearch::Passable(const map::OccupancyMap& map,
                            const Index3& cell) const {
@@ -180,12 +244,16 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
     return map.InBounds(c) && map.State(c) != map::CellState::kOccupied;
   };
 
-  if (nodes_.size() != static_cast<size_t>(window.num_cells())) {
-    nodes_.assign(window.num_cells(), Node{});
+  if (nodes_.size() != window.num_cells()) {
+    if (!nodes_.Reset(window.num_cells())) {
+      return absl::ResourceExhaustedError(
+          absl::StrCat("A* could not allocate ", window.num_cells(),
+                       " nodes for the local window"));
+    }
     generation_ = 0;
   }
   if (++generation_ == 0) {  // wrapped: clear the stamps once
-    for (Node& n : nodes_) n.stamp = 0;
+    for (int64_t i = 0; i < nodes_.size(); ++i) nodes_[i].stamp = 0;
     generation_ = 1;
   }
   open_.clear();
@@ -193,8 +261,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
   const float w = static_cast<float>(config_.heuristic_weight);
   const int32_t start_slot = static_cast<int32_t>(window.Slot(start));
   const int32_t goal_slot = static_cast<int32_t>(window.Slot(goal));
-  Node& s = nodes_[start_slot];
-  s = Node{0.0f, -1, generation_, false, start};
+  nodes_[start_slot] = Node{0.0f, -1, generation_, false};
   open_.push_back({w * Octile(start, goal), start_slot});
 
   int expansions = 0;
@@ -212,7 +279,8 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       found = true;
       break;
     }
-    if (const float h = Octile(node.cell, goal); h < nearest_h) {
+    const Index3 cell = CellOfSlot(window, slot);
+    if (const float h = Octile(cell, goal); h < nearest_h) {
       nearest_h = h;
       nearest_slot = slot;
     }
@@ -223,7 +291,6 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
           absl::StrCat("A* stopped after max_expansions = ",
                        config_.max_expansions, " without reaching the goal"));
     }
-    const Index3 cell = node.cell;
     const float g = node.g;
     for (const Neighbour& nb : Neighbours()) {
       const Index3 next = cell + nb.offset;
@@ -239,7 +306,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       } else {
         if (!passable(next)) {
           // Mark as closed so the cell is tested once per search.
-          n = Node{0.0f, -1, generation_, true, next};
+          n = Node{0.0f, -1, generation_, true};
           continue;
         }
       }
@@ -252,7 +319,6 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       n.parent = slot;
       n.stamp = generation_;
       n.closed = false;
-      n.cell = next;
       open_.push_back({next_g + w * Octile(next, goal), next_slot});
       std::push_heap(open_.begin(), open_.end(), HeapGreater{});
     }
@@ -271,7 +337,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
   result.reached_goal = found;
   for (int32_t slot = found ? goal_slot : nearest_slot; slot != -1;
        slot = nodes_[slot].parent) {
-    result.path_world.push_back(map.CenterOf(nodes_[slot].cell));
+    result.path_world.push_back(map.CenterOf(CellOfSlot(window, slot)));
   }
   std::reverse(result.path_world.begin(), result.path_world.end());
   result.path_world.front() = start_world;

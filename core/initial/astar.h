@@ -3,9 +3,9 @@
 // inflated occupied cells blocked, unknown cells free by default
 // (optimistic, as EGO-Planner) or blocked (the conservative baseline).
 //
-// Node storage is allocated once per window size and reused across calls
-// through a generation stamp, so a search performs no per-node heap
-// allocation. The search is limited by a number of expansions and by a
+// Node storage is allocated once per window size (mapped zeroed from the
+// system, no fill pass) and reused across calls through a generation stamp,
+// so a search performs no per-node heap allocation. The search is limited by a number of expansions and by a
 // search volume: the box around start and goal grown by search_margin_m,
 // intersected with the window and the map bounds.
 //
@@ -94,16 +94,41 @@ class AstarSearch {
                                        const Eigen::Vector3d& goal_world,
                                        bool allow_partial, bool level);
 
+  // Trivial, so that all-zero bytes are a valid node: stamp 0 is no
+  // generation, i.e. not reached yet. The cell is not stored; it follows
+  // from the slot and the window's origin (CellOfSlot in astar.cc).
   struct Node {
-    float g = 0.0f;
-    int32_t parent = -1;  // slot of the parent node
-    uint32_t stamp = 0;   // generation in which the node was reached
-    bool closed = false;
-    map::Index3 cell = map::Index3::Zero();
+    float g;
+    int32_t parent;  // slot of the parent node, -1 for the start
+    uint32_t stamp;  // generation in which the node was reached
+    bool closed;
+  };
+  // Zeroed node storage mapped from the system with MAP_POPULATE: the
+  // pages come zeroed and mapped at allocation, with no fill pass over the
+  // ~0.6 M slots of a window (which cost 20-40 ms of page faults on the
+  // first search); lazily faulted pages were tried and spread that cost
+  // over later plans instead.
+  class NodeStorage {
+   public:
+    NodeStorage() = default;
+    NodeStorage(NodeStorage&& other) noexcept;
+    NodeStorage& operator=(NodeStorage&& other) noexcept;
+    ~NodeStorage();
+    // Replaces the storage with `count` zeroed nodes; false when the
+    // system has no memory (the storage is then empty).
+    bool Reset(int64_t count);
+    int64_t size() const { return count_; }
+    Node& operator[](int64_t i) { return nodes_[i]; }
+
+   private:
+    void Release();
+    Node* nodes_ = nullptr;
+    int64_t count_ = 0;
+    size_t bytes_ = 0;
   };
 
   AstarConfig config_;
-  std::vector<Node> nodes_;                      // one per window slot
+  NodeStorage nodes_;                            // one per window slot
   std::vector<std::pair<float, int32_t>> open_;  // heap of (f, slot)
   uint32_t generation_ = 0;
 };

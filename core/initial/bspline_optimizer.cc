@@ -146,7 +146,63 @@ bool Blocked(const map::OccupancyMap& map, const Eigen::Vector3d& p,
   return unknown_is_occupied && map.State(cell) == map::CellState::kUnknown;
 }
 
+bool BlockedCell(const map::OccupancyMap& map, const map::Index3& cell,
+                 bool unknown_is_occupied) {
+  if (!map.InBounds(cell) || map.IsInflatedOccupied(cell)) return true;
+  return unknown_is_occupied && map.State(cell) == map::CellState::kUnknown;
+}
+
+// Whether all cells (`all` true) or any cell (`all` false) meeting the
+// axis-aligned box [lo, hi] are blocked.
+bool BoxBlocked(const map::OccupancyMap& map, const Eigen::Vector3d& lo,
+                const Eigen::Vector3d& hi, bool unknown_is_occupied, bool all) {
+  const map::Index3 c0 = map.IndexOf(lo);
+  const map::Index3 c1 = map.IndexOf(hi);
+  for (int z = c0.z(); z <= c1.z(); ++z) {
+    for (int y = c0.y(); y <= c1.y(); ++y) {
+      for (int x = c0.x(); x <= c1.x(); ++x) {
+        const bool blocked =
+            BlockedCell(map, map::Index3(x, y, z), unknown_is_occupied);
+        if (blocked != all) return !all;
+      }
+    }
+  }
+  return all;
+}
+
 }  // namespace
+
+double BsplineOptimizer::UnavoidableCollision(
+    const map::OccupancyMap& map, const Eigen::Vector3d& p,
+    const Eigen::Vector3d& v, const Eigen::Vector3d& a, double accel_limit_mps2,
+    double min_duration_s, bool unknown_is_occupied, double sample_dt_s) {
+  if (!(sample_dt_s > 0.0) || !(min_duration_s >= sample_dt_s)) return -1.0;
+  const Eigen::Vector3d a_bound =
+      a.cwiseAbs().cwiseMax(Eigen::Vector3d::Constant(accel_limit_mps2));
+  // Grown by a rounding margin, so that a box edge on a cell border also
+  // counts the cell beyond it (conservative both ways).
+  const double rounding_m = 1e-9 * map.resolution();
+  auto box = [&](double t, Eigen::Vector3d* lo, Eigen::Vector3d* hi) {
+    const Eigen::Vector3d c = p + v * t;
+    const Eigen::Vector3d h =
+        (0.5 * t * t) * a_bound + Eigen::Vector3d::Constant(rounding_m);
+    *lo = c - h;
+    *hi = c + h;
+  };
+  Eigen::Vector3d lo, hi;
+  box(sample_dt_s, &lo, &hi);
+  if (BoxBlocked(map, lo, hi, unknown_is_occupied, /*all=*/false)) {
+    return -1.0;  // the leading exemption may still apply
+  }
+  const int samples =
+      static_cast<int>(std::floor(min_duration_s / sample_dt_s));
+  for (int k = 2; k <= samples; ++k) {
+    const double t = k * sample_dt_s;
+    box(t, &lo, &hi);
+    if (BoxBlocked(map, lo, hi, unknown_is_occupied, /*all=*/true)) return t;
+  }
+  return -1.0;
+}
 
 double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
                                         const Eigen::Matrix3Xd& control_points,

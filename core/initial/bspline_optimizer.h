@@ -91,6 +91,25 @@ class BsplineOptimizer {
                                double sample_dt_s,
                                std::vector<double>* all_times = nullptr);
 
+  // A collision FirstCollision reports for every cubic spline that starts
+  // in the state (p, v, a) (local time 0), lasts at least `min_duration_s`
+  // and whose acceleration stays within `accel_limit_mps2` per axis after
+  // the start (its acceleration control points but the start's own):
+  // such a spline's acceleration is within a_b = max(|a|, accel_limit) per
+  // axis, so at time t its position lies in the box p + v t +- a_b t^2 / 2.
+  // When no cell of that box at the first sample (sample_dt_s) is blocked
+  // (FirstCollision's leading exemption then ends there) and every cell of
+  // it is blocked (inflated occupancy, outside the map bounds, unknown when
+  // unknown_is_occupied) at a later sample t_k <= min_duration_s, every
+  // such spline collides at t_k. Returns the first such t_k, or a negative
+  // value. Cost: a few cells per sample, up to min_duration_s / sample_dt_s
+  // samples.
+  static double UnavoidableCollision(
+      const map::OccupancyMap& map, const Eigen::Vector3d& p,
+      const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+      double accel_limit_mps2, double min_duration_s, bool unknown_is_occupied,
+      double sample_dt_s);
+
  private:
   BsplineOptimizerConfig config_;
 };

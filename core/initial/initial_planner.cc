@@ -279,6 +279,32 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
   plan.reached_final_goal =
       (local_goal - goal_world).norm() <= map.resolution();
 
+  // A start state that runs into blocked cells within the first knot spans
+  // whatever the control points (its velocity carries it there before any
+  // acceleration within the limits can turn it) fails every collision
+  // check below: fail now instead of after the search, all rebound rounds,
+  // re-timings and slow seeds. Every spline this planner returns passes
+  // FirstCollision at its final knot span (>= the initial one, so it lasts
+  // at least kDegree initial spans) and LimitRatios, so
+  // UnavoidableCollision's preconditions hold for it.
+  const double collision_sample_dt_s = config_.collision_check_cell_fraction *
+                                       map.resolution() / config_.max_speed_mps;
+  const double dt_initial =
+      config_.control_point_spacing_m / config_.max_speed_mps;
+  if (const double t_hit = BsplineOptimizer::UnavoidableCollision(
+          map, start.p, start.v, start.a,
+          config_.max_accel_mps2 * (1.0 + config_.limit_tolerance),
+          kDegree * dt_initial, conservative, collision_sample_dt_s);
+      t_hit >= 0.0) {
+    return MakePlanError(
+        PlanError::kOptimizerFailed,
+        absl::StrCat("every trajectory from the start ", Fmt(start.p),
+                     " at velocity ", Fmt(start.v),
+                     " collides: within max_accel_mps2 it reaches only "
+                     "blocked cells at t = ",
+                     t_hit, " s"));
+  }
+
   // 2. A* and pruning.
   // When the local goal is only a point on the line to a farther goal, it
   // may lie in a pocket the vehicle cannot reach: then aim for the reachable
@@ -339,7 +365,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
     SetStartState(start, dt, &q);
     return q;
   };
-  double dt = config_.control_point_spacing_m / config_.max_speed_mps;
+  double dt = dt_initial;
   Eigen::Matrix3Xd q =
       seed(SpeedProfile(length, start_speed, config_.max_speed_mps,
                         config_.max_accel_mps2),
@@ -352,8 +378,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
   limits.max_speed_mps = config_.max_speed_mps * config_.feasibility_target;
   limits.max_accel_mps2 = config_.max_accel_mps2 * config_.feasibility_target;
   limits.unknown_is_occupied = conservative;
-  limits.collision_sample_dt_s = config_.collision_check_cell_fraction *
-                                 map.resolution() / config_.max_speed_mps;
+  limits.collision_sample_dt_s = collision_sample_dt_s;
   for (int r = 0;; ++r) {
     {
       OptimizeResult opt =

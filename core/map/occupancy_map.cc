@@ -67,6 +67,7 @@ const char* CellStateName(CellState state) {
 namespace {
 
 // OctoMap's 16-level keys: key = global index + tree_max_val (2^15).
+constexpr int kTreeDepth = 16;  // OctoMap's maximum depth: leaves are cells
 constexpr int kOctreeKeyOffset = 1 << 15;
 constexpr int kMinIndex = -kOctreeKeyOffset;
 constexpr int kMaxIndex = kOctreeKeyOffset - 1;
@@ -396,8 +397,49 @@ class OccupancyMapImpl {
   }
 
   void LoadAll() {
-    ForEachWindowCell([&](const Index3& g, int64_t slot) { Load(g, slot); });
+    LoadBox(w_.origin_, w_.origin_ + w_.size_);
     RecomputeInflation();
+  }
+
+  // Load() for every cell of window box [lo, hi): all cells become unknown,
+  // then the octree's leaves inside the box are copied in. One walk of the
+  // part of the tree inside the box instead of one root-to-leaf search per
+  // cell (most of a slab entering the window is unknown space, where the
+  // walk finds nothing).
+  void LoadBox(const Index3& lo, const Index3& hi) {
+    if ((lo.array() >= hi.array()).any()) return;
+    LocalWindow::Cell* const cells = w_.cells_.data();
+    ForEachInBox(lo, hi, [&](const Index3&, int64_t slot) {
+      cells[slot] = LocalWindow::Cell{};
+    });
+    Index3 klo, khi;  // the part of the box with octree keys, inclusive
+    for (int i = 0; i < 3; ++i) {
+      klo[i] = std::max(lo[i], kMinIndex);
+      khi[i] = std::min(hi[i] - 1, kMaxIndex);
+      if (klo[i] > khi[i]) return;
+    }
+    for (auto it = tree_.begin_leafs_bbx(KeyOf(klo), KeyOf(khi)),
+              end = tree_.end_leafs_bbx();
+         it != end; ++it) {
+      // A leaf at depth d covers 2^(16 - d) cells per axis; its key is
+      // that block's centre key.
+      const int cells_per_axis = 1 << (kTreeDepth - it.getDepth());
+      const octomap::OcTreeKey key = it.getKey();
+      Index3 leaf_lo, leaf_hi;
+      for (int i = 0; i < 3; ++i) {
+        const int base = (int{key[i]} & ~(cells_per_axis - 1)) -
+                         static_cast<int>(kOctreeKeyOffset);
+        leaf_lo[i] = std::max(base, klo[i]);
+        leaf_hi[i] = std::min(base + cells_per_axis - 1, khi[i]);
+      }
+      const float log_odds = it->getLogOdds();
+      const uint8_t state = static_cast<uint8_t>(StateOf(log_odds));
+      ForEachInBox(leaf_lo, leaf_hi + Index3::Ones(),
+                   [&](const Index3&, int64_t slot) {
+                     cells[slot].log_odds = log_odds;
+                     cells[slot].state = state;
+                   });
+    }
   }
 
   void Sync() {
@@ -513,8 +555,7 @@ class OccupancyMapImpl {
     }
     w_.origin_ = new_origin;
     for (int b = 0; b < num_entering; ++b) {
-      ForEachInBox(entering[b].lo, entering[b].hi,
-                   [&](const Index3& g, int64_t slot) { Load(g, slot); });
+      LoadBox(entering[b].lo, entering[b].hi);
     }
     for (int b = 0; b < num_entering; ++b) {
       ForEachInBox(entering[b].lo, entering[b].hi,
@@ -600,6 +641,7 @@ class OccupancyMapImpl {
     uint8_t mark_base = 0;
     size_t far_count = 0;  // entries in the far-endpoint table this scan
     double max_range_m = 0.0;
+    double inv_nx = 0.0, inv_nxy = 0.0;  // 1 / window size x, 1 / (x * y)
     std::vector<Target> targets;
     // Out-of-window ray cells (rare): deduplicated in key sets.
     octomap::KeySet out_hits, out_misses;
@@ -637,6 +679,8 @@ class OccupancyMapImpl {
     scan->origin = origin;
     scan->origin_cell = IndexOf(origin);
     scan->max_range_m = config_.max_range_m;
+    scan->inv_nx = 1.0 / w_.size_.x();
+    scan->inv_nxy = 1.0 / (double{w_.size_.x()} * w_.size_.y());
     scan->last_cell = Index3::Constant(std::numeric_limits<int>::min());
     for (int i = 0; i < 3; ++i) {
       const int n = w_.size_[i];
@@ -738,12 +782,12 @@ class OccupancyMapImpl {
       // Cut at max range: free space up to there, no hit.
       const Eigen::Vector3d cut =
           o + diff * (scan->max_range_m / std::sqrt(d2));
-      scan->targets.push_back(Target{IndexOf(cut), false, cut});
+      PushMissTarget(IndexOf(cut), cut, scan);
       return;
     }
     if (!InBounds(cell)) {
       ++scan->stats.outside_bounds;
-      scan->targets.push_back(Target{cell, false, centre});
+      PushMissTarget(cell, centre, scan);
       return;
     }
     if (window_mark != nullptr) {
@@ -752,6 +796,56 @@ class OccupancyMapImpl {
       scan->out_hits.insert(KeyOf(cell));
     }
     scan->targets.push_back(Target{cell, true, centre});
+  }
+
+  // A ray that only frees cells (no hit). A ray that leaves the map
+  // bounds is cut where it does: its end moves into the first cell beyond
+  // the bounds it enters, which is then its (excluded) target. The cells it
+  // walks are those of the full ray inside the bounds (cells outside the
+  // bounds are never changed), and CastRayFast can take it.
+  void PushMissTarget(const Index3& cell, const Eigen::Vector3d& end,
+                      Scan* scan) {
+    if (!InBounds(cell) && InBounds(scan->origin_cell)) {
+      if (std::optional<Eigen::Vector3d> cut = CutAtBounds(scan->origin, end)) {
+        const Index3 cut_cell = IndexOf(*cut);
+        if (!InBounds(cut_cell)) {
+          scan->targets.push_back(Target{cut_cell, false, *cut});
+          return;
+        }
+      }
+    }
+    scan->targets.push_back(Target{cell, false, end});
+  }
+  // The point of segment o -> e halfway between where it leaves the cell
+  // grid's bounds box and its next cell-boundary crossing after that (so
+  // well inside the first cell beyond the bounds). nullopt when o -> e does
+  // not leave the box (rounding) or o is outside it.
+  std::optional<Eigen::Vector3d> CutAtBounds(const Eigen::Vector3d& o,
+                                             const Eigen::Vector3d& e) const {
+    const Eigen::Vector3d d = e - o;
+    double t_exit = 1.0;
+    for (int i = 0; i < 3; ++i) {
+      if (d[i] == 0.0) continue;
+      const double face =
+          d[i] > 0.0 ? (bound_hi_[i] + 1) * res_ : bound_lo_[i] * res_;
+      const double t = (face - o[i]) / d[i];
+      if (!(t >= 0.0)) return std::nullopt;
+      t_exit = std::min(t_exit, t);
+    }
+    if (!(t_exit < 1.0)) return std::nullopt;
+    // Next cell-boundary crossing after t_exit, any axis.
+    const Eigen::Vector3d q = o + t_exit * d;
+    double t_next = 1.0;
+    for (int i = 0; i < 3; ++i) {
+      if (d[i] == 0.0) continue;
+      const double c = q[i] * inv_res_;
+      // The boundary ahead of q in this axis, strictly beyond q's own
+      // boundary when q lies on one.
+      double b = d[i] > 0.0 ? std::floor(c) + 1.0 : std::ceil(c) - 1.0;
+      const double t = t_exit + (b * res_ - q[i]) / d[i];
+      if (t > t_exit) t_next = std::min(t_next, t);
+    }
+    return o + (0.5 * (t_exit + t_next)) * d;
   }
 
   // Per-point statistics (before deduplication).
@@ -772,6 +866,8 @@ class OccupancyMapImpl {
     // Cells after the origin cell to visit (the target cell is excluded).
     const int n_cells = ray.num_steps() - 1;
     if (n_cells < 0) return;
+    const int stop_after = config_.free_ray_stop_after_seen_cells;
+    if (stop_after > 0 && CastRayFastBack(t, stop_after, scan)) return;
     if (CastRayFast(ray, t.cell, n_cells, scan)) return;
 
     const int nx = w_.size_.x(), ny = w_.size_.y(), nz = w_.size_.z();
@@ -833,6 +929,93 @@ class OccupancyMapImpl {
     }
   }
 
+  // CastRayFast walked the other way, from the target back to the origin
+  // cell, stopping after `stop_after` consecutive cells that this scan has
+  // already seen (freed or hit): voxblox's max_consecutive_ray_collisions.
+  // The rays of one scan share their cells near the sensor, so most of a
+  // ray's walk is over cells an earlier ray already freed. Same conditions
+  // as CastRayFast (for the reversed ray); false (nothing touched) when they
+  // do not hold.
+  bool CastRayFastBack(const Target& t, int stop_after, Scan* scan) {
+    const Index3& oc = scan->origin_cell;
+    int outside_axis = -1;
+    for (int i = 0; i < 3; ++i) {
+      if (static_cast<unsigned>(oc[i] - scan->fast_lo[i]) >=
+          scan->fast_extent[i]) {
+        return false;
+      }
+      const int64_t rel = int64_t{t.cell[i]} - scan->fast_lo[i];
+      if (static_cast<uint64_t>(rel) < scan->fast_extent[i]) continue;
+      if (outside_axis >= 0 || (rel != -1 && rel != scan->fast_extent[i])) {
+        return false;
+      }
+      outside_axis = i;
+    }
+    const GridRay ray(t.end, scan->origin, t.cell, oc, res_);
+    const int num_steps = ray.num_steps();
+    if (num_steps <= 0) return true;
+    int64_t t_last = std::numeric_limits<int64_t>::min();
+    for (int i = 0; i < 3; ++i) {
+      if (ray.left(i) == 0) continue;
+      if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
+          ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
+        return false;
+      }
+      t_last =
+          std::max(t_last, ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i));
+    }
+    for (int i = 0; i < 3; ++i) {
+      if (ray.left(i) == 0) continue;
+      if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
+    }
+    // A target beyond the box: the first step must leave it along that axis.
+    if (outside_axis >= 0) {
+      for (int i = 0; i < 3; ++i) {
+        if (i != outside_axis && ray.left(i) > 0 &&
+            ray.t_max(i) <= ray.t_max(outside_axis)) {
+          return false;
+        }
+      }
+    }
+    const int64_t nx = w_.size_.x(), nxy = nx * w_.size_.y();
+    const int64_t ms0 = ray.step(0), ms1 = ray.step(1) * nx,
+                  ms2 = ray.step(2) * nxy;
+    const Index3 local = t.cell - w_.origin_;
+    int64_t idx = local.x() + nx * local.y() + nxy * local.z();
+    uint8_t* const marks = w_.scan_marks_.data();
+    int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
+    const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
+    const uint8_t base = scan->mark_base;
+    int seen = 0;
+    for (int left = num_steps; left > 0; --left) {
+      if (tx < ty) {
+        if (tx < tz) {
+          idx += ms0;
+          tx += dx;
+        } else {
+          idx += ms2;
+          tz += dz;
+        }
+      } else if (ty < tz) {
+        idx += ms1;
+        ty += dy;
+      } else {
+        idx += ms2;
+        tz += dz;
+      }
+      uint8_t& m = marks[idx];
+      const uint8_t mark = std::max(m, base);
+      if (mark & (kMarkHit | kMarkMiss)) {
+        if (++seen >= stop_after) break;
+        continue;
+      }
+      seen = 0;
+      m = mark | kMarkMiss;
+      FastMiss(static_cast<uint32_t>(idx), scan);
+    }
+    return true;
+  }
+
   // Index of a window cell (local = g - window origin) in the per-scan
   // marks. The marks are scratch of one scan, during which the window does
   // not move, so they are laid out by local index without the ring-buffer
@@ -871,24 +1054,39 @@ class OccupancyMapImpl {
   bool CastRayFast(const GridRay& ray, const Index3& target, int n_cells,
                    Scan* scan) {
     const Index3& oc = scan->origin_cell;
+    // The target may lie one cell beyond the fast box in one axis (a ray
+    // cut at the bounds, PushMissTarget) when that axis takes the walk's
+    // last step: every visited cell is then inside.
+    int outside_axis = -1;
     for (int i = 0; i < 3; ++i) {
       if (static_cast<unsigned>(oc[i] - scan->fast_lo[i]) >=
-              scan->fast_extent[i] ||
-          static_cast<unsigned>(target[i] - scan->fast_lo[i]) >=
-              scan->fast_extent[i]) {
+          scan->fast_extent[i]) {
         return false;
       }
+      const int64_t rel = int64_t{target[i]} - scan->fast_lo[i];
+      if (static_cast<uint64_t>(rel) < scan->fast_extent[i]) continue;
+      if (outside_axis >= 0 || (rel != -1 && rel != scan->fast_extent[i])) {
+        return false;
+      }
+      outside_axis = i;
     }
     int64_t t_last = std::numeric_limits<int64_t>::min();
+    int64_t t_fin[3];
     for (int i = 0; i < 3; ++i) {
+      t_fin[i] = std::numeric_limits<int64_t>::min();
       if (ray.left(i) == 0) continue;
       // Keeps the sums below in int64 (normal rays: t <= 2^40).
       if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
           ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
         return false;
       }
-      t_last =
-          std::max(t_last, ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i));
+      t_fin[i] = ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i);
+      t_last = std::max(t_last, t_fin[i]);
+    }
+    if (outside_axis >= 0) {
+      for (int i = 0; i < 3; ++i) {
+        if (i != outside_axis && t_fin[i] >= t_fin[outside_axis]) return false;
+      }
     }
     for (int i = 0; i < 3; ++i) {
       if (ray.left(i) == 0) continue;  // t_max is kNever
@@ -932,15 +1130,25 @@ class OccupancyMapImpl {
     }
     return true;
   }
+  // n / d for 0 <= n < 2^27 and d > 0, with inv_d = 1.0 / d: a multiply
+  // and a correction instead of an integer division (several times the
+  // latency), which FastMiss would need twice per new free cell.
+  static int DivideSmall(int n, int d, double inv_d) {
+    int q = static_cast<int>(n * inv_d);
+    const int r = n - q * d;
+    if (r < 0) --q;
+    if (r >= d) ++q;
+    return q;
+  }
   // CastRayFast's miss of the window cell with marks index `idx` (window
   // cells are < 2^27, see kMaxWindowCells).
   [[gnu::noinline]] void FastMiss(uint32_t idx, Scan* scan) {
-    const uint32_t nx = static_cast<uint32_t>(w_.size_.x());
-    const uint32_t nxy = nx * static_cast<uint32_t>(w_.size_.y());
-    const int lz = static_cast<int>(idx / nxy);
-    const uint32_t rem = idx - static_cast<uint32_t>(lz) * nxy;
-    const int ly = static_cast<int>(rem / nx);
-    const int lx = static_cast<int>(rem - static_cast<uint32_t>(ly) * nx);
+    const int nx = w_.size_.x();
+    const int nxy = nx * w_.size_.y();
+    const int lz = DivideSmall(static_cast<int>(idx), nxy, scan->inv_nxy);
+    const int rem = static_cast<int>(idx) - lz * nxy;
+    const int ly = DivideSmall(rem, nx, scan->inv_nx);
+    const int lx = rem - ly * nx;
     MissWindowCell(lx + w_.origin_.x(), ly + w_.origin_.y(),
                    lz + w_.origin_.z(), SlotOfLocal(lx, ly, lz, *scan), scan);
   }
@@ -1109,6 +1317,11 @@ absl::Status OccupancyMap::ValidateConfig(const OccupancyMapConfig& config) {
     return absl::InvalidArgumentError(
         absl::StrCat("window_recenter_distance_m must be >= 0, got ",
                      config.window_recenter_distance_m));
+  }
+  if (config.free_ray_stop_after_seen_cells < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("free_ray_stop_after_seen_cells must be >= 0, got ",
+                     config.free_ray_stop_after_seen_cells));
   }
   // Hits must raise and misses lower the occupancy.
   if (auto s = CheckProbability("prob_hit", config.prob_hit, 0.5, 1.0);

@@ -76,6 +76,17 @@ struct OccupancyMapConfig {
   // inflated-occupied when an occupied cell's centre lies within this
   // distance of its centre.
   double inflation_radius_m = 0.25;
+  // Free-space rays of an insert are walked from their end back toward the
+  // sensor, and a ray stops after this many consecutive cells that earlier
+  // rays of the same scan already freed or hit (voxblox's
+  // max_consecutive_ray_collisions): the rays of one scan share most of
+  // their cells near the sensor, which the exact walk visits once per ray.
+  // 0 walks every ray to the sensor, OctoMap's insertPointCloud exactly.
+  // Not in the paper (it uses OctoMap); the default 6 keeps the map equal
+  // to OctoMap's on 99.9% of the cells either touched on the corridor
+  // benchmark frames (docs/BENCHMARKS.md) and costs about 0.8x the exact
+  // walk; a cell a ray skips is freed by the rays of the next frames.
+  int free_ray_stop_after_seen_cells = 6;
   // Map bounds, world frame, metres. Points outside are not marked occupied
   // and rays are clipped at the bounds; cells outside are never changed.
   // Empty box (the default) means unbounded.

@@ -138,6 +138,41 @@ TEST(InitialPlannerTest, GoalInsideObstacleMovesBackAlongTheLine) {
   ExpectFlyable(m, *plan, start, config);
 }
 
+// A start 0.4 m before a block's inflated face, at 4 m/s toward it: within
+// the acceleration limit no spline turns in time, so the planner fails at
+// once with kOptimizerFailed; at rest, or slowly, the same start is fine.
+TEST(InitialPlannerTest, StartRunningIntoAnObstacleFailsAtOnce) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
+  const AlignedBox3d block(Vector3d(2, -1, 0), Vector3d(3, 1, 3));
+  map::OccupancyMap m = MakeKnownWorld(room, {block}, Vector3d(0, 0, 1.5));
+  InitialPlannerConfig config;
+  AstarBsplinePlanner planner(config);
+  const double sample_dt = config.collision_check_cell_fraction *
+                           m.resolution() / config.max_speed_mps;
+  const double min_duration =
+      3 * config.control_point_spacing_m / config.max_speed_mps;
+  const Vector3d p(1.35, 0.05, 1.05);
+  const Vector3d fast(4, 0, 0);
+  const double t_hit = BsplineOptimizer::UnavoidableCollision(
+      m, p, fast, Vector3d::Zero(), config.max_accel_mps2, min_duration, false,
+      sample_dt);
+  EXPECT_GT(t_hit, 0.0);
+  EXPECT_LE(t_hit, min_duration);
+  absl::StatusOr<InitialPlan> plan = planner.Plan(
+      m, BoundaryState{p, fast, Vector3d::Zero()}, Vector3d(-2, 2, 1));
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kOptimizerFailed)
+      << plan.status();
+
+  EXPECT_LT(BsplineOptimizer::UnavoidableCollision(
+                m, p, Vector3d(1, 0, 0), Vector3d::Zero(),
+                config.max_accel_mps2, min_duration, false, sample_dt),
+            0.0);
+  const BoundaryState slow{p, Vector3d(1, 0, 0), Vector3d::Zero()};
+  plan = planner.Plan(m, slow, Vector3d(-2, 2, 1));
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  ExpectFlyable(m, *plan, slow, config);
+}
+
 TEST(InitialPlannerTest, ImpossibleRequestsGiveTypedErrors) {
   const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
   const AlignedBox3d pillar(Vector3d(-0.4, -0.4, 0), Vector3d(0.4, 0.4, 3));

@@ -137,6 +137,8 @@ const std::vector<Field>& Fields() {
       FIELD("map.clamping_max", map.clamping_max, 0.97),
       FIELD("map.occupancy_threshold", map.occupancy_threshold, 0.55),
       FIELD("map.inflation_radius_m", map.inflation_radius_m, 0.3),
+      FIELD("map.free_ray_stop_after_seen_cells",
+            map.free_ray_stop_after_seen_cells, 0),
       FIELD("sensor.range_m", map.max_range_m, 5.0),
       FIELD("sensor.range_m", occlusion.sensor_range_m, 5.0),
       FIELD("sensor.hfov_deg", occlusion.sensor_hfov_deg, 80.0),

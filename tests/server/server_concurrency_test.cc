@@ -322,6 +322,74 @@ TEST(WorkerPoolTest, SerialQueueRunsInOrderOneAtATime) {
   for (int i = 0; i < kTasks; ++i) EXPECT_EQ(order[i], i);
 }
 
+TEST(WorkerPoolTest, PlanningTasksRunBeforeOlderNormalOnes) {
+  WorkerPool pool(1);
+  absl::Notification started, release;
+  ASSERT_TRUE(pool.Submit([&] {
+    started.Notify();
+    release.WaitForNotification();
+  }));
+  ASSERT_TRUE(started.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  absl::Mutex mu;
+  std::vector<std::string> order;
+  auto record = [&](std::string name) {
+    return [&, name] {
+      absl::MutexLock lock(&mu);
+      order.push_back(name);
+    };
+  };
+  // Queued while the only worker is busy.
+  ASSERT_TRUE(pool.Submit(record("normal 1")));
+  ASSERT_TRUE(
+      pool.Submit(record("planning 1"), WorkerPool::Priority::kPlanning));
+  ASSERT_TRUE(pool.Submit(record("normal 2")));
+  ASSERT_TRUE(
+      pool.Submit(record("planning 2"), WorkerPool::Priority::kPlanning));
+  EXPECT_EQ(pool.queued(), 4);
+  release.Notify();
+  pool.Stop();
+  EXPECT_EQ(order, (std::vector<std::string>{"planning 1", "planning 2",
+                                             "normal 1", "normal 2"}));
+}
+
+TEST(WorkerPoolTest, SerialQueueKeepsItsOrderAndInheritsPriority) {
+  WorkerPool pool(1);
+  absl::Notification started, release;
+  ASSERT_TRUE(pool.Submit([&] {
+    started.Notify();
+    release.WaitForNotification();
+  }));
+  ASSERT_TRUE(started.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  absl::Mutex mu;
+  std::vector<std::string> order;
+  absl::Notification all_ran;
+  auto record = [&](std::string name) {
+    return [&, name] {
+      absl::MutexLock lock(&mu);
+      order.push_back(name);
+      if (order.size() == 4) all_ran.Notify();
+    };
+  };
+  auto a = std::make_shared<SerialQueue>(&pool);
+  auto b = std::make_shared<SerialQueue>(&pool);
+  auto c = std::make_shared<SerialQueue>(&pool);
+  // Vehicle c: a map update; vehicle a: a map update, then a Step; vehicle
+  // b: a Step, sent last.
+  c->Submit(record("c update"));
+  a->Submit(record("a update"));
+  a->Submit(record("a step"), WorkerPool::Priority::kPlanning);
+  b->Submit(record("b step"), WorkerPool::Priority::kPlanning);
+  release.Notify();
+  // (Stop() now would run the rest in shutdown order: wait for them.)
+  ASSERT_TRUE(all_ran.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  pool.Stop();
+  // a's Step never overtakes a's own update, but lends it its priority: a's
+  // update runs before c's older one, and before b's later Step; a's Step
+  // then queues after b's.
+  EXPECT_EQ(order, (std::vector<std::string>{"a update", "b step", "a step",
+                                             "c update"}));
+}
+
 TEST(WorkerPoolTest, StopRunsQueuedTasksAndRefusesNewOnes) {
   auto pool = std::make_unique<WorkerPool>(1);
   absl::Notification release;

@@ -1,0 +1,188 @@
+// Benchmarks of one vehicle's whole flight through a VehicleSession, without
+// transport: the flight blindspot-load replays against a server (issue 6,
+// "Planning latency under load"), recorded once with the simulator's depth
+// camera (client/load/recorded_flight.h), then replayed call by call in the
+// recorded order (UpdateMap for every frame, Step for every state). The
+// figure that sizes a server is the CPU one vehicle costs per second of
+// flight: counters "cpu_ms_per_flight_s" (whole replay), "update_ms" and
+// "step_ms" (mean per call), "step_p50_ms" .. "step_max_ms" (Steps). With
+// BLINDSPOT_BENCH_SLOW_STEP_MS=3 in the environment it prints every Step
+// slower than 3 ms with the decisions it made.
+//
+// Run: build/bin/blindspot-bench --benchmark_filter=Flight
+#include <benchmark/benchmark.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdlib>
+#include <iostream>
+#include <memory>
+
+#include "client/load/recorded_flight.h"
+#include "core/sim/scenario.h"
+#include "core/sim/world.h"
+#include "server/convert.h"
+
+namespace {
+
+using namespace blindspot;
+
+constexpr int kFlights = 4;
+
+// The flights (seeds 1..kFlights) of partial/route_1, 160x120 depth at 15 Hz,
+// states at 10 Hz (blindspot-load's defaults).
+const std::vector<load::RecordedFlight>& Route1Flights() {
+  static const std::vector<load::RecordedFlight>* flights = [] {
+    const std::string path =
+        std::string(BLINDSPOT_SOURCE_DIR) + "/scenarios/partial/route_1.json";
+    absl::StatusOr<sim::v1::Scenario> scenario = sim::LoadScenarioFile(path);
+    if (!scenario.ok()) {
+      std::cerr << scenario.status() << "\n";
+      std::abort();
+    }
+    absl::StatusOr<sim::World> world = sim::World::FromScenario(
+        *scenario, std::string(BLINDSPOT_SOURCE_DIR) + "/scenarios/partial");
+    if (!world.ok()) {
+      std::cerr << world.status() << "\n";
+      std::abort();
+    }
+    load::RecordOptions options;
+    options.depth_width = 160;
+    options.depth_height = 120;
+    auto* out = new std::vector<load::RecordedFlight>;
+    for (int seed = 1; seed <= kFlights; ++seed) {
+      absl::StatusOr<load::RecordedFlight> f =
+          load::RecordFlight(*scenario, *world, options, seed);
+      if (!f.ok()) {
+        std::cerr << f.status() << "\n";
+        std::abort();
+      }
+      out->push_back(*std::move(f));
+    }
+    return out;
+  }();
+  return *flights;
+}
+
+// One flight in its core form, converted once outside the timed loop.
+struct Replay {
+  const load::RecordedFlight* flight = nullptr;
+  session::SessionConfig config;
+  Eigen::Vector3d goal;
+  std::vector<server::OwnedSensorFrame> frames;
+  std::vector<session::VehicleState> states;
+};
+
+std::unique_ptr<Replay> Prepare(const load::RecordedFlight& flight) {
+  auto out = std::make_unique<Replay>();
+  Replay& r = *out;
+  r.flight = &flight;
+  absl::StatusOr<session::SessionConfig> config =
+      server::ToSessionConfig(flight.config, session::SessionConfig{});
+  absl::StatusOr<Eigen::Vector3d> goal =
+      server::FromProto(flight.goal_m, "goal_m");
+  if (!config.ok() || !goal.ok()) std::abort();
+  r.config = *config;
+  r.goal = *goal;
+  r.frames.resize(flight.frames.size());
+  for (size_t i = 0; i < r.frames.size(); ++i) {
+    if (!server::ToSensorFrame(flight.frames[i].image, server::FrameLimits{},
+                               &r.frames[i])
+             .ok()) {
+      std::abort();
+    }
+  }
+  for (const load::RecordedState& s : flight.states) {
+    r.states.push_back(*server::FromProto(s.state, "state"));
+  }
+  return out;
+}
+
+void BM_FlightReplay(benchmark::State& st) {
+  const char* slow_env = std::getenv("BLINDSPOT_BENCH_SLOW_STEP_MS");
+  const double slow_step_ms = slow_env != nullptr ? std::atof(slow_env) : 0.0;
+  std::vector<std::unique_ptr<Replay>> replays;
+  double flight_s = 0.0;
+  for (const load::RecordedFlight& f : Route1Flights()) {
+    replays.push_back(Prepare(f));
+    flight_s += f.end_t_s;
+  }
+  using Clock = std::chrono::steady_clock;
+  double update_s = 0, step_s = 0;
+  int64_t updates = 0, steps = 0;
+  int64_t rays = 0, free_updates = 0, hits = 0;
+  std::vector<double> step_samples;
+  for (auto _ : st) {
+    for (const auto& replay : replays) {
+      const Replay& r = *replay;
+      auto session = std::move(*session::VehicleSession::Create(r.config));
+      size_t k = 0, j = 0;
+      const load::RecordedFlight& flight = *r.flight;
+      while (k < r.frames.size() || j < r.states.size()) {
+        // A frame and a state at the same instant: the frame first.
+        const bool frame_next = k < r.frames.size() &&
+                                (j >= r.states.size() ||
+                                 flight.frames[k].t_s <= flight.states[j].t_s);
+        const Clock::time_point t0 = Clock::now();
+        if (frame_next) {
+          auto u =
+              session->UpdateMap(r.frames[k].frame(), flight.frames[k].t_s);
+          update_s += std::chrono::duration<double>(Clock::now() - t0).count();
+          if (u.ok()) {
+            rays += u->stats.rays;
+            free_updates += u->stats.free_updates;
+            hits += u->stats.occupied_updates;
+          }
+          ++updates;
+          ++k;
+        } else {
+          if (j == 0) {
+            auto p = session->PlanInitial(r.states[0], r.goal);
+            benchmark::DoNotOptimize(p);
+          } else {
+            auto p = session->Step(nullptr, r.states[j]);
+            const double ms =
+                1e3 * std::chrono::duration<double>(Clock::now() - t0).count();
+            if (slow_step_ms > 0.0 && ms > slow_step_ms && p.ok()) {
+              std::cerr << "step " << ms << " ms:";
+              for (const session::DecisionRecord& d : p->decisions) {
+                std::cerr << " [" << session::DecisionKindName(d.kind) << ": "
+                          << d.detail << "]";
+              }
+              std::cerr << "\n";
+            }
+          }
+          const double dt =
+              std::chrono::duration<double>(Clock::now() - t0).count();
+          step_s += dt;
+          if (j > 0) step_samples.push_back(dt);
+          ++steps;
+          ++j;
+        }
+      }
+    }
+  }
+  const double iterations = static_cast<double>(st.iterations());
+  const double per_update = 1.0 / std::max<int64_t>(updates, 1);
+  st.counters["flight_s"] = flight_s;
+  st.counters["cpu_ms_per_flight_s"] =
+      1e3 * (update_s + step_s) / iterations / flight_s;
+  st.counters["update_ms"] = 1e3 * update_s * per_update;
+  st.counters["step_ms"] = 1e3 * step_s / std::max<int64_t>(steps, 1);
+  std::sort(step_samples.begin(), step_samples.end());
+  auto rank = [&](double q) {
+    return step_samples.empty() ? 0.0
+                                : 1e3 * step_samples[static_cast<size_t>(
+                                            q * (step_samples.size() - 1))];
+  };
+  st.counters["step_p50_ms"] = rank(0.5);
+  st.counters["step_p90_ms"] = rank(0.9);
+  st.counters["step_p99_ms"] = rank(0.99);
+  st.counters["step_max_ms"] = rank(1.0);
+  st.counters["rays_per_frame"] = rays * per_update;
+  st.counters["hits_per_frame"] = hits * per_update;
+  st.counters["free_updates_per_frame"] = free_updates * per_update;
+}
+BENCHMARK(BM_FlightReplay)->Unit(benchmark::kMillisecond);
+
+}  // namespace
