@@ -111,7 +111,7 @@ void BM_FlightReplay(benchmark::State& st) {
   double update_s = 0, step_s = 0;
   int64_t updates = 0, steps = 0;
   int64_t rays = 0, free_updates = 0, hits = 0;
-  std::vector<double> step_samples;
+  std::vector<double> step_samples, update_samples;
   for (auto _ : st) {
     for (const auto& replay : replays) {
       const Replay& r = *replay;
@@ -127,7 +127,10 @@ void BM_FlightReplay(benchmark::State& st) {
         if (frame_next) {
           auto u =
               session->UpdateMap(r.frames[k].frame(), flight.frames[k].t_s);
-          update_s += std::chrono::duration<double>(Clock::now() - t0).count();
+          const double dt =
+              std::chrono::duration<double>(Clock::now() - t0).count();
+          update_s += dt;
+          update_samples.push_back(dt);
           if (u.ok()) {
             rays += u->stats.rays;
             free_updates += u->stats.free_updates;
@@ -169,16 +172,19 @@ void BM_FlightReplay(benchmark::State& st) {
       1e3 * (update_s + step_s) / iterations / flight_s;
   st.counters["update_ms"] = 1e3 * update_s * per_update;
   st.counters["step_ms"] = 1e3 * step_s / std::max<int64_t>(steps, 1);
-  std::sort(step_samples.begin(), step_samples.end());
-  auto rank = [&](double q) {
-    return step_samples.empty() ? 0.0
-                                : 1e3 * step_samples[static_cast<size_t>(
-                                            q * (step_samples.size() - 1))];
+  // Nearest-rank percentiles, milliseconds.
+  auto rank = [](std::vector<double>& samples, double q) {
+    if (samples.empty()) return 0.0;
+    std::sort(samples.begin(), samples.end());
+    return 1e3 * samples[static_cast<size_t>(q * (samples.size() - 1))];
   };
-  st.counters["step_p50_ms"] = rank(0.5);
-  st.counters["step_p90_ms"] = rank(0.9);
-  st.counters["step_p99_ms"] = rank(0.99);
-  st.counters["step_max_ms"] = rank(1.0);
+  st.counters["step_p50_ms"] = rank(step_samples, 0.5);
+  st.counters["step_p90_ms"] = rank(step_samples, 0.9);
+  st.counters["step_p99_ms"] = rank(step_samples, 0.99);
+  st.counters["step_max_ms"] = rank(step_samples, 1.0);
+  st.counters["update_p50_ms"] = rank(update_samples, 0.5);
+  st.counters["update_p99_ms"] = rank(update_samples, 0.99);
+  st.counters["update_max_ms"] = rank(update_samples, 1.0);
   st.counters["rays_per_frame"] = rays * per_update;
   st.counters["hits_per_frame"] = hits * per_update;
   st.counters["free_updates_per_frame"] = free_updates * per_update;

@@ -426,6 +426,8 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
     BLINDSPOT_APPLY(a, m, "map", inflation_radius_m, &mc.inflation_radius_m);
     BLINDSPOT_APPLY(a, m, "map", free_ray_stop_after_seen_cells,
                     &mc.free_ray_stop_after_seen_cells);
+    BLINDSPOT_APPLY(a, m, "map", deferred_write_back_cells_per_insert,
+                    &mc.deferred_write_back_cells_per_insert);
     if (a.status().ok() && m.has_window_size_m()) {
       absl::StatusOr<Vector3d> size =
           FromProto(m.window_size_m(), "config.map.window_size_m");
@@ -603,6 +605,8 @@ v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   m->set_occupancy_threshold(c.map.occupancy_threshold);
   m->set_inflation_radius_m(c.map.inflation_radius_m);
   m->set_free_ray_stop_after_seen_cells(c.map.free_ray_stop_after_seen_cells);
+  m->set_deferred_write_back_cells_per_insert(
+      c.map.deferred_write_back_cells_per_insert);
   v1::Box* box = m->mutable_bounds_m();
   if (c.map.bounds_m.isEmpty()) {
     *box->mutable_min_m() = ToProto(Vector3d::Constant(-kInf));

@@ -15,6 +15,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "absl/container/flat_hash_map.h"
+
 namespace blindspot::map {
 
 // The three cell states of the paper: X_free, X_occ, X_unk.
@@ -105,6 +107,14 @@ class LocalWindow {
   std::vector<uint64_t> far_table_;
   uint16_t far_generation_ = 0;
   bool octree_inner_stale_ = false;  // leaves written without inner update
+  // Cells that left the window in a scroll and are not yet written back to
+  // the octree (occupancy_map.cc, DeferWriteBack): packed octree key ->
+  // log-odds, NaN for unknown (the node is deleted). Queries that fall back
+  // to the octree read these first. pending_order_ is the write-back order
+  // from pending_next_ on (it may hold keys resolved since).
+  absl::flat_hash_map<uint64_t, float> pending_;
+  std::vector<uint64_t> pending_order_;
+  size_t pending_next_ = 0;
 };
 
 }  // namespace blindspot::map

@@ -362,19 +362,89 @@ class OccupancyMapImpl {
     w_.octree_inner_stale_ = true;
   }
 
-  void Load(const Index3& g, int64_t slot) {
-    LocalWindow::Cell& c = w_.cells_[slot];
-    c.dirty = 0;
-    c.inflation_count = 0;
-    const octomap::OcTreeNode* node =
-        KeyInRange(g) ? tree_.search(KeyOf(g)) : nullptr;
-    if (node == nullptr) {
-      c.state = uint8_t(CellState::kUnknown);
-      c.log_odds = 0.0f;
-    } else {
-      c.log_odds = node->getLogOdds();
-      c.state = static_cast<uint8_t>(StateOf(c.log_odds));
+  // --- Deferred write-back (LocalWindow::pending_) ---------------------------
+  static uint64_t PackKey(const octomap::OcTreeKey& k) {
+    return (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
+  }
+  static octomap::OcTreeKey UnpackKey(uint64_t packed) {
+    return octomap::OcTreeKey(static_cast<uint16_t>(packed >> 32),
+                              static_cast<uint16_t>(packed >> 16),
+                              static_cast<uint16_t>(packed));
+  }
+  static constexpr float kPendingUnknown =
+      std::numeric_limits<float>::quiet_NaN();
+
+  // WriteBack of a cell leaving the window in a scroll: into the pending
+  // set, or straight to the octree when deferral is off.
+  void DeferWriteBack(const Index3& g, int64_t slot) {
+    if (config_.deferred_write_back_cells_per_insert == 0) {
+      WriteBack(g, slot);
+      return;
     }
+    LocalWindow::Cell& c = w_.cells_[slot];
+    if (!c.dirty) return;
+    c.dirty = 0;
+    if (!KeyInRange(g)) return;
+    const uint64_t key = PackKey(KeyOf(g));
+    w_.pending_[key] =
+        c.state == uint8_t(CellState::kUnknown) ? kPendingUnknown : c.log_odds;
+    w_.pending_order_.push_back(key);
+  }
+  void ApplyToOctree(const octomap::OcTreeKey& key, float value) {
+    if (std::isnan(value)) {
+      tree_.deleteNode(key);
+    } else {
+      tree_.setNodeValue(key, value, /*lazy_eval=*/true);
+    }
+    w_.octree_inner_stale_ = true;
+  }
+  // Writes up to `max_cells` pending cells to the octree, oldest first.
+  void FlushPending(size_t max_cells) {
+    size_t written = 0;
+    while (written < max_cells && w_.pending_next_ < w_.pending_order_.size()) {
+      const uint64_t key = w_.pending_order_[w_.pending_next_++];
+      auto it = w_.pending_.find(key);
+      if (it == w_.pending_.end()) continue;  // reloaded or resolved since
+      ApplyToOctree(UnpackKey(key), it->second);
+      w_.pending_.erase(it);
+      ++written;
+    }
+    if (w_.pending_next_ == w_.pending_order_.size()) {
+      w_.pending_order_.clear();
+      w_.pending_next_ = 0;
+    }
+  }
+  void FlushAllPending() { FlushPending(std::numeric_limits<size_t>::max()); }
+  // The share of the pending cells one insert writes back.
+  void FlushPendingAfterInsert() {
+    if (w_.pending_.empty()) return;
+    FlushPending(std::max<size_t>(
+        static_cast<size_t>(config_.deferred_write_back_cells_per_insert),
+        (w_.pending_.size() + 3) / 4));
+  }
+  // Before a direct octree update of `key`: its pending value goes first.
+  void ResolvePending(const octomap::OcTreeKey& key) {
+    if (w_.pending_.empty()) return;
+    auto it = w_.pending_.find(PackKey(key));
+    if (it == w_.pending_.end()) return;
+    ApplyToOctree(key, it->second);
+    w_.pending_.erase(it);
+  }
+  // Before a direct octree write that replaces `key`'s value.
+  void DropPending(const octomap::OcTreeKey& key) {
+    if (!w_.pending_.empty()) w_.pending_.erase(PackKey(key));
+  }
+  // The stored (octree or pending) state of a cell outside the window.
+  CellState StoredState(const Index3& g) const {
+    if (!KeyInRange(g)) return CellState::kUnknown;
+    if (!w_.pending_.empty()) {
+      auto it = w_.pending_.find(PackKey(KeyOf(g)));
+      if (it != w_.pending_.end()) {
+        return std::isnan(it->second) ? CellState::kUnknown
+                                      : StateOf(it->second);
+      }
+    }
+    return OctreeState(tree_, g);
   }
 
   // Calls fn(g, slot) for every window cell, in storage-friendly order.
@@ -440,9 +510,32 @@ class OccupancyMapImpl {
                      cells[slot].state = state;
                    });
     }
+    // Cells pending since an earlier scroll are newer than the octree: they
+    // come back into the window (dirty: the octree still lacks them).
+    for (auto it = w_.pending_.begin(); it != w_.pending_.end();) {
+      const octomap::OcTreeKey key = UnpackKey(it->first);
+      const Index3 g(int{key[0]} - kOctreeKeyOffset,
+                     int{key[1]} - kOctreeKeyOffset,
+                     int{key[2]} - kOctreeKeyOffset);
+      if ((g.array() < klo.array()).any() || (g.array() > khi.array()).any()) {
+        ++it;
+        continue;
+      }
+      LocalWindow::Cell& c = cells[w_.Slot(g)];
+      if (std::isnan(it->second)) {
+        c.state = uint8_t(CellState::kUnknown);
+        c.log_odds = 0.0f;
+      } else {
+        c.log_odds = it->second;
+        c.state = static_cast<uint8_t>(StateOf(it->second));
+      }
+      c.dirty = 1;
+      w_.pending_.erase(it++);
+    }
   }
 
   void Sync() {
+    FlushAllPending();
     ForEachWindowCell(
         [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
     if (w_.octree_inner_stale_) {
@@ -532,6 +625,7 @@ class OccupancyMapImpl {
     const Index3& n = w_.size_;
     const Index3 shift = new_origin - old_origin;
     if ((shift.array().abs() >= n.array()).any()) {
+      FlushAllPending();
       ForEachWindowCell(
           [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
       w_.origin_ = new_origin;
@@ -550,7 +644,7 @@ class OccupancyMapImpl {
                      if (cells[slot].state == kOcc) {
                        AdjustInflation(g, slot, -1);
                      }
-                     WriteBack(g, slot);
+                     DeferWriteBack(g, slot);
                    });
     }
     w_.origin_ = new_origin;
@@ -606,7 +700,7 @@ class OccupancyMapImpl {
   // -----------------------------------------------------------------
   CellState State(const Index3& g) const {
     if (w_.Contains(g)) return w_.StateAt(g);
-    return OctreeState(tree_, g);
+    return StoredState(g);
   }
 
   bool InflatedBruteForce(const Index3& g) const {
@@ -1177,6 +1271,7 @@ class OccupancyMapImpl {
       if (w_.Contains(t.cell)) {
         FuseWindowCell(t.cell, w_.Slot(t.cell), hit_);
       } else {
+        ResolvePending(KeyOf(t.cell));
         tree_.updateNode(KeyOf(t.cell), hit_, /*lazy_eval=*/true);
         w_.octree_inner_stale_ = true;
       }
@@ -1184,6 +1279,7 @@ class OccupancyMapImpl {
     for (const octomap::OcTreeKey& key : scan->out_misses) {
       if (scan->out_hits.count(key)) continue;
       ++scan->stats.free_updates;
+      ResolvePending(key);
       tree_.updateNode(key, miss_, /*lazy_eval=*/true);
       w_.octree_inner_stale_ = true;
     }
@@ -1207,9 +1303,11 @@ class OccupancyMapImpl {
           if (w_.Contains(g)) {
             SetWindowCell(g, w_.Slot(g), state, value);
           } else if (state == CellState::kUnknown) {
+            DropPending(KeyOf(g));
             tree_.deleteNode(KeyOf(g));
             w_.octree_inner_stale_ = true;
           } else {
+            DropPending(KeyOf(g));
             tree_.setNodeValue(KeyOf(g), value, /*lazy_eval=*/true);
             w_.octree_inner_stale_ = true;
           }
@@ -1317,6 +1415,11 @@ absl::Status OccupancyMap::ValidateConfig(const OccupancyMapConfig& config) {
     return absl::InvalidArgumentError(
         absl::StrCat("window_recenter_distance_m must be >= 0, got ",
                      config.window_recenter_distance_m));
+  }
+  if (config.deferred_write_back_cells_per_insert < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("deferred_write_back_cells_per_insert must be >= 0, got ",
+                     config.deferred_write_back_cells_per_insert));
   }
   if (config.free_ray_stop_after_seen_cells < 0) {
     return absl::InvalidArgumentError(
@@ -1594,6 +1697,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertPointCloud(
     impl.AddEndpoint(p_world, &scan);
   }
   impl.FinishScan(&scan);
+  impl.FlushPendingAfterInsert();
   ++revision_;
   return scan.stats;
 }
@@ -1830,6 +1934,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     cz[-1] = cz[width - 1];
   }
   impl.FinishScan(&scan);
+  impl.FlushPendingAfterInsert();
   ++revision_;
   return scan.stats;
 }
@@ -1861,7 +1966,8 @@ bool OccupancyMap::InBounds(const Index3& cell) const {
 
 CellState OccupancyMap::State(const Index3& cell) const {
   if (window_->Contains(cell)) return window_->StateAt(cell);
-  return OctreeState(*tree_, cell);
+  return OccupancyMapImpl(config_, tree_.get(), window_.get())
+      .StoredState(cell);
 }
 
 bool OccupancyMap::IsInflatedOccupied(const Index3& cell) const {
@@ -1991,6 +2097,10 @@ void OccupancyMap::SyncOctree() {
   OccupancyMapImpl(config_, tree_.get(), window_.get()).Sync();
 }
 
+size_t OccupancyMap::PendingWriteBackCells() const {
+  return window_->pending_.size();
+}
+
 const octomap::OcTree& OccupancyMap::octree() {
   SyncOctree();
   return *tree_;
@@ -2005,7 +2115,9 @@ uint64_t OccupancyMap::MemoryBytes() const {
       w.scan_marks_.capacity() * sizeof(uint8_t) +
       w.inflation_offsets_.capacity() * sizeof(Index3) +
       w.inflation_slot_offsets_.capacity() * sizeof(int64_t) +
-      w.far_table_.capacity() * sizeof(uint64_t);
+      w.far_table_.capacity() * sizeof(uint64_t) +
+      w.pending_.capacity() * (sizeof(std::pair<uint64_t, float>) + 1) +
+      w.pending_order_.capacity() * sizeof(uint64_t);
   return tree_->memoryUsage() + window_bytes;
 }
 

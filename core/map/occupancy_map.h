@@ -87,6 +87,14 @@ struct OccupancyMapConfig {
   // benchmark frames (docs/BENCHMARKS.md) and costs about 0.8x the exact
   // walk; a cell a ray skips is freed by the rays of the next frames.
   int free_ray_stop_after_seen_cells = 6;
+  // Cells that leave the window when it scrolls are written back to the
+  // octree over the inserts that follow, at least this many (and at least
+  // a quarter of those pending) per insert, instead of all during the
+  // scroll: a 1 m scroll through explored space writes ~20,000 cells
+  // (~3 ms), which would otherwise land on the one call that moves the
+  // window. Queries read the cells still pending. The map's content is the
+  // same either way. 0 writes them during the scroll.
+  int deferred_write_back_cells_per_insert = 4096;
   // Map bounds, world frame, metres. Points outside are not marked occupied
   // and rays are clipped at the bounds; cells outside are never changed.
   // Empty box (the default) means unbounded.
@@ -262,13 +270,17 @@ class OccupancyMap {
 
   // --- Map of record
   // ------------------------------------------------------------- Writes dirty
-  // window cells back to the octree.
+  // window cells and the cells pending since a scroll back to the octree.
   void SyncOctree();
+  // Cells that left the window and wait to be written back to the octree
+  // (see deferred_write_back_cells_per_insert).
+  size_t PendingWriteBackCells() const;
   // The octree, synced first.
   const octomap::OcTree& octree();
   // Leaves of the octree (known cells: free or occupied; a pruned block
-  // counts once). Window cells not yet written back are not counted: call
-  // SyncOctree() first for the current figure. Cost: one tree traversal.
+  // counts once). Cells not yet written back (in the window, or pending
+  // after a scroll) are not counted: call SyncOctree() first for the
+  // current figure. Cost: one tree traversal.
   uint64_t KnownLeaves() const;
   // Bytes of the map: the octree's (OcTree::memoryUsage) and the dense
   // window's storage. Cost: one tree traversal.

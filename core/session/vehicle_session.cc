@@ -141,6 +141,8 @@ bool SameMapConfig(const map::OccupancyMapConfig& a,
          a.max_range_m == b.max_range_m &&
          a.inflation_radius_m == b.inflation_radius_m &&
          a.free_ray_stop_after_seen_cells == b.free_ray_stop_after_seen_cells &&
+         a.deferred_write_back_cells_per_insert ==
+             b.deferred_write_back_cells_per_insert &&
          a.bounds_m.min() == b.bounds_m.min() &&
          a.bounds_m.max() == b.bounds_m.max();
 }

@@ -297,6 +297,69 @@ TEST(MapInsert, AgreesWithOctomapOnCorridorFrames) {
 // --- Window and octree
 // -------------------------------------------------------------
 
+// Deferred write-back (deferred_write_back_cells_per_insert) changes when
+// cells that leave the window reach the octree, never what the map holds:
+// a map writing them during each scroll and one deferring them (budget 1,
+// so the pending set lives across many scrolls) stay equal cell by cell
+// after every call, with inserts reaching beyond the window (their octree
+// updates meet pending cells), scrolls back over pending cells and boxes
+// set outside the window, and their full-probability trees end equal.
+TEST(MapWindow, DeferredWriteBackHoldsTheSameMapAsDirect) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(4.0, 4.0, 2.0);  // small: many scrolls
+  config.window_recenter_distance_m = 0.3;
+  config.max_range_m = 3.0;  // rays leave the window
+  OccupancyMapConfig deferred_config = config;
+  config.deferred_write_back_cells_per_insert = 0;
+  deferred_config.deferred_write_back_cells_per_insert = 1;
+  OccupancyMap direct(config), deferred(deferred_config);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  Vector3d vehicle(0.0, 0.0, 0.0);
+  size_t max_pending = 0;
+  auto expect_equal = [&](int step) {
+    for (int z = -12; z < 12; ++z) {
+      for (int y = -40; y < 40; ++y) {
+        for (int x = -40; x < 40; ++x) {
+          const Index3 g(x, y, z);
+          ASSERT_EQ(direct.State(g), deferred.State(g))
+              << "step " << step << " cell " << g.transpose();
+        }
+      }
+    }
+  };
+  for (int step = 0; step < 40; ++step) {
+    // Back and forth along x, so the window scrolls back over cells that
+    // left it a few steps earlier.
+    vehicle.x() = 1.5 * std::sin(0.5 * step) + 0.2 * u(rng);
+    vehicle.y() = 0.2 * u(rng);
+    EXPECT_EQ(direct.MoveWindowTo(vehicle), deferred.MoveWindowTo(vehicle));
+    max_pending = std::max(max_pending, deferred.PendingWriteBackCells());
+    std::vector<Vector3f> points;
+    for (int i = 0; i < 200; ++i) {
+      points.push_back(
+          (vehicle + Vector3d(2.8 * u(rng), 2.8 * u(rng), 0.8 * u(rng)))
+              .cast<float>());
+    }
+    ASSERT_TRUE(direct.InsertPointCloud(points, vehicle).ok());
+    ASSERT_TRUE(deferred.InsertPointCloud(points, vehicle).ok());
+    if (step % 10 == 5) {
+      const Eigen::AlignedBox3d box(vehicle + Vector3d(2.5, -0.5, -0.3),
+                                    vehicle + Vector3d(3.2, 0.5, 0.3));
+      direct.SetRegion(box, CellState::kOccupied);
+      deferred.SetRegion(box, CellState::kOccupied);
+    }
+    expect_equal(step);
+  }
+  EXPECT_GT(max_pending, 100u);  // the deferral was exercised
+  EXPECT_EQ(direct.PendingWriteBackCells(), 0u);
+  absl::StatusOr<std::string> a = direct.ToOtBytes();
+  absl::StatusOr<std::string> b = deferred.ToOtBytes();
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(deferred.PendingWriteBackCells(), 0u);  // synced for the bytes
+  EXPECT_EQ(*a, *b);
+}
+
 TEST(MapWindow, AfterRandomInsertsAndScrollsWindowAgreesWithOctree) {
   OccupancyMapConfig config;
   config.window_size_m = Vector3d(4.0, 4.0, 2.0);  // small: many scrolls

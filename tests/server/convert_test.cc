@@ -139,6 +139,8 @@ const std::vector<Field>& Fields() {
       FIELD("map.inflation_radius_m", map.inflation_radius_m, 0.3),
       FIELD("map.free_ray_stop_after_seen_cells",
             map.free_ray_stop_after_seen_cells, 0),
+      FIELD("map.deferred_write_back_cells_per_insert",
+            map.deferred_write_back_cells_per_insert, 0),
       FIELD("sensor.range_m", map.max_range_m, 5.0),
       FIELD("sensor.range_m", occlusion.sensor_range_m, 5.0),
       FIELD("sensor.hfov_deg", occlusion.sensor_hfov_deg, 80.0),
