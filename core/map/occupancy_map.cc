@@ -245,16 +245,21 @@ class OccupancyMapImpl {
         clamp_min_(tree->getClampingThresMinLog()),
         clamp_max_(tree->getClampingThresMaxLog()),
         threshold_(tree->getOccupancyThresLog()) {
-    bound_lo_ = Index3::Constant(kMinIndex);
-    bound_hi_ = Index3::Constant(kMaxIndex);
-    if (!config.bounds_m.isEmpty()) {
-      for (int i = 0; i < 3; ++i) {
-        bound_lo_[i] = std::max(bound_lo_[i],
-                                FirstCentreAtOrAbove(config.bounds_m.min()[i]));
-        bound_hi_[i] = std::min(bound_hi_[i],
-                                LastCentreAtOrBelow(config.bounds_m.max()[i]));
+    if (!w_.bounds_cached_) {
+      w_.bound_lo_ = Index3::Constant(kMinIndex);
+      w_.bound_hi_ = Index3::Constant(kMaxIndex);
+      if (!config.bounds_m.isEmpty()) {
+        for (int i = 0; i < 3; ++i) {
+          w_.bound_lo_[i] = std::max(
+              w_.bound_lo_[i], FirstCentreAtOrAbove(config.bounds_m.min()[i]));
+          w_.bound_hi_[i] = std::min(
+              w_.bound_hi_[i], LastCentreAtOrBelow(config.bounds_m.max()[i]));
+        }
       }
+      w_.bounds_cached_ = true;
     }
+    bound_lo_ = w_.bound_lo_;
+    bound_hi_ = w_.bound_hi_;
   }
 
   // --- Geometry ------------------------------------------------------------
@@ -1516,6 +1521,8 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
       }
     }
   }
+  // Caches the bounds as cell indices in the window (InBounds).
+  OccupancyMapImpl(config_, tree_.get(), window_.get());
 }
 
 OccupancyMap::~OccupancyMap() = default;
@@ -1961,11 +1968,14 @@ bool OccupancyMap::InWindow(const Index3& cell) const {
 }
 
 bool OccupancyMap::InBounds(const Index3& cell) const {
-  return OccupancyMapImpl(config_, tree_.get(), window_.get()).InBounds(cell);
+  const LocalWindow& w = *window_;  // bounds cached by the constructor
+  return (cell.array() >= w.bound_lo_.array()).all() &&
+         (cell.array() <= w.bound_hi_.array()).all();
 }
 
 CellState OccupancyMap::State(const Index3& cell) const {
   if (window_->Contains(cell)) return window_->StateAt(cell);
+  if (window_->pending_.empty()) return OctreeState(*tree_, cell);
   return OccupancyMapImpl(config_, tree_.get(), window_.get())
       .StoredState(cell);
 }
