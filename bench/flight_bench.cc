@@ -191,4 +191,73 @@ void BM_FlightReplay(benchmark::State& st) {
 }
 BENCHMARK(BM_FlightReplay)->Unit(benchmark::kMillisecond);
 
+// The same flights flown by N vehicles at once, their calls interleaved in
+// time order (vehicle k flies flight k % 4), as a server holding N vehicles
+// sees them: each call finds its vehicle's map cold in the caches. Counter
+// "cpu_ms_per_vehicle_s": CPU per vehicle per second of flight; N times it
+// is the share of one core the fleet needs.
+void BM_FleetReplay(benchmark::State& st) {
+  const int n = static_cast<int>(st.range(0));
+  std::vector<std::unique_ptr<Replay>> replays;
+  for (const load::RecordedFlight& f : Route1Flights()) {
+    replays.push_back(Prepare(f));
+  }
+  struct Call {
+    double t_s;
+    int vehicle;
+    bool frame;
+    size_t index;
+  };
+  std::vector<Call> calls;
+  double vehicle_s = 0.0;
+  for (int v = 0; v < n; ++v) {
+    const Replay& r = *replays[v % replays.size()];
+    vehicle_s += r.flight->end_t_s;
+    for (size_t k = 0; k < r.frames.size(); ++k) {
+      calls.push_back({r.flight->frames[k].t_s, v, true, k});
+    }
+    for (size_t j = 0; j < r.states.size(); ++j) {
+      calls.push_back({r.flight->states[j].t_s, v, false, j});
+    }
+  }
+  // By time; at one instant by vehicle, a vehicle's frame before its state.
+  std::stable_sort(calls.begin(), calls.end(),
+                   [](const Call& a, const Call& b) {
+                     if (a.t_s != b.t_s) return a.t_s < b.t_s;
+                     if (a.vehicle != b.vehicle) return a.vehicle < b.vehicle;
+                     return a.frame && !b.frame;
+                   });
+  double calls_s = 0.0;  // the calls alone, without creating the sessions
+  for (auto _ : st) {
+    std::vector<std::unique_ptr<session::VehicleSession>> sessions;
+    for (int v = 0; v < n; ++v) {
+      sessions.push_back(std::move(*session::VehicleSession::Create(
+          replays[v % replays.size()]->config)));
+    }
+    const auto t0 = std::chrono::steady_clock::now();
+    for (const Call& c : calls) {
+      const Replay& r = *replays[c.vehicle % replays.size()];
+      session::VehicleSession& s = *sessions[c.vehicle];
+      if (c.frame) {
+        auto u = s.UpdateMap(r.frames[c.index].frame(),
+                             r.flight->frames[c.index].t_s);
+        benchmark::DoNotOptimize(u);
+      } else if (c.index == 0) {
+        auto p = s.PlanInitial(r.states[0], r.goal);
+        benchmark::DoNotOptimize(p);
+      } else {
+        auto p = s.Step(nullptr, r.states[c.index]);
+        benchmark::DoNotOptimize(p);
+      }
+    }
+    calls_s +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0)
+            .count();
+  }
+  st.counters["cpu_ms_per_vehicle_s"] =
+      1e3 * calls_s / static_cast<double>(st.iterations()) / vehicle_s;
+  st.counters["vehicles"] = n;
+}
+BENCHMARK(BM_FleetReplay)->Arg(1)->Arg(50)->Unit(benchmark::kMillisecond);
+
 }  // namespace

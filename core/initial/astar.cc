@@ -292,6 +292,19 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
                        config_.max_expansions, " without reaching the goal"));
     }
     const float g = node.g;
+    // passable() of the 26 neighbours, evaluated at most once per
+    // expansion: the diagonal checks below re-test face and edge
+    // neighbours. -1 = not evaluated yet. Same results as calling
+    // passable() each time (the map does not change during a search).
+    std::array<int8_t, 27> passable_near;
+    passable_near.fill(-1);
+    auto passable_cached = [&](const Index3& c) {
+      const Index3 d = c - cell;
+      int8_t& known =
+          passable_near[(d.x() + 1) + 3 * (d.y() + 1) + 9 * (d.z() + 1)];
+      if (known < 0) known = passable(c) ? 1 : 0;
+      return known == 1;
+    };
     for (const Neighbour& nb : Neighbours()) {
       const Index3 next = cell + nb.offset;
       if ((next.array() < lo.array()).any() ||
@@ -304,7 +317,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       if (n.stamp == generation_) {
         if (n.closed || next_g >= n.g) continue;
       } else {
-        if (!passable(next)) {
+        if (!passable_cached(next)) {
           // Mark as closed so the cell is tested once per search.
           n = Node{0.0f, -1, generation_, true};
           continue;
@@ -314,7 +327,9 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       // blocked cells, so every cell it sweeps (those differing from
       // `cell` in a proper subset of its axes) must be passable too. Else
       // the path grazes inflated cells and no spline near it is free.
-      if (nb.diagonal && !DiagonalClear(cell, nb.offset, passable)) continue;
+      if (nb.diagonal && !DiagonalClear(cell, nb.offset, passable_cached)) {
+        continue;
+      }
       n.g = next_g;
       n.parent = slot;
       n.stamp = generation_;

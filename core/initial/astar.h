@@ -5,9 +5,9 @@
 //
 // Node storage is allocated once per window size (mapped zeroed from the
 // system, no fill pass) and reused across calls through a generation stamp,
-// so a search performs no per-node heap allocation. The search is limited by a number of expansions and by a
-// search volume: the box around start and goal grown by search_margin_m,
-// intersected with the window and the map bounds.
+// so a search performs no per-node heap allocation. The search is limited by a
+// number of expansions and by a search volume: the box around start and goal
+// grown by search_margin_m, intersected with the window and the map bounds.
 //
 // Usage:
 //   AstarSearch astar(AstarConfig{});

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <exception>
 #include <limits>
+#include <optional>
 
 #include "core/trajectory/uniform_bspline.h"
 
@@ -218,34 +219,58 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
   double first = -1.0;
   bool leading = true;  // still inside the inflation the start lies in
   Eigen::Vector3d a = spline.Position(0.0);
+  // Whether the cell of `a` is blocked, when known. A step that starts and
+  // ends in one cell visits only that cell (TraverseSegment walks the cells
+  // from a's to b's), so it hits exactly when that cell is blocked: known
+  // after a step that ended there free, or after a one-cell step there.
+  // Such steps are not traversed again (slow splines take many samples per
+  // cell); the result is the same as traversing every step.
+  map::Index3 cell_a = map.IndexOf(a);
+  // Whether cell_a is known to be blocked (known) and is (blocked); two
+  // bools rather than an optional<bool>, which GCC 12 warns about.
+  bool cell_a_known = false, cell_a_blocked = false;
   for (int k = 1; k <= steps; ++k) {
     const double t = std::min(duration, k * sample_dt_s);
     const Eigen::Vector3d b = spline.Position(t);
+    const map::Index3 cell_b = map.IndexOf(b);
     if (leading) {
       if (Blocked(map, b, unknown_is_occupied) &&
           map.State(b) != map::CellState::kOccupied &&
           !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
         a = b;
+        cell_a = cell_b;
         continue;
       }
       leading = false;
       if (!Blocked(map, b, unknown_is_occupied)) {
         a = b;
+        cell_a = cell_b;
+        cell_a_known = true;
+        cell_a_blocked = false;
         continue;  // this step leaves the start's inflation
       }
     }
-    const map::SegmentTraversal tr =
-        map.TraverseSegment(a, b, map::OccupancyMap::kInflated);
-    // Leaving the map bounds (the flyable volume) counts as a collision.
-    const bool hit = tr.first_occupied.has_value() ||
-                     (unknown_is_occupied && tr.first_unknown.has_value()) ||
-                     !map.InBounds(map.IndexOf(b));
+    const bool one_cell = cell_a == cell_b;
+    bool hit;
+    if (one_cell && cell_a_known) {
+      hit = cell_a_blocked;
+    } else {
+      const map::SegmentTraversal tr =
+          map.TraverseSegment(a, b, map::OccupancyMap::kInflated);
+      // Leaving the map bounds (the flyable volume) counts as a collision.
+      hit = tr.first_occupied.has_value() ||
+            (unknown_is_occupied && tr.first_unknown.has_value()) ||
+            !map.InBounds(cell_b);
+      cell_a_known = !hit || one_cell;
+      cell_a_blocked = hit;
+    }
     if (hit) {
       if (first < 0.0) first = t;
       if (!all_times) return first;
       all_times->push_back(t);
     }
     a = b;
+    cell_a = cell_b;
   }
   return first;
 }
@@ -303,6 +328,16 @@ OptimizeResult BsplineOptimizer::Optimize(
                                             kDegree);
     std::vector<bool> anchored(n, false);
     for (double t : hits) {
+      const int span = std::clamp(static_cast<int>(std::floor(t / knot_span_s)),
+                                  0, n - kDegree - 1);
+      // Nothing to anchor when every free point of the span has its pair
+      // for this round: skip the surface search.
+      bool any_open = false;
+      for (int i = std::max(span, kDegree);
+           i <= std::min(span + kDegree, n - kDegree - 1); ++i) {
+        any_open = any_open || !anchored[i];
+      }
+      if (!any_open) continue;
       const Eigen::Vector3d x = spline.Position(t);
       const Eigen::Vector3d g = NearestOnPolyline(guide_world, x);
       const Eigen::Vector3d dir = g - x;
@@ -319,8 +354,6 @@ OptimizeResult BsplineOptimizer::Optimize(
           break;
         }
       }
-      const int span = std::clamp(static_cast<int>(std::floor(t / knot_span_s)),
-                                  0, n - kDegree - 1);
       for (int i = span; i <= span + kDegree; ++i) {
         if (i < kDegree || i >= n - kDegree || anchored[i]) continue;
         anchored[i] = true;

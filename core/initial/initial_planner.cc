@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <tuple>
 
 #include "absl/strings/str_cat.h"
 #include "core/initial/plan_error.h"
@@ -379,6 +380,50 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
   limits.max_accel_mps2 = config_.max_accel_mps2 * config_.feasibility_target;
   limits.unknown_is_occupied = conservative;
   limits.collision_sample_dt_s = collision_sample_dt_s;
+  // Stretching the knot span by r scales velocities by 1/r and
+  // accelerations by 1/r^2: the re-timing of step 4.
+  auto retimed = [&](double v_ratio, double a_ratio) {
+    const double ratio = std::max({1.0, v_ratio, std::sqrt(a_ratio)});
+    return dt * (ratio * (1.0 + config_.limit_tolerance));
+  };
+  auto within_limits = [&](double v_ratio, double a_ratio) {
+    return v_ratio <= 1.0 + config_.limit_tolerance &&
+           a_ratio <= 1.0 + config_.limit_tolerance;
+  };
+  // With no free control point (a guide shorter than kDegree knot spans)
+  // neither the optimizer nor re-timing moves a point but the start
+  // state's, so the re-timings' limit ratios follow from the start state
+  // and the local goal alone: when they stay exceeded after
+  // max_time_reallocations, fail before any collision check.
+  if (q.cols() <= 2 * kDegree) {
+    Eigen::Matrix3Xd fixed = q;
+    const double dt_seed = dt;
+    double v_ratio = 0.0, a_ratio = 0.0;
+    bool feasible = false;
+    for (int r = 0; r <= config_.max_time_reallocations; ++r) {
+      std::tie(v_ratio, a_ratio) =
+          LimitRatios(fixed, dt, config_.max_speed_mps, config_.max_accel_mps2);
+      if (within_limits(v_ratio, a_ratio)) {
+        feasible = true;
+        break;
+      }
+      if (r == config_.max_time_reallocations) break;
+      dt = retimed(v_ratio, a_ratio);
+      SetStartState(start, dt, &fixed);
+    }
+    dt = dt_seed;
+    if (!feasible) {
+      return MakePlanError(
+          PlanError::kInfeasible,
+          absl::StrCat("limits still exceeded after ",
+                       config_.max_time_reallocations,
+                       " re-timings of a spline with no free control point "
+                       "(the local goal is within ",
+                       kDegree, " knot spans): velocity at ", v_ratio,
+                       " x max_speed_mps, acceleration at ", a_ratio,
+                       " x max_accel_mps2"));
+    }
+  }
   for (int r = 0;; ++r) {
     {
       OptimizeResult opt =
@@ -426,10 +471,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
     }
     const auto [v_ratio, a_ratio] =
         LimitRatios(q, dt, config_.max_speed_mps, config_.max_accel_mps2);
-    if (v_ratio <= 1.0 + config_.limit_tolerance &&
-        a_ratio <= 1.0 + config_.limit_tolerance) {
-      break;
-    }
+    if (within_limits(v_ratio, a_ratio)) break;
     if (r >= config_.max_time_reallocations) {
       return MakePlanError(PlanError::kInfeasible,
                            absl::StrCat("limits still exceeded after ", r,
@@ -437,10 +479,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
                                         " x max_speed_mps, acceleration at ",
                                         a_ratio, " x max_accel_mps2"));
     }
-    // Stretching the knot span by r scales velocities by 1/r and
-    // accelerations by 1/r^2.
-    const double ratio = std::max({1.0, v_ratio, std::sqrt(a_ratio)});
-    dt *= ratio * (1.0 + config_.limit_tolerance);
+    dt = retimed(v_ratio, a_ratio);
     SetStartState(start, dt, &q);
     ++plan.time_reallocations;
   }

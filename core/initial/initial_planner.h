@@ -23,6 +23,13 @@
 //     acceleration control point exceeds the per-axis limits (the spline
 //     lies in their convex hull, so the sampled curve then respects them
 //     too) the knot span grows by the excess ratio and step 4 repeats.
+//     A spline with no free control point (the local goal within kDegree
+//     knot spans of the start) is only re-timed, and its re-timings' limit
+//     ratios follow from the start state and the local goal alone: when
+//     they stay exceeded after max_time_reallocations the plan fails with
+//     kInfeasible before any collision check (ALGORITHM.md section 1, "re-time
+//     if the limits are exceeded"; the slow seeds, a fallback for
+//     collisions, are then not tried).
 //
 // Usage:
 //   AstarBsplinePlanner planner(InitialPlannerConfig{});

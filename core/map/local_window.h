@@ -93,15 +93,15 @@ class LocalWindow {
   Index3 size_ = Index3::Zero();
   int inflation_cells_ = 0;
   std::vector<Cell> cells_;  // per slot
-  // Per slot: per-scan deduplication marks of an insert (see
-  // occupancy_map.cc), kept apart so that ray steps over cells already seen
-  // in this scan touch one byte each.
-  std::vector<uint8_t> scan_marks_;
+  // Per-scan deduplication marks of an insert, one bit per cell by local
+  // index (see occupancy_map.cc), kept apart so that ray steps over cells
+  // already seen in this scan touch one bit each.
+  std::vector<uint64_t> seen_bits_;
+  std::vector<uint64_t> endpoint_bits_;
   // Offsets (cells) of the inflation sphere, and the same as slot offsets
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;
   std::vector<int64_t> inflation_slot_offsets_;
-  uint32_t scan_number_ = 0;  // last insert's scan number
   // Insert scratch: endpoint cells outside the window, an open-addressing
   // set whose entries carry far_generation_ (see occupancy_map.cc).
   std::vector<uint64_t> far_table_;

@@ -88,14 +88,25 @@ constexpr int64_t kMaxWindowCells = int64_t{1} << 27;
 constexpr double kNoReturnDepthFactor = 2.0;
 constexpr double kMillimetresPerMetre = 1000.0;
 
-// Per-scan marks in LocalWindow::scan_marks_: (scan id << kMarkBits) |
-// flags. Scan ids grow from 1 to kMaxScanId, then all marks are cleared, so
-// max(mark, base) discards a previous scan's flags.
-constexpr int kMarkBits = 3;
-constexpr uint8_t kMarkEndpoint = 1;  // an endpoint of this scan fell here
-constexpr uint8_t kMarkHit = 2;       // hit target of this scan
-constexpr uint8_t kMarkMiss = 4;      // got its miss in this scan
-constexpr uint32_t kMaxScanId = (1u << (8 - kMarkBits)) - 1;
+// Per-scan bit sets over the window's cells by marks index (MarkIndex):
+// LocalWindow::seen_bits_ (the cell got its hit or its miss in this scan)
+// and endpoint_bits_ (an endpoint of this scan fell in it), cleared at the
+// start of each scan. One bit per cell keeps a scan's marks in the core's
+// L2 (72 KB each for the default window) when many vehicles share it.
+inline bool TestBit(const uint64_t* bits, int64_t i) {
+  return (bits[i >> 6] >> (i & 63)) & 1u;
+}
+inline void SetBit(uint64_t* bits, int64_t i) {
+  bits[i >> 6] |= uint64_t{1} << (i & 63);
+}
+// Sets bit i; returns whether it was clear.
+inline bool TestAndSetBit(uint64_t* bits, int64_t i) {
+  uint64_t& word = bits[i >> 6];
+  const uint64_t bit = uint64_t{1} << (i & 63);
+  if (word & bit) return false;
+  word |= bit;
+  return true;
+}
 
 // Far-endpoint table (see OccupancyMapImpl::InsertFar): initial entries, and
 // the mask of the packed 3 x 16-bit key below the 16-bit generation.
@@ -737,7 +748,6 @@ class OccupancyMapImpl {
     unsigned fast_extent[3];
     int origin_wrap[3];  // Wrap(origin_cell)
     int64_t origin_slot = 0;
-    uint8_t mark_base = 0;
     size_t far_count = 0;  // entries in the far-endpoint table this scan
     double max_range_m = 0.0;
     double inv_nx = 0.0, inv_nxy = 0.0;  // 1 / window size x, 1 / (x * y)
@@ -769,12 +779,8 @@ class OccupancyMapImpl {
   }
 
   void BeginScan(const Eigen::Vector3d& origin, size_t num_points, Scan* scan) {
-    if (w_.scan_number_ >= kMaxScanId) {
-      std::fill(w_.scan_marks_.begin(), w_.scan_marks_.end(), 0);
-      w_.scan_number_ = 0;
-    }
-    ++w_.scan_number_;
-    scan->mark_base = static_cast<uint8_t>(w_.scan_number_ << kMarkBits);
+    std::fill(w_.seen_bits_.begin(), w_.seen_bits_.end(), 0);
+    std::fill(w_.endpoint_bits_.begin(), w_.endpoint_bits_.end(), 0);
     scan->origin = origin;
     scan->origin_cell = IndexOf(origin);
     scan->max_range_m = config_.max_range_m;
@@ -855,7 +861,7 @@ class OccupancyMapImpl {
   void AddEndpointCell(const Eigen::Vector3d& p, const Index3& cell,
                        Scan* scan) {
     const Eigen::Vector3d& o = scan->origin;
-    uint8_t* window_mark = nullptr;
+    int64_t window_mark = -1;  // marks index when in the window
     if (!KeyInRange(cell)) {
       // Beyond the octree (kilometres away): only its direction matters.
       const Eigen::Vector3d diff = p - o;
@@ -867,10 +873,8 @@ class OccupancyMapImpl {
     if (static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
         static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
         static_cast<unsigned>(local.z()) < unsigned(w_.size_.z())) {
-      window_mark = &w_.scan_marks_[MarkIndex(local)];
-      const uint8_t mark = std::max(*window_mark, scan->mark_base);
-      if (mark & kMarkEndpoint) return;
-      *window_mark = mark | kMarkEndpoint;
+      window_mark = MarkIndex(local);
+      if (!TestAndSetBit(w_.endpoint_bits_.data(), window_mark)) return;
     } else if (!InsertFar(cell, scan)) {
       return;
     }
@@ -889,8 +893,8 @@ class OccupancyMapImpl {
       PushMissTarget(cell, centre, scan);
       return;
     }
-    if (window_mark != nullptr) {
-      *window_mark |= kMarkHit;
+    if (window_mark >= 0) {
+      SetBit(w_.seen_bits_.data(), window_mark);
     } else {
       scan->out_hits.insert(KeyOf(cell));
     }
@@ -982,8 +986,7 @@ class OccupancyMapImpl {
     int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
     const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
     int left_x = ray.left(0), left_y = ray.left(1), left_z = ray.left(2);
-    uint8_t* marks = w_.scan_marks_.data();
-    const uint8_t base = scan->mark_base;
+    uint64_t* const seen = w_.seen_bits_.data();
 
     const int64_t slot_step[3] = {sx, sy * stride_y, sz * stride_z};
     for (int k = 0; k <= n_cells; ++k) {
@@ -1017,10 +1020,9 @@ class OccupancyMapImpl {
       if (static_cast<unsigned>(gx - lo[0]) < extent[0] &&
           static_cast<unsigned>(gy - lo[1]) < extent[1] &&
           static_cast<unsigned>(gz - lo[2]) < extent[2]) {
-        uint8_t& mark_ref = marks[MarkIndex(Index3(gx, gy, gz) - w_.origin_)];
-        const uint8_t mark = std::max(mark_ref, base);
-        if (mark & (kMarkHit | kMarkMiss)) continue;
-        mark_ref = mark | kMarkMiss;
+        if (!TestAndSetBit(seen, MarkIndex(Index3(gx, gy, gz) - w_.origin_))) {
+          continue;
+        }
         MissWindowCell(gx, gy, gz, slot, scan);
       } else {
         MissOutsideFastBox(gx, gy, gz, scan);
@@ -1081,10 +1083,9 @@ class OccupancyMapImpl {
                   ms2 = ray.step(2) * nxy;
     const Index3 local = t.cell - w_.origin_;
     int64_t idx = local.x() + nx * local.y() + nxy * local.z();
-    uint8_t* const marks = w_.scan_marks_.data();
+    uint64_t* const seen_bits = w_.seen_bits_.data();
     int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
     const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
-    const uint8_t base = scan->mark_base;
     int seen = 0;
     for (int left = num_steps; left > 0; --left) {
       if (tx < ty) {
@@ -1102,14 +1103,11 @@ class OccupancyMapImpl {
         idx += ms2;
         tz += dz;
       }
-      uint8_t& m = marks[idx];
-      const uint8_t mark = std::max(m, base);
-      if (mark & (kMarkHit | kMarkMiss)) {
+      if (!TestAndSetBit(seen_bits, idx)) {
         if (++seen >= stop_after) break;
         continue;
       }
       seen = 0;
-      m = mark | kMarkMiss;
       FastMiss(static_cast<uint32_t>(idx), scan);
     }
     return true;
@@ -1198,16 +1196,13 @@ class OccupancyMapImpl {
     const int64_t nx = w_.size_.x(), nxy = nx * w_.size_.y();
     const int64_t ms0 = ray.step(0), ms1 = ray.step(1) * nx,
                   ms2 = ray.step(2) * nxy;
-    uint8_t* const marks = w_.scan_marks_.data();
-    uint8_t* p = marks + MarkIndex(local0);
+    uint64_t* const seen_bits = w_.seen_bits_.data();
+    int64_t p = MarkIndex(local0);
     int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
     const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
-    const uint8_t base = scan->mark_base;
     for (int left = n_cells;; --left) {
-      const uint8_t mark = std::max(*p, base);
-      if (!(mark & (kMarkHit | kMarkMiss))) {  // rare: a new free cell
-        *p = mark | kMarkMiss;
-        FastMiss(static_cast<uint32_t>(p - marks), scan);
+      if (TestAndSetBit(seen_bits, p)) {  // rare: a new free cell
+        FastMiss(static_cast<uint32_t>(p), scan);
       }
       if (left == 0) break;
       // GridRay::MinAxis with its tie-breaking, as branches.
@@ -1501,7 +1496,9 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
   w.size_ = WindowCells(config);
   w.origin_ = -w.size_ / 2;  // centred on the world origin
   w.cells_.assign(static_cast<size_t>(w.num_cells()), LocalWindow::Cell{});
-  w.scan_marks_.assign(static_cast<size_t>(w.num_cells()), 0);
+  const size_t words = static_cast<size_t>((w.num_cells() + 63) / 64);
+  w.seen_bits_.assign(words, 0);
+  w.endpoint_bits_.assign(words, 0);
 
   // Inflation sphere: offsets d with |d| * res <= inflation_radius_m, tested
   // in cell units with a rounding tolerance.
@@ -2122,7 +2119,8 @@ uint64_t OccupancyMap::MemoryBytes() const {
   const LocalWindow& w = *window_;
   const uint64_t window_bytes =
       w.cells_.capacity() * sizeof(LocalWindow::Cell) +
-      w.scan_marks_.capacity() * sizeof(uint8_t) +
+      (w.seen_bits_.capacity() + w.endpoint_bits_.capacity()) *
+          sizeof(uint64_t) +
       w.inflation_offsets_.capacity() * sizeof(Index3) +
       w.inflation_slot_offsets_.capacity() * sizeof(int64_t) +
       w.far_table_.capacity() * sizeof(uint64_t) +

@@ -2,8 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
+#include <vector>
 
 #include "core/initial/plan_error.h"
 #include "tests/initial/test_worlds.h"
@@ -253,6 +255,121 @@ TEST(InitialPlannerTest, ConservativePlanStaysInKnownFreeSpace) {
     ASSERT_EQ(m.State(p), map::CellState::kFree) << "t=" << t;
   }
   ExpectFlyable(m, *plan, start, config);
+}
+
+// A local goal in the start cell, with the start moving across the line to
+// it (no speed toward it for the time allocation), leaves the spline no free
+// control point: only re-timing acts, and its limit ratios follow from the
+// start state and the goal alone. Moving fast, the limits stay exceeded after
+// max_time_reallocations, so the plan fails with kInfeasible from the
+// limits, before any collision check; from rest the same goal is planned.
+TEST(InitialPlannerTest, NoFreeControlPointDecidesFromTheLimits) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
+  map::OccupancyMap m = MakeKnownWorld(room, {}, Vector3d(0, 0, 1.5));
+  InitialPlannerConfig config;
+  AstarBsplinePlanner planner(config);
+  const Vector3d p(0.05, 0.05, 1.05);     // a cell centre
+  const Vector3d goal(0.07, 0.05, 1.05);  // the same cell
+  const BoundaryState fast{p, Vector3d(0, 3, 0), Vector3d::Zero()};
+  absl::StatusOr<InitialPlan> plan = planner.Plan(m, fast, goal);
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kInfeasible)
+      << plan.status();
+  EXPECT_NE(plan.status().message().find("no free control point"),
+            std::string::npos)
+      << plan.status();
+
+  const BoundaryState rest{p, Vector3d::Zero(), Vector3d::Zero()};
+  plan = planner.Plan(m, rest, goal);
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  EXPECT_EQ(plan->trajectory.control_points().cols(), 6);
+  ExpectFlyable(m, *plan, rest, config);
+}
+
+// FirstCollision skips a step that stays in one cell whose state it knows;
+// its answers (first time and every colliding sample) are those of
+// traversing every step, as this reference does.
+double ReferenceFirstCollision(const map::OccupancyMap& map,
+                               const Eigen::Matrix3Xd& q, double dt,
+                               bool unknown_is_occupied, double sample_dt,
+                               std::vector<double>* all_times) {
+  auto blocked = [&](const Vector3d& x) {
+    const map::Index3 c = map.IndexOf(x);
+    if (!map.InBounds(c) || map.IsInflatedOccupied(c)) return true;
+    return unknown_is_occupied && map.State(c) == map::CellState::kUnknown;
+  };
+  all_times->clear();
+  const trajectory::UniformBspline spline(q, dt, 3);
+  const double duration = spline.Duration();
+  const int steps =
+      std::max(1, static_cast<int>(std::ceil(duration / sample_dt)));
+  double first = -1.0;
+  bool leading = true;
+  Vector3d a = spline.Position(0.0);
+  for (int k = 1; k <= steps; ++k) {
+    const double t = std::min(duration, k * sample_dt);
+    const Vector3d b = spline.Position(t);
+    if (leading) {
+      if (blocked(b) && map.State(b) != map::CellState::kOccupied &&
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+        a = b;
+        continue;
+      }
+      leading = false;
+      if (!blocked(b)) {
+        a = b;
+        continue;
+      }
+    }
+    const map::SegmentTraversal tr =
+        map.TraverseSegment(a, b, map::OccupancyMap::kInflated);
+    if (tr.first_occupied || (unknown_is_occupied && tr.first_unknown) ||
+        !map.InBounds(map.IndexOf(b))) {
+      if (first < 0.0) first = t;
+      all_times->push_back(t);
+    }
+    a = b;
+  }
+  return first;
+}
+
+TEST(BsplineOptimizerTest, FirstCollisionMatchesTraversingEveryStep) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
+  const std::vector<AlignedBox3d> blocks = {
+      AlignedBox3d(Vector3d(0.5, -0.6, 0), Vector3d(0.9, 0.6, 3)),
+      AlignedBox3d(Vector3d(-1.6, 1.0, 0), Vector3d(1.6, 1.3, 3)),
+      AlignedBox3d(Vector3d(-2.0, -2.0, 0), Vector3d(-1.5, -0.5, 2))};
+  map::OccupancyMap m = MakeKnownWorld(room, blocks, Vector3d(0, 0, 1.5));
+  // Unknown space too, for the conservative check.
+  m.SetRegion(AlignedBox3d(Vector3d(1.5, -3, 0), Vector3d(3, -1.5, 3)),
+              map::CellState::kUnknown);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> xy(-3.5, 3.5), z(0.3, 2.7);
+  int compared = 0, colliding = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const int n = 6 + trial % 8;
+    Eigen::Matrix3Xd q(3, n);
+    for (int i = 0; i < n; ++i) q.col(i) = Vector3d(xy(rng), xy(rng), z(rng));
+    // Knot spans from fast (many cells per sample) to slow (many samples
+    // per cell).
+    const double dt = 0.05 * (1 + trial % 20);
+    for (bool unknown_is_occupied : {false, true}) {
+      std::vector<double> got, want;
+      const double first = BsplineOptimizer::FirstCollision(
+          m, q, dt, unknown_is_occupied, kSampleDt, &got);
+      const double ref = ReferenceFirstCollision(m, q, dt, unknown_is_occupied,
+                                                 kSampleDt, &want);
+      ASSERT_EQ(first, ref) << "trial " << trial;
+      ASSERT_EQ(got, want) << "trial " << trial;
+      EXPECT_EQ(BsplineOptimizer::FirstCollision(m, q, dt, unknown_is_occupied,
+                                                 kSampleDt),
+                ref);
+      ++compared;
+      if (ref >= 0.0) ++colliding;
+    }
+  }
+  EXPECT_EQ(compared, 400);
+  EXPECT_GT(colliding, 50);
+  EXPECT_LT(colliding, 400);
 }
 
 TEST(InitialPlannerTest, InvalidConfigNamesTheField) {
