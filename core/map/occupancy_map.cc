@@ -785,7 +785,7 @@ class OccupancyMapImpl {
     scan->origin_cell = IndexOf(origin);
     scan->max_range_m = config_.max_range_m;
     scan->inv_nx = 1.0 / w_.size_.x();
-    scan->inv_nxy = 1.0 / (double{w_.size_.x()} * w_.size_.y());
+    scan->inv_nxy = 1.0 / (static_cast<double>(w_.size_.x()) * w_.size_.y());
     scan->last_cell = Index3::Constant(std::numeric_limits<int>::min());
     for (int i = 0; i < 3; ++i) {
       const int n = w_.size_[i];
