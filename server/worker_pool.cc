@@ -88,6 +88,16 @@ bool SerialQueue::ScheduleIfNeeded() {
   return true;
 }
 
+WorkerPool::Task SerialQueue::StartHead() {
+  running_ = true;
+  if (tasks_.front().priority == WorkerPool::Priority::kPlanning) {
+    --planning_queued_;
+  }
+  WorkerPool::Task task = std::move(tasks_.front().task);
+  tasks_.pop_front();
+  return task;
+}
+
 void SerialQueue::RunOne(WorkerPool::Priority turn) {
   WorkerPool::Task task;
   {
@@ -97,12 +107,7 @@ void SerialQueue::RunOne(WorkerPool::Priority turn) {
       planning_turn_pending_ = false;
     }
     if (running_ || tasks_.empty()) return;  // made redundant by a boost
-    running_ = true;
-    if (tasks_.front().priority == WorkerPool::Priority::kPlanning) {
-      --planning_queued_;
-    }
-    task = std::move(tasks_.front().task);
-    tasks_.pop_front();
+    task = StartHead();
   }
   task();
   bool refused;
@@ -121,12 +126,7 @@ void SerialQueue::RunAllHere() {
       absl::MutexLock lock(&mu_);
       // Another thread is running (and will drain) this queue.
       if (running_ || tasks_.empty()) return;
-      running_ = true;
-      if (tasks_.front().priority == WorkerPool::Priority::kPlanning) {
-        --planning_queued_;
-      }
-      task = std::move(tasks_.front().task);
-      tasks_.pop_front();
+      task = StartHead();
     }
     task();
     absl::MutexLock lock(&mu_);

@@ -100,6 +100,9 @@ class SerialQueue : public std::enable_shared_from_this<SerialQueue> {
   // returns false when the pool refused (then RunAllHere).
   bool ScheduleIfNeeded() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   WorkerPool::Priority Wanted() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Takes the head task and marks the queue running. Precondition: a task
+  // is queued and none runs.
+  WorkerPool::Task StartHead() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   struct Entry {
     WorkerPool::Task task;

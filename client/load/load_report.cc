@@ -129,6 +129,25 @@ void WriteLatency(JsonWriter& w, const LatencySummary& s) {
   w.Number("mean_ms", s.mean_ms);
 }
 
+// "key": {name: count, ...}
+template <typename Map>
+void WriteCounts(JsonWriter& w, const char* key, const Map& counts) {
+  w.Key(key);
+  w.BeginObject();
+  for (const auto& [name, n] : counts) w.Int(name, n);
+  w.EndObject();
+}
+
+// "key": {"p50_ms", "p99_ms", "max_ms"}
+void WriteP50P99Max(JsonWriter& w, const char* key, const LatencySummary& s) {
+  w.Key(key);
+  w.BeginObject();
+  w.Number("p50_ms", s.p50_ms);
+  w.Number("p99_ms", s.p99_ms);
+  w.Number("max_ms", s.max_ms);
+  w.EndObject();
+}
+
 void WriteRpcs(JsonWriter& w, const LevelReport& level) {
   w.Key("rpcs");
   w.BeginObject();
@@ -137,10 +156,7 @@ void WriteRpcs(JsonWriter& w, const LevelReport& level) {
     w.BeginObject();
     w.Int("calls", r.calls);
     w.Int("ok", r.ok);
-    w.Key("errors");
-    w.BeginObject();
-    for (const auto& [code, n] : r.errors) w.Int(code, n);
-    w.EndObject();
+    WriteCounts(w, "errors", r.errors);
     w.Number("rate_hz", r.rate_hz);
     WriteLatency(w, r.latency);
     if (r.timed_calls > 0) {
@@ -182,23 +198,10 @@ void WriteLevelDetails(JsonWriter& w, const LevelReport& level) {
   w.Int("incomplete", level.run.incomplete);
   w.Bool("stopped_by_max_calls", level.run.stopped_by_max_calls);
   w.Bool("stopped_by_signal", level.run.stopped_by_signal);
-  w.Key("send_lag_ms");
-  w.BeginObject();
-  w.Number("p50_ms", level.run.send_lag.p50_ms);
-  w.Number("p99_ms", level.run.send_lag.p99_ms);
-  w.Number("max_ms", level.run.send_lag.max_ms);
-  w.EndObject();
-  w.Key("send_cost_ms");
-  w.BeginObject();
-  w.Number("p50_ms", level.run.send_cost.p50_ms);
-  w.Number("p99_ms", level.run.send_cost.p99_ms);
-  w.Number("max_ms", level.run.send_cost.max_ms);
-  w.EndObject();
+  WriteP50P99Max(w, "send_lag_ms", level.run.send_lag);
+  WriteP50P99Max(w, "send_cost_ms", level.run.send_cost);
   w.Number("setup_s", level.setup_s);
-  w.Key("setup_calls");
-  w.BeginObject();
-  for (const auto& [name, n] : level.setup_calls) w.Int(name, n);
-  w.EndObject();
+  WriteCounts(w, "setup_calls", level.setup_calls);
   w.Key("server_stats");
   w.BeginObject();
   w.Bool("available", level.server.available);
@@ -218,10 +221,7 @@ void WriteLevelDetails(JsonWriter& w, const LevelReport& level) {
       w.Key(name);
       w.BeginObject();
       w.Int("calls", d.calls);
-      w.Key("calls_by_code");
-      w.BeginObject();
-      for (const auto& [code, n] : d.calls_by_code) w.Int(code, n);
-      w.EndObject();
+      WriteCounts(w, "calls_by_code", d.calls_by_code);
       w.Number("latency_mean_ms", d.latency_mean_ms);
       w.EndObject();
     }

@@ -107,11 +107,10 @@ class LocalWindow {
   std::vector<uint64_t> far_table_;
   uint16_t far_generation_ = 0;
   bool octree_inner_stale_ = false;  // leaves written without inner update
-  // config.bounds_m as cell indices (cells whose centre is inside),
-  // computed once by the map's first OccupancyMapImpl.
+  // config.bounds_m as cell indices (cells whose centre is inside,
+  // inclusive), set by the map's constructor (CellBounds).
   Index3 bound_lo_ = Index3::Zero();
   Index3 bound_hi_ = Index3::Zero();
-  bool bounds_cached_ = false;
   // Cells that left the window in a scroll and are not yet written back to
   // the octree (occupancy_map.cc, DeferWriteBack): packed octree key ->
   // log-odds, NaN for unknown (the node is deleted). Queries that fall back

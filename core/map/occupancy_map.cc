@@ -242,6 +242,32 @@ class GridRay {
 
 // Mutating algorithms on the window and the octree. Constructed per call:
 // it only caches the fusion constants.
+// Indices of the first / last cell whose centre (i + 0.5) * res lies at or
+// above / below v (inv_res = 1 / res); a centre within
+// kCellRoundingTolerance cells of v counts as on it (so a box given by a
+// cell's own centre selects it).
+inline int FirstCentreAtOrAbove(double v, double inv_res) {
+  return -ToIndex(-(v * inv_res - 0.5 - kCellRoundingTolerance));
+}
+inline int LastCentreAtOrBelow(double v, double inv_res) {
+  return ToIndex(v * inv_res - 0.5 + kCellRoundingTolerance);
+}
+
+// config.bounds_m as cell indices (the cells whose centres are inside),
+// inclusive; the whole key range when unbounded.
+void CellBounds(const OccupancyMapConfig& config, Index3* lo, Index3* hi) {
+  *lo = Index3::Constant(kMinIndex);
+  *hi = Index3::Constant(kMaxIndex);
+  if (config.bounds_m.isEmpty()) return;
+  const double inv_res = 1.0 / config.resolution_m;
+  for (int i = 0; i < 3; ++i) {
+    (*lo)[i] = std::max(
+        (*lo)[i], FirstCentreAtOrAbove(config.bounds_m.min()[i], inv_res));
+    (*hi)[i] = std::min((*hi)[i],
+                        LastCentreAtOrBelow(config.bounds_m.max()[i], inv_res));
+  }
+}
+
 class OccupancyMapImpl {
  public:
   OccupancyMapImpl(const OccupancyMapConfig& config, octomap::OcTree* tree,
@@ -255,33 +281,17 @@ class OccupancyMapImpl {
         miss_(tree->getProbMissLog()),
         clamp_min_(tree->getClampingThresMinLog()),
         clamp_max_(tree->getClampingThresMaxLog()),
-        threshold_(tree->getOccupancyThresLog()) {
-    if (!w_.bounds_cached_) {
-      w_.bound_lo_ = Index3::Constant(kMinIndex);
-      w_.bound_hi_ = Index3::Constant(kMaxIndex);
-      if (!config.bounds_m.isEmpty()) {
-        for (int i = 0; i < 3; ++i) {
-          w_.bound_lo_[i] = std::max(
-              w_.bound_lo_[i], FirstCentreAtOrAbove(config.bounds_m.min()[i]));
-          w_.bound_hi_[i] = std::min(
-              w_.bound_hi_[i], LastCentreAtOrBelow(config.bounds_m.max()[i]));
-        }
-      }
-      w_.bounds_cached_ = true;
-    }
-    bound_lo_ = w_.bound_lo_;
-    bound_hi_ = w_.bound_hi_;
-  }
+        threshold_(tree->getOccupancyThresLog()),
+        bound_lo_(w_.bound_lo_),
+        bound_hi_(w_.bound_hi_) {}
 
   // --- Geometry ------------------------------------------------------------
-  // Indices of the first / last cell whose centre (i + 0.5) * res lies at
-  // or above / below v; a centre within kCellRoundingTolerance cells of v
-  // counts as on it (so a box given by a cell's own centre selects it).
+  // The free functions above on this map's grid.
   int FirstCentreAtOrAbove(double v) const {
-    return -ToIndex(-(v * inv_res_ - 0.5 - kCellRoundingTolerance));
+    return map::FirstCentreAtOrAbove(v, inv_res_);
   }
   int LastCentreAtOrBelow(double v) const {
-    return ToIndex(v * inv_res_ - 0.5 + kCellRoundingTolerance);
+    return map::LastCentreAtOrBelow(v, inv_res_);
   }
   Index3 IndexOf(const Eigen::Vector3d& p) const {
     // Same expression as OcTreeBaseImpl::coordToKey: floor(p * (1 / res)).
@@ -816,9 +826,7 @@ class OccupancyMapImpl {
 
   // Inserts a key into this scan's far-endpoint set; false if present.
   bool InsertFar(const Index3& cell, Scan* scan) {
-    const octomap::OcTreeKey k = KeyOf(cell);
-    const uint64_t packed =
-        (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
+    const uint64_t packed = PackKey(KeyOf(cell));
     const uint64_t entry = (uint64_t{w_.far_generation_} << 48) | packed;
     if (!FarProbe(entry)) return false;
     if (2 * ++scan->far_count > w_.far_table_.size()) GrowFarTable();
@@ -1039,36 +1047,13 @@ class OccupancyMapImpl {
   // do not hold.
   bool CastRayFastBack(const Target& t, int stop_after, Scan* scan) {
     const Index3& oc = scan->origin_cell;
-    int outside_axis = -1;
-    for (int i = 0; i < 3; ++i) {
-      if (static_cast<unsigned>(oc[i] - scan->fast_lo[i]) >=
-          scan->fast_extent[i]) {
-        return false;
-      }
-      const int64_t rel = int64_t{t.cell[i]} - scan->fast_lo[i];
-      if (static_cast<uint64_t>(rel) < scan->fast_extent[i]) continue;
-      if (outside_axis >= 0 || (rel != -1 && rel != scan->fast_extent[i])) {
-        return false;
-      }
-      outside_axis = i;
-    }
+    int outside_axis;
+    if (!InFastBox(oc, t.cell, *scan, &outside_axis)) return false;
     const GridRay ray(t.end, scan->origin, t.cell, oc, res_);
     const int num_steps = ray.num_steps();
     if (num_steps <= 0) return true;
-    int64_t t_last = std::numeric_limits<int64_t>::min();
-    for (int i = 0; i < 3; ++i) {
-      if (ray.left(i) == 0) continue;
-      if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
-          ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
-        return false;
-      }
-      t_last =
-          std::max(t_last, ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i));
-    }
-    for (int i = 0; i < 3; ++i) {
-      if (ray.left(i) == 0) continue;
-      if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
-    }
+    int64_t t_fin[3];
+    if (!PureArgminWalk(ray, t_fin)) return false;
     // A target beyond the box: the first step must leave it along that axis.
     if (outside_axis >= 0) {
       for (int i = 0; i < 3; ++i) {
@@ -1078,40 +1063,106 @@ class OccupancyMapImpl {
         }
       }
     }
-    const int64_t nx = w_.size_.x(), nxy = nx * w_.size_.y();
-    const int64_t ms0 = ray.step(0), ms1 = ray.step(1) * nx,
-                  ms2 = ray.step(2) * nxy;
-    const Index3 local = t.cell - w_.origin_;
-    int64_t idx = local.x() + nx * local.y() + nxy * local.z();
+    FastWalk walk(ray, MarkIndex(t.cell - w_.origin_), w_.size_);
     uint64_t* const seen_bits = w_.seen_bits_.data();
-    int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
-    const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
     int seen = 0;
     for (int left = num_steps; left > 0; --left) {
-      if (tx < ty) {
-        if (tx < tz) {
-          idx += ms0;
-          tx += dx;
-        } else {
-          idx += ms2;
-          tz += dz;
-        }
-      } else if (ty < tz) {
-        idx += ms1;
-        ty += dy;
-      } else {
-        idx += ms2;
-        tz += dz;
-      }
-      if (!TestAndSetBit(seen_bits, idx)) {
+      walk.Step();
+      if (!TestAndSetBit(seen_bits, walk.index)) {
         if (++seen >= stop_after) break;
         continue;
       }
       seen = 0;
-      FastMiss(static_cast<uint32_t>(idx), scan);
+      FastMiss(static_cast<uint32_t>(walk.index), scan);
     }
     return true;
   }
+
+  // The fast walks' shared conditions. InFastBox: the origin cell `oc` is
+  // in the fast box (window ∩ bounds) and `end` is too, or lies one cell
+  // beyond it in one axis (*outside_axis, else -1: a ray cut at the bounds,
+  // PushMissTarget); the caller then checks that this axis takes the step
+  // that leaves the box.
+  static bool InFastBox(const Index3& oc, const Index3& end, const Scan& scan,
+                        int* outside_axis) {
+    *outside_axis = -1;
+    for (int i = 0; i < 3; ++i) {
+      if (static_cast<unsigned>(oc[i] - scan.fast_lo[i]) >=
+          scan.fast_extent[i]) {
+        return false;
+      }
+      const int64_t rel = int64_t{end[i]} - scan.fast_lo[i];
+      if (static_cast<uint64_t>(rel) < scan.fast_extent[i]) continue;
+      if (*outside_axis >= 0 ||
+          (rel != -1 && rel != int64_t{scan.fast_extent[i]})) {
+        return false;
+      }
+      *outside_axis = i;
+    }
+    return true;
+  }
+  // Condition (2) of CastRayFast for `ray`: no axis can take more crossings
+  // than it has steps, so the walk is the argmin over the three crossing
+  // parameters alone, and the sums stay in int64. t_fin[i]: axis i's last
+  // crossing (int64 min for an axis without steps).
+  static constexpr int64_t kFastDdaMaxT = int64_t{1} << 52;
+  static constexpr int kFastDdaMaxSteps = 1 << 9;
+  static bool PureArgminWalk(const GridRay& ray, int64_t t_fin[3]) {
+    int64_t t_last = std::numeric_limits<int64_t>::min();
+    for (int i = 0; i < 3; ++i) {
+      t_fin[i] = std::numeric_limits<int64_t>::min();
+      if (ray.left(i) == 0) continue;
+      // Keeps the sums below in int64 (normal rays: t <= 2^40).
+      if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
+          ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
+        return false;
+      }
+      t_fin[i] = ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i);
+      t_last = std::max(t_last, t_fin[i]);
+    }
+    for (int i = 0; i < 3; ++i) {
+      if (ray.left(i) == 0) continue;  // t_max is kNever
+      if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
+    }
+    return true;
+  }
+  // The fast walks' state: the marks index of the current cell and the
+  // crossing parameters, stepped by GridRay::MinAxis with its tie-breaking
+  // written as branches (kept in registers by the callers' loops).
+  struct FastWalk {
+    FastWalk(const GridRay& ray, int64_t start_index, const Index3& size)
+        : index(start_index),
+          tx(ray.t_max(0)),
+          ty(ray.t_max(1)),
+          tz(ray.t_max(2)),
+          dx(ray.t_delta(0)),
+          dy(ray.t_delta(1)),
+          dz(ray.t_delta(2)),
+          ms0(ray.step(0)),
+          ms1(ray.step(1) * int64_t{size.x()}),
+          ms2(ray.step(2) * int64_t{size.x()} * size.y()) {}
+    void Step() {
+      if (tx < ty) {
+        if (tx < tz) {
+          index += ms0;
+          tx += dx;
+        } else {
+          index += ms2;
+          tz += dz;
+        }
+      } else if (ty < tz) {
+        index += ms1;
+        ty += dy;
+      } else {
+        index += ms2;
+        tz += dz;
+      }
+    }
+    int64_t index;
+    int64_t tx, ty, tz;
+    const int64_t dx, dy, dz;
+    const int64_t ms0, ms1, ms2;
+  };
 
   // Index of a window cell (local = g - window origin) in the per-scan
   // marks. The marks are scratch of one scan, during which the window does
@@ -1146,81 +1197,31 @@ class OccupancyMapImpl {
   // its ring-buffer slot are decoded only for the cells that get a miss
   // (about 5 % of the steps, FastMiss). Returns false (having
   // touched nothing) when it does not apply.
-  static constexpr int64_t kFastDdaMaxT = int64_t{1} << 52;
-  static constexpr int kFastDdaMaxSteps = 1 << 9;
   bool CastRayFast(const GridRay& ray, const Index3& target, int n_cells,
                    Scan* scan) {
     const Index3& oc = scan->origin_cell;
-    // The target may lie one cell beyond the fast box in one axis (a ray
-    // cut at the bounds, PushMissTarget) when that axis takes the walk's
-    // last step: every visited cell is then inside.
-    int outside_axis = -1;
-    for (int i = 0; i < 3; ++i) {
-      if (static_cast<unsigned>(oc[i] - scan->fast_lo[i]) >=
-          scan->fast_extent[i]) {
-        return false;
-      }
-      const int64_t rel = int64_t{target[i]} - scan->fast_lo[i];
-      if (static_cast<uint64_t>(rel) < scan->fast_extent[i]) continue;
-      if (outside_axis >= 0 || (rel != -1 && rel != scan->fast_extent[i])) {
-        return false;
-      }
-      outside_axis = i;
-    }
-    int64_t t_last = std::numeric_limits<int64_t>::min();
+    // The target may lie one cell beyond the fast box in one axis when that
+    // axis takes the walk's last step: every visited cell is then inside.
+    int outside_axis;
+    if (!InFastBox(oc, target, *scan, &outside_axis)) return false;
     int64_t t_fin[3];
-    for (int i = 0; i < 3; ++i) {
-      t_fin[i] = std::numeric_limits<int64_t>::min();
-      if (ray.left(i) == 0) continue;
-      // Keeps the sums below in int64 (normal rays: t <= 2^40).
-      if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
-          ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
-        return false;
-      }
-      t_fin[i] = ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i);
-      t_last = std::max(t_last, t_fin[i]);
-    }
+    if (!PureArgminWalk(ray, t_fin)) return false;
     if (outside_axis >= 0) {
       for (int i = 0; i < 3; ++i) {
         if (i != outside_axis && t_fin[i] >= t_fin[outside_axis]) return false;
       }
     }
-    for (int i = 0; i < 3; ++i) {
-      if (ray.left(i) == 0) continue;  // t_max is kNever
-      if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
-    }
-    // The loop keeps only the marks pointer and the crossing state live (so
+    // The loop keeps only the marks index and the crossing state live (so
     // it stays in registers); the cell of a new free cell is decoded from
     // its marks index in FastMiss.
-    const Index3 local0 = oc - w_.origin_;
-    const int64_t nx = w_.size_.x(), nxy = nx * w_.size_.y();
-    const int64_t ms0 = ray.step(0), ms1 = ray.step(1) * nx,
-                  ms2 = ray.step(2) * nxy;
+    FastWalk walk(ray, MarkIndex(oc - w_.origin_), w_.size_);
     uint64_t* const seen_bits = w_.seen_bits_.data();
-    int64_t p = MarkIndex(local0);
-    int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
-    const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
     for (int left = n_cells;; --left) {
-      if (TestAndSetBit(seen_bits, p)) {  // rare: a new free cell
-        FastMiss(static_cast<uint32_t>(p), scan);
+      if (TestAndSetBit(seen_bits, walk.index)) {  // rare: a new free cell
+        FastMiss(static_cast<uint32_t>(walk.index), scan);
       }
       if (left == 0) break;
-      // GridRay::MinAxis with its tie-breaking, as branches.
-      if (tx < ty) {
-        if (tx < tz) {
-          p += ms0;
-          tx += dx;
-        } else {
-          p += ms2;
-          tz += dz;
-        }
-      } else if (ty < tz) {
-        p += ms1;
-        ty += dy;
-      } else {
-        p += ms2;
-        tz += dz;
-      }
+      walk.Step();
     }
     return true;
   }
@@ -1518,8 +1519,7 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
       }
     }
   }
-  // Caches the bounds as cell indices in the window (InBounds).
-  OccupancyMapImpl(config_, tree_.get(), window_.get());
+  CellBounds(config, &w.bound_lo_, &w.bound_hi_);
 }
 
 OccupancyMap::~OccupancyMap() = default;

@@ -20,6 +20,7 @@
 #include "google/protobuf/util/json_util.h"
 #include "gtest/gtest.h"
 #include "server/server.h"
+#include "tests/testing/shell.h"
 
 #ifndef BLINDSPOT_CLI_PATH
 #error "BLINDSPOT_CLI_PATH must name the blindspot-cli binary"
@@ -31,35 +32,10 @@ namespace {
 using ::testing::HasSubstr;
 using ::testing::StartsWith;
 
-struct CliResult {
-  int exit_code = -1;
-  std::string out;
-  std::string err;
-};
-
-std::string ReadAll(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
-void WriteAll(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  out << text;
-}
-
-std::string Quote(const std::string& arg) {
-  std::string q = "'";
-  for (char c : arg) {
-    if (c == '\'') {
-      q += "'\\''";
-    } else {
-      q += c;
-    }
-  }
-  return q + "'";
-}
+using testing::CliResult;
+using testing::Quote;
+using testing::ReadAll;
+using testing::WriteAll;
 
 template <typename Message>
 Message FromJson(const std::string& json) {
@@ -93,24 +69,9 @@ class CliTest : public ::testing::Test {
   // Runs the CLI with --target set to the server (unless `target` is given).
   CliResult Run(const std::vector<std::string>& args,
                 const std::string& target = "") {
-    std::string command = Quote(BLINDSPOT_CLI_PATH);
-    command += " --target=" + (target.empty() ? server_->address() : target);
-    for (const std::string& a : args) command += " " + Quote(a);
-    const std::string err_path = dir_ + "/stderr.txt";
-    command += " 2>" + Quote(err_path);
-    CliResult result;
-    FILE* pipe = ::popen(command.c_str(), "r");
-    EXPECT_NE(pipe, nullptr) << command;
-    if (pipe == nullptr) return result;
-    char buffer[4096];
-    size_t n;
-    while ((n = std::fread(buffer, 1, sizeof(buffer), pipe)) > 0) {
-      result.out.append(buffer, n);
-    }
-    const int status = ::pclose(pipe);
-    result.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    result.err = ReadAll(err_path);
-    return result;
+    return testing::RunCli(BLINDSPOT_CLI_PATH,
+                           target.empty() ? server_->address() : target, args,
+                           dir_ + "/stderr.txt");
   }
 
   std::string Path(const std::string& name) const { return dir_ + "/" + name; }

@@ -37,6 +37,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "server/server.h"
+#include "tests/testing/shell.h"
 
 namespace blindspot {
 namespace {
@@ -45,29 +46,9 @@ using ::testing::HasSubstr;
 
 constexpr char kOpenssl[] = "/usr/bin/openssl";
 
-std::string Quote(const std::string& arg) {
-  std::string q = "'";
-  for (char c : arg) {
-    if (c == '\'') {
-      q += "'\\''";
-    } else {
-      q += c;
-    }
-  }
-  return q + "'";
-}
-
-std::string ReadAll(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
-void WriteAll(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  out << text;
-}
+using testing::Quote;
+using testing::ReadAll;
+using testing::WriteAll;
 
 // The extensions of each kind of certificate (an own config, so that the
 // system's openssl.cnf does not matter).
@@ -538,31 +519,12 @@ TEST_F(TlsTest, NameOverrideWithoutCredentialsIsInvalid) {
 // ------------------------------------------------------------ blindspot-cli
 
 #ifdef BLINDSPOT_CLI_PATH
-struct CliResult {
-  int exit_code = -1;
-  std::string out;
-  std::string err;
-};
+using testing::CliResult;
 
 CliResult RunCli(const std::string& target,
                  const std::vector<std::string>& args,
                  const std::string& err_path) {
-  std::string command = Quote(BLINDSPOT_CLI_PATH) + " --target=" + target;
-  for (const std::string& a : args) command += " " + Quote(a);
-  command += " 2>" + Quote(err_path) + " </dev/null";
-  CliResult result;
-  FILE* pipe = ::popen(command.c_str(), "r");
-  EXPECT_NE(pipe, nullptr) << command;
-  if (pipe == nullptr) return result;
-  char buffer[4096];
-  size_t n;
-  while ((n = std::fread(buffer, 1, sizeof(buffer), pipe)) > 0) {
-    result.out.append(buffer, n);
-  }
-  const int status = ::pclose(pipe);
-  result.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  result.err = ReadAll(err_path);
-  return result;
+  return testing::RunCli(BLINDSPOT_CLI_PATH, target, args, err_path);
 }
 
 TEST_F(TlsTest, CliTlsFlags) {
