@@ -15,7 +15,9 @@
 //     centre (as OctoMap's discretize does) and gives every cell it crosses,
 //     except the target cell itself, one miss per scan. Cells marked as hits
 //     in step 1 are skipped, so a cell both crossed and hit gets only the
-//     hit. Cells outside the bounds are never touched.
+//     hit. Cells outside the bounds are never touched. The walks only mark
+//     the window cells they free (LocalWindow::seen_bits_); the misses are
+//     fused after the last ray, in storage order (FuseFreedCells).
 //  3. Hits are applied to the hit targets.
 //  Cells outside the window (rare with the default window and range) are
 //  collected in octomap::KeySets and fused into the octree directly.
@@ -357,13 +359,17 @@ class OccupancyMapImpl {
   }
 
   // One log-odds update of a window cell (OctoMap's updateNodeLogOdds).
+  // A known cell the update leaves unchanged (clamped) is not marked dirty:
+  // the octree or pending value it was loaded from is still its value, as
+  // OctoMap's updateNode returns early on a clamped node.
   void FuseWindowCell(const Index3& g, int64_t slot, float update) {
     LocalWindow::Cell& c = w_.cells_[slot];
-    float value =
-        (c.state == uint8_t(CellState::kUnknown) ? 0.0f : c.log_odds) + update;
+    const uint8_t old_state = c.state;
+    const bool known = old_state != uint8_t(CellState::kUnknown);
+    float value = (known ? c.log_odds : 0.0f) + update;
     if (value < clamp_min_) value = clamp_min_;
     if (value > clamp_max_) value = clamp_max_;
-    const uint8_t old_state = c.state;
+    if (known && value == c.log_odds) return;  // same value, same state
     const uint8_t new_state = static_cast<uint8_t>(StateOf(value));
     c.log_odds = value;
     c.state = new_state;
@@ -756,11 +762,8 @@ class OccupancyMapImpl {
     // Window ∩ bounds per axis as [fast_lo, fast_lo + fast_extent).
     int fast_lo[3];
     unsigned fast_extent[3];
-    int origin_wrap[3];  // Wrap(origin_cell)
-    int64_t origin_slot = 0;
     size_t far_count = 0;  // entries in the far-endpoint table this scan
     double max_range_m = 0.0;
-    double inv_nx = 0.0, inv_nxy = 0.0;  // 1 / window size x, 1 / (x * y)
     std::vector<Target> targets;
     // Out-of-window ray cells (rare): deduplicated in key sets.
     octomap::KeySet out_hits, out_misses;
@@ -794,13 +797,10 @@ class OccupancyMapImpl {
     scan->origin = origin;
     scan->origin_cell = IndexOf(origin);
     scan->max_range_m = config_.max_range_m;
-    scan->inv_nx = 1.0 / w_.size_.x();
-    scan->inv_nxy = 1.0 / (static_cast<double>(w_.size_.x()) * w_.size_.y());
     scan->last_cell = Index3::Constant(std::numeric_limits<int>::min());
     for (int i = 0; i < 3; ++i) {
       const int n = w_.size_[i];
       scan->window_wrap[i] = LocalWindow::Wrap(w_.origin_[i], n);
-      scan->origin_wrap[i] = LocalWindow::Wrap(scan->origin_cell[i], n);
       scan->fast_lo[i] = std::max(w_.origin_[i], bound_lo_[i]);
       const int hi = std::min(w_.origin_[i] + n - 1, bound_hi_[i]);
       scan->fast_extent[i] =
@@ -808,11 +808,8 @@ class OccupancyMapImpl {
               ? static_cast<unsigned>(hi - scan->fast_lo[i] + 1)
               : 0u;
     }
-    scan->origin_slot =
-        scan->origin_wrap[0] +
-        int64_t{w_.size_.x()} * (scan->origin_wrap[1] +
-                                 int64_t{w_.size_.y()} * scan->origin_wrap[2]);
-    scan->targets.reserve(num_points / 4);
+    // About a third of a depth image's pixels become rays.
+    scan->targets.reserve(num_points / 2);
     // Endpoint cells outside the window: open-addressing set, entries
     // (generation << 48) | packed key, so it is never cleared between scans.
     // Starts small (it is probed once per far endpoint, and a table that
@@ -973,30 +970,24 @@ class OccupancyMapImpl {
   // mark array is the only memory most steps touch.
   void CastRay(const Target& t, Scan* scan) {
     const Index3& oc = scan->origin_cell;
-    GridRay ray(scan->origin, t.end, oc, t.cell, res_);
-    // Cells after the origin cell to visit (the target cell is excluded).
-    const int n_cells = ray.num_steps() - 1;
+    // Cells after the origin cell to visit (the target cell is excluded):
+    // the walk takes |target - origin| steps per axis.
+    const int n_cells = (t.cell - oc).cwiseAbs().sum() - 1;
     if (n_cells < 0) return;
     const int stop_after = config_.free_ray_stop_after_seen_cells;
     if (stop_after > 0 && CastRayFastBack(t, stop_after, scan)) return;
+    const GridRay ray(scan->origin, t.end, oc, t.cell, res_);
     if (CastRayFast(ray, t.cell, n_cells, scan)) return;
 
-    const int nx = w_.size_.x(), ny = w_.size_.y(), nz = w_.size_.z();
     const int* lo = scan->fast_lo;
     const unsigned* extent = scan->fast_extent;
-    const int64_t stride_y = nx;
-    const int64_t stride_z = int64_t{nx} * ny;
     int gx = oc.x(), gy = oc.y(), gz = oc.z();
-    int wx = scan->origin_wrap[0], wy = scan->origin_wrap[1],
-        wz = scan->origin_wrap[2];
-    int64_t slot = scan->origin_slot;
     const int sx = ray.step(0), sy = ray.step(1), sz = ray.step(2);
     int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
     const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
     int left_x = ray.left(0), left_y = ray.left(1), left_z = ray.left(2);
     uint64_t* const seen = w_.seen_bits_.data();
 
-    const int64_t slot_step[3] = {sx, sy * stride_y, sz * stride_z};
     for (int k = 0; k <= n_cells; ++k) {
       if (k > 0) {
         // GridRay::Next written out with scalar state.
@@ -1005,33 +996,18 @@ class OccupancyMapImpl {
         gx += bx ? sx : 0;
         gy += by ? sy : 0;
         gz += bz ? sz : 0;
-        wx += bx ? sx : 0;
-        wy += by ? sy : 0;
-        wz += bz ? sz : 0;
-        slot += slot_step[dim];
         left_x -= bx;
         left_y -= by;
         left_z -= bz;
         tx = bx ? (left_x == 0 ? GridRay::kNever : tx + dx) : tx;
         ty = by ? (left_y == 0 ? GridRay::kNever : ty + dy) : ty;
         tz = bz ? (left_z == 0 ? GridRay::kNever : tz + dz) : tz;
-        // Ring-buffer wrap (rare).
-        if (static_cast<unsigned>(wx) >= static_cast<unsigned>(nx) ||
-            static_cast<unsigned>(wy) >= static_cast<unsigned>(ny) ||
-            static_cast<unsigned>(wz) >= static_cast<unsigned>(nz)) {
-          wx = LocalWindow::Wrap(wx, nx);
-          wy = LocalWindow::Wrap(wy, ny);
-          wz = LocalWindow::Wrap(wz, nz);
-          slot = wx + stride_y * wy + stride_z * wz;
-        }
       }
       if (static_cast<unsigned>(gx - lo[0]) < extent[0] &&
           static_cast<unsigned>(gy - lo[1]) < extent[1] &&
           static_cast<unsigned>(gz - lo[2]) < extent[2]) {
-        if (!TestAndSetBit(seen, MarkIndex(Index3(gx, gy, gz) - w_.origin_))) {
-          continue;
-        }
-        MissWindowCell(gx, gy, gz, slot, scan);
+        // Its miss is fused by FuseFreedCells.
+        SetBit(seen, MarkIndex(Index3(gx, gy, gz) - w_.origin_));
       } else {
         MissOutsideFastBox(gx, gy, gz, scan);
       }
@@ -1068,12 +1044,9 @@ class OccupancyMapImpl {
     int seen = 0;
     for (int left = num_steps; left > 0; --left) {
       walk.Step();
-      if (!TestAndSetBit(seen_bits, walk.index)) {
-        if (++seen >= stop_after) break;
-        continue;
-      }
-      seen = 0;
-      FastMiss(static_cast<uint32_t>(walk.index), scan);
+      // A new cell (its miss is fused by FuseFreedCells) resets the count.
+      seen = TestAndSetBit(seen_bits, walk.index) ? 0 : seen + 1;
+      if (seen >= stop_after) break;
     }
     return true;
   }
@@ -1172,16 +1145,6 @@ class OccupancyMapImpl {
     return local.x() + int64_t{w_.size_.x()} *
                            (local.y() + int64_t{w_.size_.y()} * local.z());
   }
-  // Ring-buffer slot of a window cell from its local index, without
-  // divisions (scan->window_wrap = Wrap(window origin)).
-  int64_t SlotOfLocal(int lx, int ly, int lz, const Scan& scan) const {
-    int w[3] = {lx + scan.window_wrap[0], ly + scan.window_wrap[1],
-                lz + scan.window_wrap[2]};
-    for (int i = 0; i < 3; ++i) {
-      if (w[i] >= w_.size_[i]) w[i] -= w_.size_[i];
-    }
-    return w[0] + int64_t{w_.size_.x()} * (w[1] + int64_t{w_.size_.y()} * w[2]);
-  }
 
   // CastRay's common case, the same walk with less work per step. Applies
   // when (1) every cell of the walk is in the window and in bounds: the walk
@@ -1193,9 +1156,8 @@ class OccupancyMapImpl {
   // and the checked walk runs). Under (2) GridRay's per-axis step counting
   // never triggers, so the walk is the argmin over the three crossing
   // parameters alone; under (1) it needs no bounds or wrap tests. The walk
-  // tracks only a pointer into the marks (per-axis strides); the cell and
-  // its ring-buffer slot are decoded only for the cells that get a miss
-  // (about 5 % of the steps, FastMiss). Returns false (having
+  // tracks only an index into the marks (per-axis strides) and marks the
+  // cells it crosses; FuseFreedCells decodes them. Returns false (having
   // touched nothing) when it does not apply.
   bool CastRayFast(const GridRay& ray, const Index3& target, int n_cells,
                    Scan* scan) {
@@ -1212,48 +1174,55 @@ class OccupancyMapImpl {
       }
     }
     // The loop keeps only the marks index and the crossing state live (so
-    // it stays in registers); the cell of a new free cell is decoded from
-    // its marks index in FastMiss.
+    // it stays in registers); FuseFreedCells fuses the cells it marks.
     FastWalk walk(ray, MarkIndex(oc - w_.origin_), w_.size_);
     uint64_t* const seen_bits = w_.seen_bits_.data();
     for (int left = n_cells;; --left) {
-      if (TestAndSetBit(seen_bits, walk.index)) {  // rare: a new free cell
-        FastMiss(static_cast<uint32_t>(walk.index), scan);
-      }
+      SetBit(seen_bits, walk.index);
       if (left == 0) break;
       walk.Step();
     }
     return true;
   }
-  // n / d for 0 <= n < 2^27 and d > 0, with inv_d = 1.0 / d: a multiply
-  // and a correction instead of an integer division (several times the
-  // latency), which FastMiss would need twice per new free cell.
-  static int DivideSmall(int n, int d, double inv_d) {
-    int q = static_cast<int>(n * inv_d);
-    const int r = n - q * d;
-    if (r < 0) --q;
-    if (r >= d) ++q;
-    return q;
-  }
-  // CastRayFast's miss of the window cell with marks index `idx` (window
-  // cells are < 2^27, see kMaxWindowCells).
-  [[gnu::noinline]] void FastMiss(uint32_t idx, Scan* scan) {
-    const int nx = w_.size_.x();
-    const int nxy = nx * w_.size_.y();
-    const int lz = DivideSmall(static_cast<int>(idx), nxy, scan->inv_nxy);
-    const int rem = static_cast<int>(idx) - lz * nxy;
-    const int ly = DivideSmall(rem, nx, scan->inv_nx);
-    const int lx = rem - ly * nx;
-    MissWindowCell(lx + w_.origin_.x(), ly + w_.origin_.y(),
-                   lz + w_.origin_.z(), SlotOfLocal(lx, ly, lz, *scan), scan);
+  // Step 2's misses of the window cells: every cell the walks marked in
+  // seen_bits_ except the hits (whose marks FinishScan clears first), in
+  // marks order row by row, so the cells are read almost in storage order
+  // (the ring buffer's wrap splits a row at most once per axis) instead of
+  // in the walks' scattered order. Each cell gets one miss, as before; the
+  // misses of different cells commute.
+  void FuseFreedCells(Scan* scan) {
+    const int nx = w_.size_.x(), ny = w_.size_.y(), nz = w_.size_.z();
+    const uint64_t* const bits = w_.seen_bits_.data();
+    for (int lz = 0; lz < nz; ++lz) {
+      const int64_t slot_z =
+          int64_t{nx} * ny * LocalWindow::Wrap(lz + scan->window_wrap[2], nz);
+      for (int ly = 0; ly < ny; ++ly) {
+        const int64_t row = MarkIndex(Index3(0, ly, lz));
+        const int64_t slot_row =
+            slot_z +
+            int64_t{nx} * LocalWindow::Wrap(ly + scan->window_wrap[1], ny);
+        // Bits [row, row + nx) of the marks, a word at a time.
+        for (int64_t i = row; i < row + nx;) {
+          const int shift = static_cast<int>(i & 63);
+          uint64_t word = bits[i >> 6] >> shift;
+          const int64_t span = std::min<int64_t>(64 - shift, row + nx - i);
+          if (span < 64) word &= (uint64_t{1} << span) - 1;
+          while (word != 0) {
+            const int lx = static_cast<int>(i - row) + __builtin_ctzll(word);
+            word &= word - 1;
+            int wx = lx + scan->window_wrap[0];
+            if (wx >= nx) wx -= nx;
+            ++scan->stats.free_updates;
+            FuseWindowCell(w_.origin_ + Index3(lx, ly, lz), slot_row + wx,
+                           miss_);
+          }
+          i += span;
+        }
+      }
+    }
   }
 
-  // The rare parts of CastRay, kept out of its loop.
-  [[gnu::noinline]] void MissWindowCell(int gx, int gy, int gz, int64_t slot,
-                                        Scan* scan) {
-    ++scan->stats.free_updates;
-    FuseWindowCell(Index3(gx, gy, gz), slot, miss_);
-  }
+  // The rare part of CastRay's checked walk, kept out of its loop.
   [[gnu::noinline]] void MissOutsideFastBox(int gx, int gy, int gz,
                                             Scan* scan) {
     const Index3 cell(gx, gy, gz);
@@ -1266,6 +1235,15 @@ class OccupancyMapImpl {
   void FinishScan(Scan* scan) {
     scan->stats.rays = static_cast<int>(scan->targets.size());
     for (const Target& t : scan->targets) CastRay(t, scan);
+    // The window hits' marks (set by AddEndpointCell, so no ray freed them)
+    // go: the marks left are the cells to free.
+    for (const Target& t : scan->targets) {
+      if (t.hit && w_.Contains(t.cell)) {
+        const int64_t i = MarkIndex(t.cell - w_.origin_);
+        w_.seen_bits_[i >> 6] &= ~(uint64_t{1} << (i & 63));
+      }
+    }
+    FuseFreedCells(scan);
     for (const Target& t : scan->targets) {
       if (!t.hit) continue;
       ++scan->stats.occupied_updates;

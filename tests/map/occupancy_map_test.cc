@@ -12,6 +12,7 @@
 #include <limits>
 #include <random>
 #include <string>
+#include <unordered_set>
 #include <vector>
 
 #include "tests/map/corridor_scene.h"
@@ -292,6 +293,61 @@ TEST(MapInsert, AgreesWithOctomapOnCorridorFrames) {
   const mt::Agreement a = mt::CompareWithPeer(map, *peer);
   EXPECT_GT(a.touched, 20000);
   EXPECT_GE(a.percent(), 99.0) << a.agree << " of " << a.touched;
+}
+
+// With the early ray stop off, where the window lies changes nothing: a
+// map whose window is centred on each frame's sensor and one whose window is
+// moved off it (origins that are not multiples of the size, so the ring
+// buffer wraps inside the frustum and the storage-order fusion of the freed
+// cells has to undo the wrap; rays leaving the window take the octree path)
+// hold bit-identical log-odds in every cell after the same frames. Both
+// agree with OctoMap's insertPointCloud(discretize=true) on >= 99.9% of the
+// cells (the rest: max-range cuts OctoMap computes in float).
+TEST(MapInsert, WithoutEarlyStopTheWindowPlacementChangesNoCell) {
+  OccupancyMapConfig config;
+  config.free_ray_stop_after_seen_cells = 0;
+  OccupancyMap centred(config), offset(config);
+  auto peer = mt::MakePeerTree(config);
+  int wrapped = 0;
+  for (int i = 0; i < 8; ++i) {
+    const mt::CorridorFrame f = mt::MakeCorridorFrame(i, 160, 120);
+    const Vector3d o = f.T_world_camera.translation();
+    centred.MoveWindowTo(o, true);
+    offset.MoveWindowTo(o + Vector3d(3.3 + 0.1 * i, -0.2 * i - 3.0, 0.75),
+                        true);
+    const Index3 origin = offset.window().origin();
+    const Index3 size = offset.window().size();
+    for (int k = 0; k < 3; ++k) {
+      wrapped += (origin[k] % size[k] + size[k]) % size[k] != 0;
+    }
+    ASSERT_TRUE(centred.InsertDepthImage(View(f), f.T_world_camera).ok());
+    ASSERT_TRUE(offset.InsertDepthImage(View(f), f.T_world_camera).ok());
+    peer->insertPointCloud(
+        mt::ToOctomapCloud(mt::FrameToCloud(f, config.max_range_m)),
+        octomap::point3d(o.x(), o.y(), o.z()), config.max_range_m,
+        /*lazy_eval=*/false, /*discretize=*/true);
+  }
+  EXPECT_EQ(wrapped, 24);
+  const octomap::OcTree& tree_a = centred.octree();  // synced
+  const octomap::OcTree& tree_b = offset.octree();
+  // Every finest cell either map holds (pruned leaves expanded).
+  std::unordered_set<uint64_t> cells;
+  mt::CollectCells(tree_a, &cells);
+  mt::CollectCells(tree_b, &cells);
+  for (const uint64_t packed : cells) {
+    const octomap::OcTreeKey key(uint16_t(packed >> 32),
+                                 uint16_t((packed >> 16) & 0xffff),
+                                 uint16_t(packed & 0xffff));
+    const octomap::OcTreeNode* a = tree_a.search(key);
+    const octomap::OcTreeNode* b = tree_b.search(key);
+    ASSERT_EQ(a == nullptr, b == nullptr) << packed;
+    if (a != nullptr) ASSERT_EQ(a->getLogOdds(), b->getLogOdds()) << packed;
+  }
+  EXPECT_GT(cells.size(), 20000u);
+  for (OccupancyMap* map : {&centred, &offset}) {
+    const mt::Agreement a = mt::CompareWithPeer(*map, *peer);
+    EXPECT_GE(a.percent(), 99.9) << a.agree << " of " << a.touched;
+  }
 }
 
 // --- Window and octree
