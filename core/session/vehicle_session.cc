@@ -635,12 +635,20 @@ absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,
           map_, active_->trajectory, t_cur, config_.occlusion.evaluation_dt_s);
       const bool ended = state.stamp_s - active_->start_stamp_s >=
                          active_->trajectory.Duration();
-      const bool near_goal = to_goal <= config_.no_replan_goal_distance_m;
+      // Progress and the distance to the goal are measured on the active
+      // trajectory at the current time, as EGO-Planner's replan rule does
+      // (its EXEC_TRAJ state evaluates the trajectory at t_cur): a vehicle
+      // that lags its trajectory (open-loop clients, tracking error) would
+      // otherwise trigger a replan from the same trajectory every cycle.
+      // With perfect tracking both are the reported position.
+      const Vector3d on_trajectory = active_->trajectory.Position(t_cur);
+      const bool near_goal =
+          (on_trajectory - *goal_).norm() <= config_.no_replan_goal_distance_m;
       if (hit) {
         Replan(state, DecisionKind::kReplanCollision, hit, log);
       } else if (ended) {
         Replan(state, DecisionKind::kReplanPeriodic, std::nullopt, log);
-      } else if (!near_goal && (state.p - active_->planned_from).norm() >=
+      } else if (!near_goal && (on_trajectory - active_->planned_from).norm() >=
                                    config_.replan_distance_m) {
         Replan(state, DecisionKind::kReplanPeriodic, std::nullopt, log);
       }

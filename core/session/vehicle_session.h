@@ -12,7 +12,8 @@
 //  - kOptimistic: the initial planner alone with EGO-Planner's replanning
 //    cycle: replan from the active trajectory's state at the current time
 //    when it collides with a known occupied cell, or after flying
-//    replan_distance_m since the last plan (not near the goal); when a
+//    replan_distance_m since the last plan (not near the goal; both
+//    measured on the active trajectory at the current time); when a
 //    replan fails with the collision closer than emergency_horizon_s, brake
 //    to a stop (emergency stop) and plan again from rest.
 //  - kConservative: the same with unknown cells treated as occupied.

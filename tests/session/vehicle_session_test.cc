@@ -156,6 +156,51 @@ TEST(VehicleSessionTest, OptimisticReplansWhenANewObstacleBlocksTheTrajectory) {
   }
 }
 
+// The periodic replan counts the progress along the active trajectory
+// (EGO-Planner's rule), not the reported position: a vehicle that reports
+// positions a second behind its trajectory gets a replan every
+// replan_distance_m of trajectory, not one every cycle from the same
+// trajectory.
+TEST(VehicleSessionTest, PeriodicReplanCountsProgressAlongTheTrajectory) {
+  SessionConfig config = WallWorldConfig(PlannerMode::kOptimistic);
+  auto s = VehicleSession::Create(config);
+  ASSERT_TRUE(s.ok());
+  VehicleSession& session = **s;
+  map::OccupancyMap& m = session.mutable_map();
+  m.MoveWindowTo(Vector3d(0, 0, 1), true);
+  m.SetRegion(AlignedBox3d(Vector3d(-1.5, -3, 0.2), Vector3d(6, 3, 2.5)),
+              map::CellState::kFree);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(11, 0, 1)).ok());
+  // The vehicle reports where its trajectory was 1 s earlier.
+  std::vector<trajectory::PiecewiseTrajectory> flown = {
+      *session.active_trajectory()};
+  std::vector<double> starts = {0.0};
+  Vector3d last_start = session.active_trajectory()->Position(0.0);
+  int periodic = 0;
+  for (int k = 1; k <= 30; ++k) {
+    const double t = 0.1 * k;
+    const double lagged = std::max(0.0, t - 1.0);
+    size_t i = starts.size() - 1;
+    while (i > 0 && starts[i] > lagged) --i;
+    const Vector3d p = flown[i].Position(lagged - starts[i]);
+    absl::StatusOr<StepResult> step = session.Step(nullptr, At(p, t));
+    ASSERT_TRUE(step.ok()) << step.status();
+    for (const DecisionRecord& d : step->decisions) {
+      if (d.kind != DecisionKind::kReplanPeriodic) continue;
+      ++periodic;
+      const Vector3d start = step->trajectory.Position(0.0);
+      EXPECT_GE((start - last_start).norm(), config.replan_distance_m - 1e-6)
+          << "t=" << t << " " << d.detail;
+      last_start = start;
+      flown.push_back(step->trajectory);
+      starts.push_back(step->trajectory_start_stamp_s);
+    }
+  }
+  EXPECT_GE(periodic, 2);
+  EXPECT_LE(periodic, 6);
+}
+
 TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
   auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
   ASSERT_TRUE(s.ok());
