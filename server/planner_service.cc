@@ -316,9 +316,14 @@ namespace {
 
 // The calls whose answer flies a vehicle run before map updates and
 // lifecycle calls of other vehicles (WorkerPool::Priority).
+// Planning calls, and the lifecycle calls that bracket them (rare and
+// short: a CreateVehicle served late under load made every call of the new
+// vehicle fail NOT_FOUND; a late DeleteVehicle holds its map), run before
+// map updates and the rest.
 WorkerPool::Priority PriorityOf(absl::string_view rpc) {
   return rpc == "Step" || rpc == "PlanInitial" || rpc == "ClassifyOcclusion" ||
-                 rpc == "GetBestCandidate"
+                 rpc == "GetBestCandidate" || rpc == "CreateVehicle" ||
+                 rpc == "DeleteVehicle"
              ? WorkerPool::Priority::kPlanning
              : WorkerPool::Priority::kNormal;
 }
@@ -383,9 +388,12 @@ grpc::ServerUnaryReactor* PlannerService::CreateVehicle(
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
   absl::Status status = ValidateVehicleId(request->vehicle_id());
   if (status.ok()) status = CheckRouting(*ctx, request->vehicle_id());
-  if (status.ok() && !pool_->Submit([this, ctx, reactor, request, response] {
-        DoCreateVehicle(ctx, reactor, request, response, /*attempt=*/0);
-      })) {
+  if (status.ok() && !pool_->Submit(
+                         [this, ctx, reactor, request, response] {
+                           DoCreateVehicle(ctx, reactor, request, response,
+                                           /*attempt=*/0);
+                         },
+                         PriorityOf("CreateVehicle"))) {
     status = absl::UnavailableError("the server is shutting down");
   }
   if (!status.ok()) {
@@ -445,11 +453,13 @@ void PlannerService::DoCreateVehicle(grpc::CallbackServerContext* ctx,
     existing = inserted->entry;  // created concurrently by another call
   }
   SerialQueue& queue = *existing->queue;
-  queue.Submit([this, ctx, reactor, request, response, existing,
-                requested = std::move(requested), attempt]() mutable {
-    CompareWithExisting(ctx, reactor, request, response, std::move(existing),
-                        std::move(requested), attempt);
-  });
+  queue.Submit(
+      [this, ctx, reactor, request, response, existing,
+       requested = std::move(requested), attempt]() mutable {
+        CompareWithExisting(ctx, reactor, request, response,
+                            std::move(existing), std::move(requested), attempt);
+      },
+      PriorityOf("CreateVehicle"));
 }
 
 void PlannerService::CompareWithExisting(

@@ -283,6 +283,43 @@ TEST_F(QueuedDeadlineTest, ExpiredWhileQueuedDoesNothing) {
   EXPECT_EQ(list.vehicles_size(), 1);  // "late" was not created
 }
 
+// Lifecycle calls run at planning priority: a CreateVehicle that arrives
+// behind map updates of three other vehicles (each in its own vehicle
+// queue, so all three wait in the pool) is served before them. First in,
+// first out it would complete last.
+TEST_F(QueuedDeadlineTest, CreateVehicleRunsBeforeQueuedMapUpdates) {
+  const std::vector<std::string> ids = {"uav1", "uav2", "uav3"};
+  ASSERT_TRUE(server_->Create("uav2", WallWorldConfig()).ok());
+  ASSERT_TRUE(server_->Create("uav3", WallWorldConfig()).ok());
+  OccupyTheWorker();
+  std::atomic<int> completed{0};
+  std::vector<int> update_rank(ids.size(), -1);
+  std::vector<std::thread> callers;
+  for (size_t i = 0; i < ids.size(); ++i) {
+    callers.emplace_back([&, i] {
+      v1::UpdateMapRequest r = WallUpdate(ids[i], 3.5, kStart, 1.0);
+      *r.mutable_point_cloud() = testing::WallCloud(3.5, kStart, 0.02);
+      grpc::ClientContext ctx;
+      testing::Prepare(&ctx, "", absl::Seconds(30));
+      v1::UpdateMapResponse response;
+      const grpc::Status status = server_->stub().UpdateMap(&ctx, r, &response);
+      EXPECT_TRUE(status.ok()) << status.error_message();
+      update_rank[i] = completed++;
+    });
+  }
+  absl::SleepFor(absl::Milliseconds(200));  // order only: updates first
+  int create_rank = -1;
+  callers.emplace_back([&] {
+    const grpc::Status status = server_->Create("late", WallWorldConfig());
+    EXPECT_TRUE(status.ok()) << status.error_message();
+    create_rank = completed++;
+  });
+  ReleaseTheWorker();
+  for (std::thread& t : callers) t.join();
+  EXPECT_LT(create_rank, 3);
+  EXPECT_EQ(server_->server().num_vehicles(), 4);
+}
+
 TEST_F(QueuedDeadlineTest, CancelledWhileQueuedDoesNothing) {
   OccupyTheWorker();
   grpc::ClientContext ctx;
