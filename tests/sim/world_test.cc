@@ -322,7 +322,10 @@ TEST_P(WorldRandomVoxelsTest, AgreesWithTheVoxelsAsBoxes) {
   for (int i = 0; i < 150; ++i) {
     tree.updateNode(octomap::point3d(coord(rng), coord(rng), coord(rng)), true);
   }
-  const std::string path = ::testing::TempDir() + "/world_random_voxels.bt";
+  // One file per resolution: ctest runs the instances in parallel.
+  const std::string path = ::testing::TempDir() + "/world_random_voxels_" +
+                           std::to_string(static_cast<int>(res * 1000)) +
+                           "mm.bt";
   ASSERT_TRUE(tree.writeBinary(path));
   absl::StatusOr<World> voxel_world =
       World::FromScenario(ScenarioWithMap(path), "");
