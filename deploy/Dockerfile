@@ -44,10 +44,11 @@ FROM debian:12-slim AS runtime
 #   libabsl20220623    Abseil
 #   liboctomap1.9      OctoMap (liboctomath)
 #   libcpp-httplib0.11 the Prometheus endpoint (--metrics_listen)
+#   libtcmalloc-minimal4 gperftools' TCMalloc, the server's allocator
 RUN apt-get update \
  && apt-get install -y --no-install-recommends \
       libgrpc++1.51 libprotobuf32 libabsl20220623 liboctomap1.9 \
-      libcpp-httplib0.11 \
+      libcpp-httplib0.11 libtcmalloc-minimal4 \
  && rm -rf /var/lib/apt/lists/*
 
 COPY --from=build /src/build/bin/blindspot-server /usr/local/bin/blindspot-server

@@ -12,6 +12,7 @@ PACKAGES=(
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   grpc-proto python3-grpcio python3-protobuf python3-pytest python3-yaml
   libcpp-httplib-dev
+  libgoogle-perftools-dev
   clang-format
   haproxy
   openssl

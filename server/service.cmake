@@ -36,3 +36,13 @@ endif()
 add_executable(blindspot-server main.cc)
 target_link_libraries(blindspot-server PRIVATE blindspot_server
   absl::flags absl::flags_parse absl::flags_usage absl::time)
+# gperftools' TCMalloc (Debian libgoogle-perftools-dev) as the server's
+# allocator: the octree allocates a node per cell written back and frees
+# whole trees on DeleteVehicle; 4% less server CPU at 30 vehicles
+# (docs/BENCHMARKS.md). Not with the sanitizers, which bring their own.
+find_library(BLINDSPOT_TCMALLOC_LIB NAMES tcmalloc_minimal)
+if(BLINDSPOT_TCMALLOC_LIB AND NOT BLINDSPOT_SANITIZE)
+  target_link_libraries(blindspot-server PRIVATE ${BLINDSPOT_TCMALLOC_LIB})
+else()
+  message(STATUS "blindspot-server: glibc malloc (tcmalloc_minimal not used)")
+endif()
