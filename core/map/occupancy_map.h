@@ -60,8 +60,9 @@ struct OccupancyMapConfig {
   Eigen::Vector3d window_size_m{12.0, 12.0, 4.0};
   // The window re-centres on the vehicle when the vehicle is farther than
   // this from the window centre in any axis, metres (hysteresis, so the
-  // window does not scroll on every cell the vehicle crosses).
-  double window_recenter_distance_m = 1.0;
+  // window does not scroll on every cell the vehicle crosses). A scroll's
+  // cost grows with it: 1 m wrote and loaded ~48,000 cells in one update.
+  double window_recenter_distance_m = 0.25;
   // Log-odds fusion; OctoMap's defaults.
   double prob_hit = 0.7;
   double prob_miss = 0.4;

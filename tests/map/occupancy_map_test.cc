@@ -341,7 +341,9 @@ TEST(MapInsert, WithoutEarlyStopTheWindowPlacementChangesNoCell) {
     const octomap::OcTreeNode* a = tree_a.search(key);
     const octomap::OcTreeNode* b = tree_b.search(key);
     ASSERT_EQ(a == nullptr, b == nullptr) << packed;
-    if (a != nullptr) ASSERT_EQ(a->getLogOdds(), b->getLogOdds()) << packed;
+    if (a != nullptr) {
+      ASSERT_EQ(a->getLogOdds(), b->getLogOdds()) << packed;
+    }
   }
   EXPECT_GT(cells.size(), 20000u);
   for (OccupancyMap* map : {&centred, &offset}) {
@@ -470,10 +472,15 @@ TEST(MapWindow, AfterRandomInsertsAndScrollsWindowAgreesWithOctree) {
 }
 
 TEST(MapWindow, MoveWindowHysteresis) {
-  OccupancyMap map(OccupancyMapConfig{});
-  EXPECT_FALSE(map.MoveWindowTo(Vector3d(0.9, -0.9, 0.9)));
-  EXPECT_TRUE(map.MoveWindowTo(Vector3d(1.2, 0.0, 0.0)));
-  EXPECT_NEAR(map.WindowCenter().x(), 1.2, 0.05 + 1e-9);
+  const OccupancyMapConfig config;
+  const double h = config.window_recenter_distance_m;
+  OccupancyMap map(config);
+  const Vector3d c = map.WindowCenter();
+  // Within the hysteresis in every axis: no scroll; beyond it in one: the
+  // window re-centres on the position (to a cell).
+  EXPECT_FALSE(map.MoveWindowTo(c + Vector3d(0.9 * h, -0.9 * h, 0.9 * h)));
+  EXPECT_TRUE(map.MoveWindowTo(c + Vector3d(h + 0.2, 0.0, 0.0)));
+  EXPECT_NEAR(map.WindowCenter().x(), c.x() + h + 0.2, 0.05 + 1e-9);
   EXPECT_TRUE(map.MoveWindowTo(Vector3d(1.5, 0.0, 0.0), /*force=*/true));
   const Eigen::AlignedBox3d b = map.WindowBounds();
   EXPECT_NEAR(b.sizes().x(), 12.0, 1e-9);
