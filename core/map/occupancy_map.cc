@@ -18,7 +18,8 @@
 //     hit. Cells outside the bounds are never touched. The walks only mark
 //     the window cells they free (LocalWindow::seen_bits_); the misses are
 //     fused after the last ray, in storage order (FuseFreedCells).
-//  3. Hits are applied to the hit targets.
+//  3. Hits are applied to the hit targets (before the window misses of
+//     step 2: the two sets of cells are disjoint).
 //  Cells outside the window (rare with the default window and range) are
 //  collected in octomap::KeySets and fused into the octree directly.
 //
@@ -95,11 +96,11 @@ constexpr double kMillimetresPerMetre = 1000.0;
 // and endpoint_bits_ (an endpoint of this scan fell in it), cleared at the
 // start of each scan. One bit per cell keeps a scan's marks in the core's
 // L2 (72 KB each for the default window) when many vehicles share it.
-inline bool TestBit(const uint64_t* bits, int64_t i) {
-  return (bits[i >> 6] >> (i & 63)) & 1u;
-}
 inline void SetBit(uint64_t* bits, int64_t i) {
   bits[i >> 6] |= uint64_t{1} << (i & 63);
+}
+inline void ClearBit(uint64_t* bits, int64_t i) {
+  bits[i >> 6] &= ~(uint64_t{1} << (i & 63));
 }
 // Sets bit i; returns whether it was clear.
 inline bool TestAndSetBit(uint64_t* bits, int64_t i) {
@@ -1235,19 +1236,15 @@ class OccupancyMapImpl {
   void FinishScan(Scan* scan) {
     scan->stats.rays = static_cast<int>(scan->targets.size());
     for (const Target& t : scan->targets) CastRay(t, scan);
-    // The window hits' marks (set by AddEndpointCell, so no ray freed them)
-    // go: the marks left are the cells to free.
-    for (const Target& t : scan->targets) {
-      if (t.hit && w_.Contains(t.cell)) {
-        const int64_t i = MarkIndex(t.cell - w_.origin_);
-        w_.seen_bits_[i >> 6] &= ~(uint64_t{1} << (i & 63));
-      }
-    }
-    FuseFreedCells(scan);
+    // Hits, then the misses: no ray freed a hit cell (AddEndpointCell
+    // marked it first), so the two sets are disjoint and their order does
+    // not matter. A window hit's mark goes with its hit, so the marks left
+    // are the cells FuseFreedCells frees.
     for (const Target& t : scan->targets) {
       if (!t.hit) continue;
       ++scan->stats.occupied_updates;
       if (w_.Contains(t.cell)) {
+        ClearBit(w_.seen_bits_.data(), MarkIndex(t.cell - w_.origin_));
         FuseWindowCell(t.cell, w_.Slot(t.cell), hit_);
       } else {
         ResolvePending(KeyOf(t.cell));
@@ -1255,6 +1252,7 @@ class OccupancyMapImpl {
         w_.octree_inner_stale_ = true;
       }
     }
+    FuseFreedCells(scan);
     for (const octomap::OcTreeKey& key : scan->out_misses) {
       if (scan->out_hits.count(key)) continue;
       ++scan->stats.free_updates;

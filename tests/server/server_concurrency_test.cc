@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -359,14 +360,22 @@ TEST(WorkerPoolTest, SerialQueueRunsInOrderOneAtATime) {
   for (int i = 0; i < kTasks; ++i) EXPECT_EQ(order[i], i);
 }
 
-TEST(WorkerPoolTest, PlanningTasksRunBeforeOlderNormalOnes) {
-  WorkerPool pool(1);
-  absl::Notification started, release;
-  ASSERT_TRUE(pool.Submit([&] {
-    started.Notify();
+// Returns once the only worker of `pool` runs a task that waits for
+// `release`, so that what is submitted next waits in the queue.
+void OccupyTheOnlyWorker(WorkerPool& pool, absl::Notification& release) {
+  // Shared: the task may still be inside Notify() when the wait returns.
+  auto started = std::make_shared<absl::Notification>();
+  ASSERT_TRUE(pool.Submit([started, &release] {
+    started->Notify();
     release.WaitForNotification();
   }));
-  ASSERT_TRUE(started.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  ASSERT_TRUE(started->WaitForNotificationWithTimeout(absl::Seconds(30)));
+}
+
+TEST(WorkerPoolTest, PlanningTasksRunBeforeOlderNormalOnes) {
+  WorkerPool pool(1);
+  absl::Notification release;
+  ASSERT_NO_FATAL_FAILURE(OccupyTheOnlyWorker(pool, release));
   absl::Mutex mu;
   std::vector<std::string> order;
   auto record = [&](std::string name) {
@@ -391,12 +400,8 @@ TEST(WorkerPoolTest, PlanningTasksRunBeforeOlderNormalOnes) {
 
 TEST(WorkerPoolTest, SerialQueueKeepsItsOrderAndInheritsPriority) {
   WorkerPool pool(1);
-  absl::Notification started, release;
-  ASSERT_TRUE(pool.Submit([&] {
-    started.Notify();
-    release.WaitForNotification();
-  }));
-  ASSERT_TRUE(started.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  absl::Notification release;
+  ASSERT_NO_FATAL_FAILURE(OccupyTheOnlyWorker(pool, release));
   absl::Mutex mu;
   std::vector<std::string> order;
   absl::Notification all_ran;
