@@ -1,7 +1,9 @@
 #include "core/sim/world.h"
 
 #include <octomap/OcTree.h>
+#include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <optional>
@@ -127,6 +129,34 @@ TEST(WorldBoxes, AccessorsAndScenario) {
 
 constexpr double kRes = 0.1;
 
+// A temp file name of this process and test: ctest runs the tests of one
+// binary as parallel processes, and other checkouts may run at once.
+std::string TempFileName(const std::string& name) {
+  const ::testing::TestInfo* test =
+      ::testing::UnitTest::GetInstance()->current_test_info();
+  std::string out = std::to_string(getpid()) + "_" + test->test_suite_name() +
+                    "." + test->name() + "_" + name;
+  // Parameterised tests' names hold '/'.
+  std::replace(out.begin(), out.end(), '/', '_');
+  return out;
+}
+// Removes the files TempPath named when the test binary ends.
+class TempFiles : public ::testing::Environment {
+ public:
+  void TearDown() override {
+    for (const std::string& path : paths) std::remove(path.c_str());
+  }
+  std::vector<std::string> paths;
+};
+TempFiles* const temp_files =
+    static_cast<TempFiles*>(::testing::AddGlobalTestEnvironment(new TempFiles));
+
+std::string TempPath(const std::string& name) {
+  std::string path = ::testing::TempDir() + "/" + TempFileName(name);
+  temp_files->paths.push_back(path);
+  return path;
+}
+
 // A tree at 0.1 m: one voxel [1.0, 1.1] x [0, 0.1] x [0, 0.1], and a block
 // of 2 x 2 x 2 voxels [2.0, 2.2] x [0, 0.2] x [0, 0.2] that the tree prunes
 // into a single coarse leaf (which the world must expand).
@@ -143,7 +173,7 @@ std::string WriteTestTree(const std::string& name) {
   // A free voxel: not an obstacle.
   tree.updateNode(octomap::point3d(0.55f, 0.05f, 0.05f), false);
   tree.prune();
-  const std::string path = ::testing::TempDir() + "/" + name;
+  const std::string path = TempPath(name);
   EXPECT_TRUE(tree.writeBinary(path));
   return path;
 }
@@ -282,7 +312,8 @@ TEST(WorldVoxels, BoxesAndVoxelsCombine) {
 TEST(WorldVoxels, RelativePathIsResolvedAgainstTheScenarioDir) {
   WriteTestTree("world_relative_test.bt");
   absl::StatusOr<World> world = World::FromScenario(
-      ScenarioWithMap("world_relative_test.bt"), ::testing::TempDir());
+      ScenarioWithMap(TempFileName("world_relative_test.bt")),
+      ::testing::TempDir());
   ASSERT_TRUE(world.ok()) << world.status();
   EXPECT_TRUE(world->has_voxels());
 }
@@ -298,7 +329,7 @@ TEST(WorldVoxels, MissingMapIsNotFoundNamingThePath) {
 }
 
 TEST(WorldVoxels, UnreadableMapIsNotFound) {
-  const std::string path = ::testing::TempDir() + "/world_not_a_tree.bt";
+  const std::string path = TempPath("world_not_a_tree.bt");
   std::FILE* f = std::fopen(path.c_str(), "w");
   ASSERT_NE(f, nullptr);
   std::fputs("not an octree\n", f);
@@ -322,10 +353,7 @@ TEST_P(WorldRandomVoxelsTest, AgreesWithTheVoxelsAsBoxes) {
   for (int i = 0; i < 150; ++i) {
     tree.updateNode(octomap::point3d(coord(rng), coord(rng), coord(rng)), true);
   }
-  // One file per resolution: ctest runs the instances in parallel.
-  const std::string path = ::testing::TempDir() + "/world_random_voxels_" +
-                           std::to_string(static_cast<int>(res * 1000)) +
-                           "mm.bt";
+  const std::string path = TempPath("world_random_voxels.bt");
   ASSERT_TRUE(tree.writeBinary(path));
   absl::StatusOr<World> voxel_world =
       World::FromScenario(ScenarioWithMap(path), "");
