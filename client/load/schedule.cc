@@ -342,7 +342,11 @@ RunResult LoadRunner::Run(const std::vector<VehiclePlan>& vehicles) {
         call.index = e.index;
         call.lap = c.lap;
         call.generation = v.lap->create_t_s ? GenerationOf(e.rpc, c.lap) : 0;
-        call.stamp_s = static_cast<double>(c.lap) * v.lap->lap_s + e.t_s;
+        // A fresh vehicle per lap flies on the recording's own clock, so
+        // every lap sends the recorded stamps exactly (schedule.h).
+        call.stamp_s = v.lap->create_t_s
+                           ? e.t_s
+                           : static_cast<double>(c.lap) * v.lap->lap_s + e.t_s;
         const double intended_s = Intended(top.vehicle, c);
         const double sent_s = now;
         send_lag_.Add((sent_s - top.key_s) * 1e3);

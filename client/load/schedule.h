@@ -15,15 +15,21 @@
 //
 // A vehicle's calls follow its LapPlan lap after lap: the event at flight
 // time t of lap L is intended at phase_s + L * lap_s + t - start_t_s after
-// the run's start, and carries the stamp L * lap_s + t on the vehicle's
-// clock (strictly increasing per stream). Events at t <= start_t_s of lap 0
-// are not sent (the vehicle's setup stands for them), nor lap-start events
-// of lap 0. In the full mix every lap flies a fresh server vehicle
-// (generation L of the simulated vehicle): created during lap L - 1
-// (CreateVehicle), first used by the lap-start calls of lap L, deleted
-// (DeleteVehicle of generation L - 1) right after them; so every lap is
-// the recorded flight again, on a fresh map, and the server does exactly
-// the work the in-process flight did.
+// the run's start. Events at t <= start_t_s of lap 0 are not sent (the
+// vehicle's setup stands for them), nor lap-start events of lap 0. In the
+// full mix every lap flies a fresh server vehicle (generation L of the
+// simulated vehicle): created during lap L - 1 (CreateVehicle), first used
+// by the lap-start calls of lap L, deleted (DeleteVehicle of generation
+// L - 1) right after them. Each generation has its own clock, the recorded
+// flight's: its calls carry the stamp t, bit for bit the stamps of the
+// recorded flight, so every lap is the recorded flight again, on a fresh
+// map, and the server does exactly the work the in-process flight did.
+// (The planner is not continuous in its inputs: stamps offset by the lap,
+// L * lap_s + t, differ from t - start by rounding after the subtraction,
+// and a replan from a start state a few 1e-16 m away can re-time to
+// another duration, so from lap 1 on the server flew other trajectories
+// than the recording and replanned more.) With RPCs alone every lap
+// addresses generation 0, whose stamps go on increasing: L * lap_s + t.
 //
 // Usage:
 //   LapPlan lap = BuildLapPlan(shape, mix);
@@ -144,7 +150,9 @@ struct PlannedCall {
   int64_t lap = 0;
   // GenerationOf(rpc, lap) with fresh vehicles per lap, else 0.
   int64_t generation = 0;
-  double stamp_s = 0.0;  // on the vehicle's clock: lap * lap_s + t_s
+  // On the server vehicle's clock: t_s with a fresh vehicle per lap (the
+  // full mix), else lap * lap_s + t_s.
+  double stamp_s = 0.0;
 };
 
 // How a call ended.

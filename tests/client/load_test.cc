@@ -364,7 +364,7 @@ TEST(LoadRunnerTest, ErrorsByCode) {
   EXPECT_EQ(step.timed_calls, 6);
 }
 
-TEST(LoadRunnerTest, LapsStartFromTheVehiclesOffsetAndRestampUp) {
+TEST(LoadRunnerTest, LapsStartFromTheVehiclesOffsetOnFreshClocks) {
   LapShape shape;
   shape.frames = 3;  // 0, 1/15, 2/15
   shape.states = 3;  // 0, 0.1, 0.2
@@ -382,32 +382,39 @@ TEST(LoadRunnerTest, LapsStartFromTheVehiclesOffsetAndRestampUp) {
     r = runner.Run({{&lap, 0.1, 0.003}});
   }
   // Lap 0 after t = 0.1: U2 (0.1333), S2 (0.2), CreateVehicle of
-  // generation 1 (0.2); lap 1 (stamps from 0.3) on generation 1: U0, P0,
+  // generation 1 (0.2); lap 1 (intended from 0.3) on generation 1: U0, P0,
   // DeleteVehicle of generation 0, U1, S1, U2, S2, CreateVehicle of
-  // generation 2; lap 2 (from 0.6) up to stamp 0.747 (intended 0.65 -
-  // 0.003 + 0.1): U0, P0, DeleteVehicle of generation 1, U1, S1, U2.
+  // generation 2; lap 2 (from 0.6) up to 0.747 (0.65 - 0.003 + 0.1): U0,
+  // P0, DeleteVehicle of generation 1, U1, S1, U2. Every generation flies
+  // on its own clock: its stamps are the flight times, bit for bit.
   struct Want {
     Rpc rpc;
-    double stamp_s;
+    int64_t lap;
+    double t_s;  // flight time in the lap
     int64_t generation;
   };
+  const double u1 = 1.0 / 15, u2 = 2.0 / 15;
   const std::vector<Want> want = {
-      {Rpc::kUpdateMap, 2.0 / 15, 0},       {Rpc::kStep, 0.2, 0},
-      {Rpc::kCreateVehicle, 0.2, 1},        {Rpc::kUpdateMap, 0.3, 1},
-      {Rpc::kPlanInitial, 0.3, 1},          {Rpc::kDeleteVehicle, 0.3, 0},
-      {Rpc::kUpdateMap, 0.3 + 1.0 / 15, 1}, {Rpc::kStep, 0.4, 1},
-      {Rpc::kUpdateMap, 0.3 + 2.0 / 15, 1}, {Rpc::kStep, 0.5, 1},
-      {Rpc::kCreateVehicle, 0.5, 2},        {Rpc::kUpdateMap, 0.6, 2},
-      {Rpc::kPlanInitial, 0.6, 2},          {Rpc::kDeleteVehicle, 0.6, 1},
-      {Rpc::kUpdateMap, 0.6 + 1.0 / 15, 2}, {Rpc::kStep, 0.7, 2},
-      {Rpc::kUpdateMap, 0.6 + 2.0 / 15, 2}};
+      {Rpc::kUpdateMap, 0, u2, 0},      {Rpc::kStep, 0, 0.2, 0},
+      {Rpc::kCreateVehicle, 0, 0.2, 1}, {Rpc::kUpdateMap, 1, 0.0, 1},
+      {Rpc::kPlanInitial, 1, 0.0, 1},   {Rpc::kDeleteVehicle, 1, 0.0, 0},
+      {Rpc::kUpdateMap, 1, u1, 1},      {Rpc::kStep, 1, 0.1, 1},
+      {Rpc::kUpdateMap, 1, u2, 1},      {Rpc::kStep, 1, 0.2, 1},
+      {Rpc::kCreateVehicle, 1, 0.2, 2}, {Rpc::kUpdateMap, 2, 0.0, 2},
+      {Rpc::kPlanInitial, 2, 0.0, 2},   {Rpc::kDeleteVehicle, 2, 0.0, 1},
+      {Rpc::kUpdateMap, 2, u1, 2},      {Rpc::kStep, 2, 0.1, 2},
+      {Rpc::kUpdateMap, 2, u2, 2}};
   ASSERT_EQ(server.calls.size(), want.size());
   for (size_t i = 0; i < want.size(); ++i) {
     EXPECT_EQ(server.calls[i].rpc, want[i].rpc) << i;
-    EXPECT_NEAR(server.calls[i].stamp_s, want[i].stamp_s, 1e-12) << i;
+    EXPECT_EQ(server.calls[i].lap, want[i].lap) << i;
+    // Exactly, not near: a stamp rounded otherwise than the recording's
+    // changes the flight (schedule.h).
+    EXPECT_EQ(server.calls[i].stamp_s, want[i].t_s) << i;
     EXPECT_EQ(server.calls[i].generation, want[i].generation) << i;
-    // Intended (= sent, open loop) at stamp - 0.1 + 0.003.
-    EXPECT_NEAR(server.send_times_s[i], want[i].stamp_s - 0.1 + 0.003, 1e-12)
+    // Intended (= sent, open loop) at lap * 0.3 + t - 0.1 + 0.003.
+    EXPECT_NEAR(server.send_times_s[i],
+                want[i].lap * 0.3 + want[i].t_s - 0.1 + 0.003, 1e-12)
         << i;
   }
   EXPECT_EQ(r.rpcs.at("UpdateMap").calls, 7);
