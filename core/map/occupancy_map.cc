@@ -9,8 +9,10 @@
 //     - p outside config.bounds_m (or its cell centre outside): target
 //       without a hit;
 //     - otherwise the cell of p is a hit target.
-//     Targets are deduplicated per cell (hits and free-only targets
-//     separately) with a per-scan mark stored in the window cell.
+//     Targets are deduplicated per endpoint cell: a per-scan bit per
+//     window cell, and a table for the cells outside the window (which a
+//     depth image skips for endpoints beyond max range: those rays only
+//     free cells, and a repeat changes nothing; AddEndpointCell).
 //  2. Rays. For every target a 3D DDA runs from o to the target cell's
 //     centre (as OctoMap's discretize does) and gives every cell it crosses,
 //     except the target cell itself, one miss per scan. Cells marked as hits
@@ -863,9 +865,14 @@ class OccupancyMapImpl {
     AddEndpointCell(p, cell, scan);
   }
   // AddEndpoint after the cheap same-as-previous test; `cell` is
-  // IndexOf(p).
-  void AddEndpointCell(const Eigen::Vector3d& p, const Index3& cell,
-                       Scan* scan) {
+  // IndexOf(p). With `dedup_cut_far` false, an endpoint cell outside the
+  // window whose centre is beyond max range is not looked up in the
+  // far-endpoint table: its ray is cut and only frees cells, so casting it
+  // again changes nothing (the walk marks the same cells, or stops early on
+  // them), and the caller has already skipped the repeats it can see
+  // cheaply (a depth image: the pixels to the left and above).
+  void AddEndpointCell(const Eigen::Vector3d& p, const Index3& cell, Scan* scan,
+                       bool dedup_cut_far = true) {
     const Eigen::Vector3d& o = scan->origin;
     int64_t window_mark = -1;  // marks index when in the window
     if (!KeyInRange(cell)) {
@@ -875,19 +882,20 @@ class OccupancyMapImpl {
       scan->targets.push_back(Target{IndexOf(cut), false, cut});
       return;
     }
+    const Eigen::Vector3d centre = CenterOf(cell);
+    const Eigen::Vector3d diff = centre - o;
+    const double d2 = diff.squaredNorm();
+    const bool beyond_range = d2 > scan->max_range_m * scan->max_range_m;
     const Index3 local = cell - w_.origin_;
     if (static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
         static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
         static_cast<unsigned>(local.z()) < unsigned(w_.size_.z())) {
       window_mark = MarkIndex(local);
       if (!TestAndSetBit(w_.endpoint_bits_.data(), window_mark)) return;
-    } else if (!InsertFar(cell, scan)) {
+    } else if ((dedup_cut_far || !beyond_range) && !InsertFar(cell, scan)) {
       return;
     }
-    const Eigen::Vector3d centre = CenterOf(cell);
-    const Eigen::Vector3d diff = centre - o;
-    const double d2 = diff.squaredNorm();
-    if (d2 > scan->max_range_m * scan->max_range_m) {
+    if (beyond_range) {
       // Cut at max range: free space up to there, no hit.
       const Eigen::Vector3d cut =
           o + diff * (scan->max_range_m / std::sqrt(d2));
@@ -1907,7 +1915,8 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     for (size_t u = 0; u < width; ++u) {
       if (!fresh[u]) continue;
       impl.AddEndpointCell(Eigen::Vector3d(px[u], py[u], pz[u]),
-                           Index3(cx[u], cy[u], cz[u]), &scan);
+                           Index3(cx[u], cy[u], cz[u]), &scan,
+                           /*dedup_cut_far=*/false);
     }
     cx[-1] = cx[width - 1];
     cy[-1] = cy[width - 1];

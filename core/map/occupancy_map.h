@@ -125,7 +125,11 @@ struct DepthImageView {
 
 // What one insert did, for metrics and tests.
 struct InsertStats {
-  int rays = 0;              // rays cast (after per-voxel deduplication)
+  // Rays cast, after per-voxel deduplication of the endpoints. A depth
+  // image's endpoints outside the window and beyond max range are only
+  // deduplicated against the neighbouring pixels: such a ray only frees
+  // cells, so a repeat changes no cell (about 2 in 100,000 rays).
+  int rays = 0;
   int points_in = 0;         // points or pixels received
   int no_return = 0;         // no-return pixels / points beyond max range
   int outside_bounds = 0;    // endpoints outside the map bounds

@@ -235,7 +235,11 @@ TEST(MapInsert, DepthImageEqualsEquivalentPointCloud) {
     const auto b =
         from_cloud.InsertPointCloud(mt::FrameToCloud(f, config.max_range_m), o);
     ASSERT_TRUE(a.ok() && b.ok());
-    EXPECT_EQ(a->rays, b->rays);
+    // The depth image repeats the few cut rays whose far endpoint cell
+    // its neighbouring pixels do not share (InsertStats::rays); the cells
+    // and their updates are the same.
+    EXPECT_GE(a->rays, b->rays);
+    EXPECT_LE(a->rays - b->rays, b->rays / 100);
     EXPECT_EQ(a->no_return, b->no_return);
     EXPECT_EQ(a->occupied_updates, b->occupied_updates);
     EXPECT_EQ(a->free_updates, b->free_updates);
