@@ -23,6 +23,7 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "server/server.h"
 
@@ -80,6 +81,11 @@ constexpr absl::Duration kDrain = absl::Seconds(10);
 }  // namespace
 
 int main(int argc, char** argv) {
+  // Debian builds abseil without NDEBUG, so absl::Mutex keeps its
+  // lock-order graph for deadlock detection: every lock and every Mutex
+  // destruction (gRPC creates and destroys Mutexes per call) takes a global
+  // graph lock. A debugging aid the tests keep; off in the binary.
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   // Before any thread exists, so that every thread inherits the mask.
   sigset_t signals;
   sigemptyset(&signals);

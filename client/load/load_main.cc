@@ -34,6 +34,7 @@
 #include "absl/flags/usage.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
+#include "absl/synchronization/mutex.h"
 #include "client/load/load_generator.h"
 #include "client/load/load_report.h"
 
@@ -118,6 +119,11 @@ int Fail(int code, const std::string& message) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  // Debian builds abseil without NDEBUG, so absl::Mutex keeps its
+  // lock-order graph for deadlock detection: every lock and every Mutex
+  // destruction (gRPC creates and destroys Mutexes per call) takes a global
+  // graph lock. A debugging aid the tests keep; off in the binary.
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   absl::SetProgramUsageMessage(
       "blindspot-load --target=HOST:PORT --vehicles=N --duration_s=S "
       "[--scenario=FILE] [--step_hz=10] [--map_hz=15] [--depth=160x120] "

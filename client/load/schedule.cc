@@ -263,7 +263,11 @@ void LoadRunner::Complete(Rpc rpc, int vehicle, double intended_s,
       Push(vehicle, std::max(Intended(vehicle, c), outcome.completed_s));
     }
   }
-  cv_.SignalAll();
+  // The sending loop waits for the next intended send time; a completion
+  // concerns it only when it schedules the next call (closed loop) or ends
+  // the drain. (A wake-up per completion costs the generator CPU that the
+  // server on the same machine would otherwise have.)
+  if (options_.closed_loop || !sending_) cv_.SignalAll();
 }
 
 void LoadRunner::Report(double now) {
