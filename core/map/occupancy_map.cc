@@ -511,7 +511,17 @@ class OccupancyMapImpl {
   // part of the tree inside the box instead of one root-to-leaf search per
   // cell (most of a slab entering the window is unknown space, where the
   // walk finds nothing).
-  void LoadBox(const Index3& lo, const Index3& hi) {
+  //
+  // With `occupied`, the cells it loads as occupied are appended to it
+  // (possibly more than once, and possibly cells a later pending value
+  // overwrote: callers check the final state), so that a scroll need not
+  // scan the entering cells for them.
+  struct LoadedCell {
+    Index3 g;
+    int64_t slot;
+  };
+  void LoadBox(const Index3& lo, const Index3& hi,
+               std::vector<LoadedCell>* occupied = nullptr) {
     if ((lo.array() >= hi.array()).any()) return;
     LocalWindow::Cell* const cells = w_.cells_.data();
     ForEachInBox(lo, hi, [&](const Index3&, int64_t slot) {
@@ -539,10 +549,13 @@ class OccupancyMapImpl {
       }
       const float log_odds = it->getLogOdds();
       const uint8_t state = static_cast<uint8_t>(StateOf(log_odds));
+      const bool note =
+          occupied != nullptr && state == uint8_t(CellState::kOccupied);
       ForEachInBox(leaf_lo, leaf_hi + Index3::Ones(),
-                   [&](const Index3&, int64_t slot) {
+                   [&](const Index3& g, int64_t slot) {
                      cells[slot].log_odds = log_odds;
                      cells[slot].state = state;
+                     if (note) occupied->push_back({g, slot});
                    });
     }
     // Cells pending since an earlier scroll are newer than the octree: they
@@ -556,13 +569,17 @@ class OccupancyMapImpl {
         ++it;
         continue;
       }
-      LocalWindow::Cell& c = cells[w_.Slot(g)];
+      const int64_t slot = w_.Slot(g);
+      LocalWindow::Cell& c = cells[slot];
       if (std::isnan(it->second)) {
         c.state = uint8_t(CellState::kUnknown);
         c.log_odds = 0.0f;
       } else {
         c.log_odds = it->second;
         c.state = static_cast<uint8_t>(StateOf(it->second));
+        if (occupied != nullptr && c.state == uint8_t(CellState::kOccupied)) {
+          occupied->push_back({g, slot});
+        }
       }
       c.dirty = 1;
       w_.pending_.erase(it++);
@@ -683,16 +700,21 @@ class OccupancyMapImpl {
                    });
     }
     w_.origin_ = new_origin;
+    std::vector<LoadedCell> loaded;
     for (int b = 0; b < num_entering; ++b) {
-      LoadBox(entering[b].lo, entering[b].hi);
+      LoadBox(entering[b].lo, entering[b].hi, &loaded);
     }
-    for (int b = 0; b < num_entering; ++b) {
-      ForEachInBox(entering[b].lo, entering[b].hi,
-                   [&](const Index3& g, int64_t slot) {
-                     if (cells[slot].state == kOcc) {
-                       AdjustInflation(g, slot, 1);
-                     }
-                   });
+    // The entering cells that are occupied now, each once (the boxes are
+    // disjoint; a cell may be listed by its leaf and by a pending value).
+    std::sort(loaded.begin(), loaded.end(),
+              [](const LoadedCell& a, const LoadedCell& b) {
+                return a.slot < b.slot;
+              });
+    for (size_t i = 0; i < loaded.size(); ++i) {
+      if (i > 0 && loaded[i].slot == loaded[i - 1].slot) continue;
+      if (cells[loaded[i].slot].state == kOcc) {
+        AdjustInflation(loaded[i].g, loaded[i].slot, 1);
+      }
     }
     // Step 4: staying cells (old ∩ new window) within r of an entering box.
     const int r = w_.inflation_cells_;

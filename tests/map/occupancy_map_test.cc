@@ -594,6 +594,43 @@ TEST(MapInflation, CountersEqualBruteForceAfterRandomInsertsAndScroll) {
   }
 }
 
+// A cell that re-enters the window both as an octree leaf (written back
+// earlier) and as a newer pending value is counted once: when it is freed
+// afterwards, no inflation is left around it.
+TEST(MapInflation, CellReenteringFromOctreeAndPendingCountsOnce) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(2.0, 2.0, 2.0);
+  config.inflation_radius_m = 0.15;
+  OccupancyMap map(config);
+  const Vector3d origin(0.05, 0.05, 0.05);
+  const Vector3f wall(0.55f, 0.05f, 0.05f);
+  const Index3 cell = map.IndexOf(Vector3d(0.55, 0.05, 0.05));
+  const Vector3d away(-1.15, 0.05, 0.05);  // the cell leaves the window
+  for (int i = 0; i < 3; ++i)
+    ASSERT_TRUE(map.InsertPointCloud({wall}, origin).ok());
+  ASSERT_EQ(map.State(cell), CellState::kOccupied);
+  // Away, and an insert there writes the cell back to the octree.
+  ASSERT_TRUE(map.MoveWindowTo(away, true));
+  ASSERT_TRUE(
+      map.InsertPointCloud({Vector3f(-1.15f, 0.55f, 0.05f)}, away).ok());
+  // Back (loaded from its leaf), hit again, away (pending: no insert
+  // flushes it), back: the leaf and the pending value both hold it.
+  ASSERT_TRUE(map.MoveWindowTo(origin, true));
+  ASSERT_TRUE(map.InsertPointCloud({wall}, origin).ok());
+  ASSERT_TRUE(map.MoveWindowTo(away, true));
+  ASSERT_TRUE(map.MoveWindowTo(origin, true));
+  ASSERT_EQ(map.State(cell), CellState::kOccupied);
+  ASSERT_TRUE(map.window().InflatedAt(cell));
+  // Rays through it until it is free.
+  const Vector3f beyond(0.95f, 0.05f, 0.05f);
+  for (int i = 0; i < 20 && map.State(cell) != CellState::kFree; ++i) {
+    ASSERT_TRUE(map.InsertPointCloud({beyond}, origin).ok());
+  }
+  ASSERT_EQ(map.State(cell), CellState::kFree);
+  EXPECT_FALSE(BruteInflated(map, cell));
+  EXPECT_FALSE(map.window().InflatedAt(cell));
+}
+
 // --- Queries
 // ---------------------------------------------------------------------------
 
