@@ -569,9 +569,15 @@ absl::Status PlannerService::DoDeleteVehicle(
   if (options_.remove_stored_vehicle) {
     BLINDSPOT_RETURN_IF_ERROR(options_.remove_stored_vehicle(entry.id));
   }
-  entry.deleted = true;
+  entry.deleted = true;  // later calls of this entry fail NOT_FOUND
   registry_->Remove(call.shared_entry());
-  entry.session.reset();  // frees the map now; later calls see `deleted`
+  // Freeing the map (the octree's nodes, the window) takes milliseconds;
+  // it runs behind the planning calls, as a normal task, not in this
+  // planning-priority turn.
+  std::shared_ptr<session::VehicleSession> freed = std::move(entry.session);
+  if (!pool_->Submit([freed]() mutable { freed.reset(); })) {
+    freed.reset();  // shutting down: here
+  }
   return absl::OkStatus();
 }
 
