@@ -132,6 +132,11 @@ void AstarSearch::NodeStorage::Release() {
   bytes_ = 0;
 }
 
+AstarSearch::NodeScratch& AstarSearch::ThreadNodeScratch() {
+  thread_local NodeScratch scratch;
+  return scratch;
+}
+
 bool AstarSearch::NodeStorage::Reset(int64_t count) {
   Release();
   if (count <= 0) return true;
@@ -244,24 +249,27 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
     return map.InBounds(c) && map.State(c) != map::CellState::kOccupied;
   };
 
-  if (nodes_.size() != window.num_cells()) {
-    if (!nodes_.Reset(window.num_cells())) {
+  NodeScratch& scratch = ThreadNodeScratch();
+  NodeStorage& nodes = scratch.nodes;
+  if (nodes.size() < window.num_cells()) {
+    if (!nodes.Reset(window.num_cells())) {
       return absl::ResourceExhaustedError(
           absl::StrCat("A* could not allocate ", window.num_cells(),
                        " nodes for the local window"));
     }
-    generation_ = 0;
+    scratch.generation = 0;
   }
-  if (++generation_ == 0) {  // wrapped: clear the stamps once
-    for (int64_t i = 0; i < nodes_.size(); ++i) nodes_[i].stamp = 0;
-    generation_ = 1;
+  if (++scratch.generation == 0) {  // wrapped: clear the stamps once
+    for (int64_t i = 0; i < nodes.size(); ++i) nodes[i].stamp = 0;
+    scratch.generation = 1;
   }
+  const uint32_t generation = scratch.generation;
   open_.clear();
 
   const float w = static_cast<float>(config_.heuristic_weight);
   const int32_t start_slot = static_cast<int32_t>(window.Slot(start));
   const int32_t goal_slot = static_cast<int32_t>(window.Slot(goal));
-  nodes_[start_slot] = Node{0.0f, -1, generation_, false};
+  nodes[start_slot] = Node{0.0f, -1, generation, false};
   open_.push_back({w * Octile(start, goal), start_slot});
 
   int expansions = 0;
@@ -272,7 +280,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
     std::pop_heap(open_.begin(), open_.end(), HeapGreater{});
     const int32_t slot = open_.back().second;
     open_.pop_back();
-    Node& node = nodes_[slot];
+    Node& node = nodes[slot];
     if (node.closed) continue;  // stale heap entry
     node.closed = true;
     if (slot == goal_slot) {
@@ -312,14 +320,14 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
         continue;
       }
       const int32_t next_slot = static_cast<int32_t>(window.Slot(next));
-      Node& n = nodes_[next_slot];
+      Node& n = nodes[next_slot];
       const float next_g = g + nb.length;
-      if (n.stamp == generation_) {
+      if (n.stamp == generation) {
         if (n.closed || next_g >= n.g) continue;
       } else {
         if (!passable_cached(next)) {
           // Mark as closed so the cell is tested once per search.
-          n = Node{0.0f, -1, generation_, true};
+          n = Node{0.0f, -1, generation, true};
           continue;
         }
       }
@@ -332,7 +340,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       }
       n.g = next_g;
       n.parent = slot;
-      n.stamp = generation_;
+      n.stamp = generation;
       n.closed = false;
       open_.push_back({next_g + w * Octile(next, goal), next_slot});
       std::push_heap(open_.begin(), open_.end(), HeapGreater{});
@@ -351,7 +359,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
   result.expansions = expansions;
   result.reached_goal = found;
   for (int32_t slot = found ? goal_slot : nearest_slot; slot != -1;
-       slot = nodes_[slot].parent) {
+       slot = nodes[slot].parent) {
     result.path_world.push_back(map.CenterOf(CellOfSlot(window, slot)));
   }
   std::reverse(result.path_world.begin(), result.path_world.end());

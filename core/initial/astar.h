@@ -127,10 +127,21 @@ class AstarSearch {
     size_t bytes_ = 0;
   };
 
+  // The nodes of the searches on this thread: one per window slot (of the
+  // largest window searched here), stamped with the generation of the
+  // search that reached them. Per thread, not per search object: a
+  // search needs them only while it runs, so the server's vehicles share
+  // their workers' (one 16-byte node per window cell, 9.2 MB for the
+  // default window, instead of 9.2 MB per vehicle mapped at its first
+  // plan).
+  struct NodeScratch {
+    NodeStorage nodes;
+    uint32_t generation = 0;
+  };
+  static NodeScratch& ThreadNodeScratch();
+
   AstarConfig config_;
-  NodeStorage nodes_;                            // one per window slot
   std::vector<std::pair<float, int32_t>> open_;  // heap of (f, slot)
-  uint32_t generation_ = 0;
 };
 
 }  // namespace blindspot::initial
