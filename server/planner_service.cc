@@ -193,6 +193,13 @@ class PlannerService::VehicleCall {
     return entry_->session.get();
   }
 
+  // Whether the vehicle is locked and its map owes a write-back
+  // (session::VehicleSession::WriteBackMap).
+  bool MapWriteBackOwed() const ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    return locked_ && entry_->session != nullptr &&
+           entry_->session->MapWriteBackOwed();
+  }
+
   void Unlock() ABSL_NO_THREAD_SAFETY_ANALYSIS {
     if (locked_) {
       entry_->mu.Unlock();
@@ -347,12 +354,25 @@ grpc::ServerUnaryReactor* PlannerService::RunVehicleCall(
         [this, rpc, ctx, request, response, work, reactor, e = std::move(e),
          arrival] {
           absl::Status status;
+          bool write_back = false;
           {
             VehicleCall call(ctx, e, arrival);
             status = call.CheckAlive();
             if (status.ok()) status = (this->*work)(call, *request, response);
+            write_back = call.MapWriteBackOwed();
           }  // unlocks the vehicle before finishing
           FinishUnary(rpc, e->id, reactor, status);
+          // The map write-back the update left owed, after the reply and
+          // behind the calls already queued (a Step that arrived with
+          // this frame does not wait for it).
+          if (write_back) {
+            e->queue->Submit([e] {
+              absl::MutexLock lock(&e->mu);
+              if (!e->deleted && !e->released && e->session) {
+                e->session->WriteBackMap();
+              }
+            });
+          }
         },
         PriorityOf(rpc));
   };

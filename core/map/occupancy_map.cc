@@ -1698,6 +1698,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertPointCloud(
           absl::StrCat("points_world[", i, "] is not finite"));
     }
   }
+  if (write_back_owed_) WriteBackOwedCells();  // the caller did not
   OccupancyMapImpl::Scan scan;
   impl.BeginScan(sensor_origin_world, points_world.size(), &scan);
   scan.stats.points_in = static_cast<int>(points_world.size());
@@ -1707,7 +1708,11 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertPointCloud(
     impl.AddEndpoint(p_world, &scan);
   }
   impl.FinishScan(&scan);
-  impl.FlushPendingAfterInsert();
+  if (write_back_in_insert_) {
+    impl.FlushPendingAfterInsert();
+  } else {
+    write_back_owed_ = PendingWriteBackCells() > 0;
+  }
   ++revision_;
   return scan.stats;
 }
@@ -1773,6 +1778,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     }
   }
 
+  if (write_back_owed_) WriteBackOwedCells();  // the caller did not
   OccupancyMapImpl::Scan scan;
   impl.BeginScan(origin, static_cast<size_t>(num_pixels), &scan);
   scan.stats.points_in = static_cast<int>(num_pixels);
@@ -1945,7 +1951,11 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     cz[-1] = cz[width - 1];
   }
   impl.FinishScan(&scan);
-  impl.FlushPendingAfterInsert();
+  if (write_back_in_insert_) {
+    impl.FlushPendingAfterInsert();
+  } else {
+    write_back_owed_ = PendingWriteBackCells() > 0;
+  }
   ++revision_;
   return scan.stats;
 }
@@ -2109,10 +2119,18 @@ std::optional<Eigen::Vector3d> OccupancyMap::NearestOccupied(
 
 void OccupancyMap::SyncOctree() {
   OccupancyMapImpl(config_, tree_.get(), window_.get()).Sync();
+  write_back_owed_ = false;  // nothing is pending
 }
 
 size_t OccupancyMap::PendingWriteBackCells() const {
   return window_->pending_.size();
+}
+
+void OccupancyMap::WriteBackOwedCells() {
+  if (!write_back_owed_) return;
+  write_back_owed_ = false;
+  OccupancyMapImpl(config_, tree_.get(), window_.get())
+      .FlushPendingAfterInsert();
 }
 
 const octomap::OcTree& OccupancyMap::octree() {

@@ -280,6 +280,18 @@ class OccupancyMap {
   // Cells that left the window and wait to be written back to the octree
   // (see deferred_write_back_cells_per_insert).
   size_t PendingWriteBackCells() const;
+  // Where an insert's share of that write-back runs (the map's content is
+  // the same either way). By default at the end of the insert. With
+  // `false`, the insert leaves it owed (WriteBackOwed() is then true) for
+  // the caller to run later with WriteBackOwedCells(), off the insert's
+  // critical path (the server: after the reply); an insert that finds its
+  // predecessor's share still owed runs it first, so the cells pending stay
+  // bounded either way.
+  void set_write_back_in_insert(bool in_insert) {
+    write_back_in_insert_ = in_insert;
+  }
+  bool WriteBackOwed() const { return write_back_owed_; }
+  void WriteBackOwedCells();
   // The octree, synced first.
   const octomap::OcTree& octree();
   // Leaves of the octree (known cells: free or occupied; a pruned block
@@ -301,6 +313,8 @@ class OccupancyMap {
   std::unique_ptr<octomap::OcTree> tree_;
   std::unique_ptr<LocalWindow> window_;
   uint64_t revision_ = 0;
+  bool write_back_in_insert_ = true;
+  bool write_back_owed_ = false;
 };
 
 }  // namespace blindspot::map

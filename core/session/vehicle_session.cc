@@ -248,13 +248,16 @@ absl::Status VehicleSession::ReplaceMap(map::OccupancyMap map) {
   map.SetWindowOrigin(map_.window().origin());
   map.AdvanceRevision(map_.revision() + 1);
   map_ = std::move(map);
+  map_.set_write_back_in_insert(false);
   candidates_.reset();
   return absl::OkStatus();
 }
 
 VehicleSession::VehicleSession(const SessionConfig& config,
                                map::OccupancyMap map)
-    : config_(config), map_(std::move(map)), planner_(config.planner) {}
+    : config_(config), map_(std::move(map)), planner_(config.planner) {
+  map_.set_write_back_in_insert(false);  // see WriteBackMap()
+}
 
 absl::Status VehicleSession::CheckState(const VehicleState& s) const {
   if (!s.p.allFinite())

@@ -247,6 +247,13 @@ class VehicleSession {
   absl::Status ReplaceMap(map::OccupancyMap map);
   const map::OccupancyMap& map() const { return map_; }
   map::OccupancyMap& mutable_map() { return map_; }
+  // A map update leaves its share of the write-back of cells that left the
+  // window owed (map::OccupancyMap::set_write_back_in_insert): whoever can
+  // run it off the update's critical path does (the server, after its
+  // reply, behind the calls already queued); otherwise the next update runs
+  // it first. The map's content is the same either way.
+  bool MapWriteBackOwed() const { return map_.WriteBackOwed(); }
+  void WriteBackMap() { map_.WriteBackOwedCells(); }
 
   // Fuses sensor data (moving the window to the sensor first), then
   // re-checks the active trajectory and re-scores live candidates. No

@@ -422,6 +422,65 @@ TEST(MapWindow, DeferredWriteBackHoldsTheSameMapAsDirect) {
   EXPECT_EQ(*a, *b);
 }
 
+// With the write-back left to the caller, an insert only owes it: the
+// caller's WriteBackOwedCells() runs one share, or the next insert runs it
+// first; the map is the same as written back at once throughout.
+TEST(MapWindow, WriteBackOwedByTheInsertRunsLaterWithTheSameMap) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(4.0, 4.0, 2.0);  // small: many scrolls
+  config.window_recenter_distance_m = 0.3;
+  config.max_range_m = 3.0;
+  OccupancyMapConfig direct_config = config;
+  direct_config.deferred_write_back_cells_per_insert = 0;
+  config.deferred_write_back_cells_per_insert = 1;
+  OccupancyMap direct(direct_config), owed(config);
+  owed.set_write_back_in_insert(false);
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  int owed_inserts = 0, caller_runs = 0;
+  for (int step = 0; step < 40; ++step) {
+    const Vector3d vehicle(1.5 * std::sin(0.5 * step) + 0.2 * u(rng),
+                           0.2 * u(rng), 0.0);
+    direct.MoveWindowTo(vehicle);
+    owed.MoveWindowTo(vehicle);
+    std::vector<Vector3f> points;
+    for (int i = 0; i < 200; ++i) {
+      points.push_back(
+          (vehicle + Vector3d(2.8 * u(rng), 2.8 * u(rng), 0.8 * u(rng)))
+              .cast<float>());
+    }
+    ASSERT_TRUE(direct.InsertPointCloud(points, vehicle).ok());
+    ASSERT_TRUE(owed.InsertPointCloud(points, vehicle).ok());
+    // The insert wrote nothing back itself (it may have run the share an
+    // earlier insert still owed, before its own rays).
+    EXPECT_EQ(owed.WriteBackOwed(), owed.PendingWriteBackCells() > 0);
+    owed_inserts += owed.WriteBackOwed();
+    if (step % 2 == 0 && owed.WriteBackOwed()) {
+      const size_t pending = owed.PendingWriteBackCells();
+      owed.WriteBackOwedCells();
+      ++caller_runs;
+      EXPECT_FALSE(owed.WriteBackOwed());
+      EXPECT_LT(owed.PendingWriteBackCells(), pending);
+    }
+    for (int z = -12; z < 12; ++z) {
+      for (int y = -40; y < 40; ++y) {
+        for (int x = -40; x < 40; ++x) {
+          const Index3 g(x, y, z);
+          ASSERT_EQ(direct.State(g), owed.State(g))
+              << "step " << step << " cell " << g.transpose();
+        }
+      }
+    }
+  }
+  EXPECT_GT(owed_inserts, 5);  // both paths were exercised
+  EXPECT_GT(caller_runs, 2);
+  absl::StatusOr<std::string> a = direct.ToOtBytes();
+  absl::StatusOr<std::string> b = owed.ToOtBytes();
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_FALSE(owed.WriteBackOwed());  // synced for the bytes
+  EXPECT_EQ(*a, *b);
+}
+
 TEST(MapWindow, AfterRandomInsertsAndScrollsWindowAgreesWithOctree) {
   OccupancyMapConfig config;
   config.window_size_m = Vector3d(4.0, 4.0, 2.0);  // small: many scrolls
