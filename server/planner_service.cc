@@ -362,16 +362,17 @@ grpc::ServerUnaryReactor* PlannerService::RunVehicleCall(
             write_back = call.MapWriteBackOwed();
           }  // unlocks the vehicle before finishing
           FinishUnary(rpc, e->id, reactor, status);
-          // The map write-back the update left owed, after the reply and
-          // behind the calls already queued (a Step that arrived with
-          // this frame does not wait for it).
-          if (write_back) {
-            e->queue->Submit([e] {
-              absl::MutexLock lock(&e->mu);
-              if (!e->deleted && !e->released && e->session) {
-                e->session->WriteBackMap();
-              }
-            });
+          // The map write-back an update left owed, after the reply, in
+          // this turn, unless a planning call of the vehicle waits: then
+          // after that call's reply (a Step that arrived with the frame
+          // does not wait for it), or first thing in the next update. (As
+          // a task of its own it cost a queued Step a second wait for a
+          // worker: the 10 ms ramp fell from 45 to 25 vehicles.)
+          if (write_back && !e->queue->PlanningQueued()) {
+            absl::MutexLock lock(&e->mu);
+            if (!e->deleted && !e->released && e->session) {
+              e->session->WriteBackMap();
+            }
           }
         },
         PriorityOf(rpc));

@@ -67,6 +67,11 @@ void SerialQueue::Submit(WorkerPool::Task task, WorkerPool::Priority priority) {
   if (refused) RunAllHere();
 }
 
+bool SerialQueue::PlanningQueued() const {
+  absl::MutexLock lock(&mu_);
+  return planning_queued_ > 0;
+}
+
 WorkerPool::Priority SerialQueue::Wanted() const {
   return planning_queued_ > 0 ? WorkerPool::Priority::kPlanning
                               : WorkerPool::Priority::kNormal;

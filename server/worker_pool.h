@@ -89,6 +89,10 @@ class SerialQueue : public std::enable_shared_from_this<SerialQueue> {
   void Submit(WorkerPool::Task task,
               WorkerPool::Priority priority = WorkerPool::Priority::kNormal);
 
+  // Whether a planning task waits here (queued, not started): a running
+  // task can then leave optional work to later.
+  bool PlanningQueued() const;
+
  private:
   // One turn on a worker: runs the head task unless another turn of this
   // queue is running or nothing is queued (a turn made redundant by a
@@ -109,7 +113,7 @@ class SerialQueue : public std::enable_shared_from_this<SerialQueue> {
     WorkerPool::Priority priority;
   };
   WorkerPool* const pool_;
-  absl::Mutex mu_;
+  mutable absl::Mutex mu_;
   std::deque<Entry> tasks_ ABSL_GUARDED_BY(mu_);
   int planning_queued_ ABSL_GUARDED_BY(mu_) = 0;  // kPlanning in tasks_
   bool running_ ABSL_GUARDED_BY(mu_) = false;     // a task of ours runs
