@@ -366,6 +366,31 @@ TEST(MapInsert, WithoutEarlyStopTheWindowPlacementChangesNoCell) {
 // after every call, with inserts reaching beyond the window (their octree
 // updates meet pending cells), scrolls back over pending cells and boxes
 // set outside the window, and their full-probability trees end equal.
+// 200 points within +-2.8 m (x, y) and +-0.8 m (z) of `vehicle`.
+std::vector<Vector3f> PointsAround(const Vector3d& vehicle, std::mt19937* rng) {
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  std::vector<Vector3f> points;
+  for (int i = 0; i < 200; ++i) {
+    points.push_back(
+        (vehicle + Vector3d(2.8 * u(*rng), 2.8 * u(*rng), 0.8 * u(*rng)))
+            .cast<float>());
+  }
+  return points;
+}
+
+// Same state in every cell of the 8 x 8 x 2.4 m box around the origin.
+void ExpectSameCells(const OccupancyMap& a, const OccupancyMap& b, int step) {
+  for (int z = -12; z < 12; ++z) {
+    for (int y = -40; y < 40; ++y) {
+      for (int x = -40; x < 40; ++x) {
+        const Index3 g(x, y, z);
+        ASSERT_EQ(a.State(g), b.State(g))
+            << "step " << step << " cell " << g.transpose();
+      }
+    }
+  }
+}
+
 TEST(MapWindow, DeferredWriteBackHoldsTheSameMapAsDirect) {
   OccupancyMapConfig config;
   config.window_size_m = Vector3d(4.0, 4.0, 2.0);  // small: many scrolls
@@ -379,17 +404,6 @@ TEST(MapWindow, DeferredWriteBackHoldsTheSameMapAsDirect) {
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   Vector3d vehicle(0.0, 0.0, 0.0);
   size_t max_pending = 0;
-  auto expect_equal = [&](int step) {
-    for (int z = -12; z < 12; ++z) {
-      for (int y = -40; y < 40; ++y) {
-        for (int x = -40; x < 40; ++x) {
-          const Index3 g(x, y, z);
-          ASSERT_EQ(direct.State(g), deferred.State(g))
-              << "step " << step << " cell " << g.transpose();
-        }
-      }
-    }
-  };
   for (int step = 0; step < 40; ++step) {
     // Back and forth along x, so the window scrolls back over cells that
     // left it a few steps earlier.
@@ -397,12 +411,7 @@ TEST(MapWindow, DeferredWriteBackHoldsTheSameMapAsDirect) {
     vehicle.y() = 0.2 * u(rng);
     EXPECT_EQ(direct.MoveWindowTo(vehicle), deferred.MoveWindowTo(vehicle));
     max_pending = std::max(max_pending, deferred.PendingWriteBackCells());
-    std::vector<Vector3f> points;
-    for (int i = 0; i < 200; ++i) {
-      points.push_back(
-          (vehicle + Vector3d(2.8 * u(rng), 2.8 * u(rng), 0.8 * u(rng)))
-              .cast<float>());
-    }
+    const std::vector<Vector3f> points = PointsAround(vehicle, &rng);
     ASSERT_TRUE(direct.InsertPointCloud(points, vehicle).ok());
     ASSERT_TRUE(deferred.InsertPointCloud(points, vehicle).ok());
     if (step % 10 == 5) {
@@ -411,7 +420,7 @@ TEST(MapWindow, DeferredWriteBackHoldsTheSameMapAsDirect) {
       direct.SetRegion(box, CellState::kOccupied);
       deferred.SetRegion(box, CellState::kOccupied);
     }
-    expect_equal(step);
+    ExpectSameCells(direct, deferred, step);
   }
   EXPECT_GT(max_pending, 100u);  // the deferral was exercised
   EXPECT_EQ(direct.PendingWriteBackCells(), 0u);
@@ -443,12 +452,7 @@ TEST(MapWindow, WriteBackOwedByTheInsertRunsLaterWithTheSameMap) {
                            0.2 * u(rng), 0.0);
     direct.MoveWindowTo(vehicle);
     owed.MoveWindowTo(vehicle);
-    std::vector<Vector3f> points;
-    for (int i = 0; i < 200; ++i) {
-      points.push_back(
-          (vehicle + Vector3d(2.8 * u(rng), 2.8 * u(rng), 0.8 * u(rng)))
-              .cast<float>());
-    }
+    const std::vector<Vector3f> points = PointsAround(vehicle, &rng);
     ASSERT_TRUE(direct.InsertPointCloud(points, vehicle).ok());
     ASSERT_TRUE(owed.InsertPointCloud(points, vehicle).ok());
     // The insert wrote nothing back itself (it may have run the share an
@@ -462,15 +466,7 @@ TEST(MapWindow, WriteBackOwedByTheInsertRunsLaterWithTheSameMap) {
       EXPECT_FALSE(owed.WriteBackOwed());
       EXPECT_LT(owed.PendingWriteBackCells(), pending);
     }
-    for (int z = -12; z < 12; ++z) {
-      for (int y = -40; y < 40; ++y) {
-        for (int x = -40; x < 40; ++x) {
-          const Index3 g(x, y, z);
-          ASSERT_EQ(direct.State(g), owed.State(g))
-              << "step " << step << " cell " << g.transpose();
-        }
-      }
-    }
+    ExpectSameCells(direct, owed, step);
   }
   EXPECT_GT(owed_inserts, 5);  // both paths were exercised
   EXPECT_GT(caller_runs, 2);
