@@ -904,17 +904,22 @@ class OccupancyMapImpl {
       scan->targets.push_back(Target{IndexOf(cut), false, cut});
       return;
     }
+    const Index3 local = cell - w_.origin_;
+    const bool in_window =
+        static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
+        static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
+        static_cast<unsigned>(local.z()) < unsigned(w_.size_.z());
+    if (in_window) {
+      // Most endpoints repeat one of this scan: the bit test comes first.
+      window_mark = MarkIndex(local);
+      if (!TestAndSetBit(w_.endpoint_bits_.data(), window_mark)) return;
+    }
     const Eigen::Vector3d centre = CenterOf(cell);
     const Eigen::Vector3d diff = centre - o;
     const double d2 = diff.squaredNorm();
     const bool beyond_range = d2 > scan->max_range_m * scan->max_range_m;
-    const Index3 local = cell - w_.origin_;
-    if (static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
-        static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
-        static_cast<unsigned>(local.z()) < unsigned(w_.size_.z())) {
-      window_mark = MarkIndex(local);
-      if (!TestAndSetBit(w_.endpoint_bits_.data(), window_mark)) return;
-    } else if ((dedup_cut_far || !beyond_range) && !InsertFar(cell, scan)) {
+    if (!in_window && (dedup_cut_far || !beyond_range) &&
+        !InsertFar(cell, scan)) {
       return;
     }
     if (beyond_range) {
@@ -1698,7 +1703,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertPointCloud(
           absl::StrCat("points_world[", i, "] is not finite"));
     }
   }
-  if (write_back_owed_) WriteBackOwedCells();  // the caller did not
+  BeginInsert();
   OccupancyMapImpl::Scan scan;
   impl.BeginScan(sensor_origin_world, points_world.size(), &scan);
   scan.stats.points_in = static_cast<int>(points_world.size());
@@ -1708,12 +1713,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertPointCloud(
     impl.AddEndpoint(p_world, &scan);
   }
   impl.FinishScan(&scan);
-  if (write_back_in_insert_) {
-    impl.FlushPendingAfterInsert();
-  } else {
-    write_back_owed_ = PendingWriteBackCells() > 0;
-  }
-  ++revision_;
+  EndInsert();
   return scan.stats;
 }
 
@@ -1778,7 +1778,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     }
   }
 
-  if (write_back_owed_) WriteBackOwedCells();  // the caller did not
+  BeginInsert();
   OccupancyMapImpl::Scan scan;
   impl.BeginScan(origin, static_cast<size_t>(num_pixels), &scan);
   scan.stats.points_in = static_cast<int>(num_pixels);
@@ -1951,12 +1951,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     cz[-1] = cz[width - 1];
   }
   impl.FinishScan(&scan);
-  if (write_back_in_insert_) {
-    impl.FlushPendingAfterInsert();
-  } else {
-    write_back_owed_ = PendingWriteBackCells() > 0;
-  }
-  ++revision_;
+  EndInsert();
   return scan.stats;
 }
 
@@ -2131,6 +2126,16 @@ void OccupancyMap::WriteBackOwedCells() {
   write_back_owed_ = false;
   OccupancyMapImpl(config_, tree_.get(), window_.get())
       .FlushPendingAfterInsert();
+}
+
+void OccupancyMap::BeginInsert() {
+  WriteBackOwedCells();  // the previous insert's share, if nobody ran it
+}
+
+void OccupancyMap::EndInsert() {
+  write_back_owed_ = PendingWriteBackCells() > 0;
+  if (write_back_in_insert_) WriteBackOwedCells();
+  ++revision_;
 }
 
 const octomap::OcTree& OccupancyMap::octree() {

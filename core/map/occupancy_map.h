@@ -309,6 +309,11 @@ class OccupancyMap {
       std::unique_ptr<octomap::OcTree> source,
       const OccupancyMapConfig& config);
 
+  // Around every insert: the write-back share the previous insert still
+  // owes; then this insert's share (now, or owed) and the revision.
+  void BeginInsert();
+  void EndInsert();
+
   OccupancyMapConfig config_;
   std::unique_ptr<octomap::OcTree> tree_;
   std::unique_ptr<LocalWindow> window_;

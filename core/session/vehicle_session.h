@@ -250,8 +250,8 @@ class VehicleSession {
   // A map update leaves its share of the write-back of cells that left the
   // window owed (map::OccupancyMap::set_write_back_in_insert): whoever can
   // run it off the update's critical path does (the server, after its
-  // reply, behind the calls already queued); otherwise the next update runs
-  // it first. The map's content is the same either way.
+  // reply, unless a planning call of the vehicle waits); otherwise the next
+  // update runs it first. The map's content is the same either way.
   bool MapWriteBackOwed() const { return map_.WriteBackOwed(); }
   void WriteBackMap() { map_.WriteBackOwedCells(); }
 
