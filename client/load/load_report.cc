@@ -159,6 +159,18 @@ void WriteRpcs(JsonWriter& w, const LevelReport& level) {
     WriteCounts(w, "errors", r.errors);
     w.Number("rate_hz", r.rate_hz);
     WriteLatency(w, r.latency);
+    if (r.latency_with_frame.count + r.latency_without_frame.count > 0) {
+      for (const auto& [key, part] :
+           {std::pair<const char*, const LatencySummary*>{
+                "with_frame", &r.latency_with_frame},
+            {"without_frame", &r.latency_without_frame}}) {
+        w.Key(key);
+        w.BeginObject();
+        w.Int("calls", part->count);
+        WriteLatency(w, *part);
+        w.EndObject();
+      }
+    }
     if (r.timed_calls > 0) {
       w.Int("timed_calls", r.timed_calls);
       w.Number("compute_ms_mean", r.compute_ms_mean);
@@ -401,6 +413,18 @@ std::string ReportTable(const LoadReport& report) {
         name, r.calls, errors, r.rate_hz, r.latency.p50_ms, r.latency.p90_ms,
         r.latency.p99_ms, r.latency.p999_ms, r.latency.max_ms, compute,
         compute_p99, queue);
+    // A state RPC's calls due with a frame of their vehicle, and the rest.
+    if (r.latency_with_frame.count == 0) continue;
+    for (const auto& [label, part] :
+         {std::pair<const char*, const LatencySummary*>{"  with frame",
+                                                        &r.latency_with_frame},
+          {"  without frame", &r.latency_without_frame}}) {
+      if (part->count == 0) continue;
+      absl::StrAppendFormat(
+          &out, "%-18s %8d %7s %9s %9.3f %9.3f %9.3f %9.3f %9.3f\n", label,
+          part->count, "", "", part->p50_ms, part->p90_ms, part->p99_ms,
+          part->p999_ms, part->max_ms);
+    }
   }
   for (const auto& [name, r] : level.run.rpcs) {
     for (const auto& [code, n] : r.errors) {

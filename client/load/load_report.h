@@ -11,7 +11,11 @@
 // mean_ms and, when the server returned ComputeTiming, compute_ms_mean,
 // queue_ms_mean, their p50 / p99 / max (compute_ms_p99, queue_ms_p99,
 // ...), server_share (the mean compute + queue over the mean latency) and
-// stages_ms_mean; with GetServerStats, server_calls and
+// stages_ms_mean; a state RPC (Step, PlanInitial, ClassifyOcclusion,
+// GetBestCandidate) also with_frame and without_frame {calls, p50_ms, ...,
+// max_ms}: its latency split into the calls due at the same instant as a
+// frame of their vehicle (which the server applies first, so they wait
+// for that update) and the others; with GetServerStats, server_calls and
 // server_latency_mean_ms (the server's own count and mean over the run).
 // Top level also: open_loop, duration_s, elapsed_s, sent, incomplete,
 // send_lag_ms, target, scenario, flights, setup_calls, server_stats,

@@ -121,14 +121,15 @@ LapPlan BuildLapPlan(const LapShape& shape, const TrafficMix& mix) {
   }
   if (full) {
     plan.events.push_back({0.0, Rpc::kUpdateMap, 0, true});
-    plan.events.push_back({0.0, Rpc::kPlanInitial, 0, true});
+    plan.events.push_back({0.0, Rpc::kPlanInitial, 0, true, true});
     plan.events.push_back({0.0, Rpc::kDeleteVehicle, 0, true});
   } else {
-    if (maps && shape.frames > 0) {
-      plan.events.push_back({0.0, Rpc::kUpdateMap, 0, true});
-    }
+    const bool frame0 = maps && shape.frames > 0;
+    if (frame0) plan.events.push_back({0.0, Rpc::kUpdateMap, 0, true});
     if (shape.states > 0) {
-      for (Rpc rpc : state_rpcs) plan.events.push_back({0.0, rpc, 0, true});
+      for (Rpc rpc : state_rpcs) {
+        plan.events.push_back({0.0, rpc, 0, true, frame0});
+      }
     }
   }
   int k = 1, j = 1;
@@ -141,12 +142,15 @@ LapPlan BuildLapPlan(const LapShape& shape, const TrafficMix& mix) {
     const double t_step = more_states ? j / shape.step_hz
                                       : std::numeric_limits<double>::infinity();
     const double t = std::min(t_map, t_step);
-    if (t_map <= t + kSameTimeS) {
+    const bool frame_now = t_map <= t + kSameTimeS;
+    if (frame_now) {
       plan.events.push_back({t_map, Rpc::kUpdateMap, k, false});
       ++k;
     }
     if (t_step <= t + kSameTimeS) {
-      for (Rpc rpc : state_rpcs) plan.events.push_back({t_step, rpc, j, false});
+      for (Rpc rpc : state_rpcs) {
+        plan.events.push_back({t_step, rpc, j, false, frame_now});
+      }
       if (create_j == j) {
         plan.events.push_back({t_step, Rpc::kCreateVehicle, j, false});
       }
@@ -225,8 +229,9 @@ bool LoadRunner::MaySend() const {
   return sending_ && (options_.max_calls <= 0 || sent_ < options_.max_calls);
 }
 
-void LoadRunner::Complete(Rpc rpc, int vehicle, double intended_s,
-                          double sent_s, const CallOutcome& outcome) {
+void LoadRunner::Complete(Rpc rpc, int vehicle, bool with_frame,
+                          double intended_s, double sent_s,
+                          const CallOutcome& outcome) {
   absl::MutexLock lock(&mu_);
   Acc& acc = acc_[rpc];
   RpcResult& r = acc.result;
@@ -253,6 +258,10 @@ void LoadRunner::Complete(Rpc rpc, int vehicle, double intended_s,
   const double from_s = options_.closed_loop ? sent_s : intended_s;
   const double latency_ms = (outcome.completed_s - from_s) * 1e3;
   acc.latency.Add(latency_ms);
+  if (IsStateRpc(rpc)) {
+    (with_frame ? acc.latency_with_frame : acc.latency_without_frame)
+        .Add(latency_ms);
+  }
   if (rpc == options_.progress_rpc) window_ms_.push_back(latency_ms);
   last_completed_s_ = std::max(last_completed_s_, outcome.completed_s);
   --in_flight_;
@@ -364,10 +373,11 @@ RunResult LoadRunner::Run(const std::vector<VehiclePlan>& vehicles) {
         }
         const Rpc rpc = e.rpc;
         const int vehicle = top.vehicle;
+        const bool with_frame = e.with_frame;
         mu_.Unlock();
-        transport_->Send(call, [this, rpc, vehicle, intended_s,
+        transport_->Send(call, [this, rpc, vehicle, with_frame, intended_s,
                                 sent_s](const CallOutcome& outcome) {
-          Complete(rpc, vehicle, intended_s, sent_s, outcome);
+          Complete(rpc, vehicle, with_frame, intended_s, sent_s, outcome);
         });
         const double send_cost_ms = (clock_->NowS() - sent_s) * 1e3;
         mu_.Lock();
@@ -398,6 +408,8 @@ RunResult LoadRunner::Run(const std::vector<VehiclePlan>& vehicles) {
   for (auto& [rpc, acc] : acc_) {
     RpcResult r = acc.result;
     r.latency = acc.latency.Summarize();
+    r.latency_with_frame = acc.latency_with_frame.Summarize();
+    r.latency_without_frame = acc.latency_without_frame.Summarize();
     r.rate_hz = result.duration_s > 0.0
                     ? static_cast<double>(r.calls) / result.duration_s
                     : 0.0;

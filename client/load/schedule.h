@@ -121,6 +121,10 @@ struct LapEvent {
   int index = 0;  // frame index (UpdateMap), else state index
   // Sent from lap 1 on only (lap 0's stand-in is the vehicle's setup).
   bool lap_start = false;
+  // A state call (IsStateRpc) due at the same flight time as a frame of
+  // its vehicle, which goes first: the server applies the frame before it
+  // (the recorded flight did too), so its latency includes that update.
+  bool with_frame = false;
 };
 
 // The server vehicle (generation) an event of lap `lap` addresses when
@@ -255,6 +259,12 @@ struct RpcResult {
   LatencySummary queue;
   // Mean of each stage over the timed calls that reported it.
   std::map<std::string, double> stage_ms_mean;
+  // State RPCs only (IsStateRpc; counts 0 otherwise): `latency` split by
+  // LapEvent::with_frame, the calls due with a frame of their vehicle
+  // (which they wait for) and the others. With 15 Hz frames and 10 Hz
+  // states every other state shares its instant with a frame.
+  LatencySummary latency_with_frame;
+  LatencySummary latency_without_frame;
 };
 
 struct RunResult {
@@ -310,6 +320,8 @@ class LoadRunner {
   struct Acc {
     RpcResult result;
     LatencySamples latency;
+    LatencySamples latency_with_frame;
+    LatencySamples latency_without_frame;
     double compute_sum_ms = 0.0;
     double queue_sum_ms = 0.0;
     LatencySamples compute_ms;
@@ -324,8 +336,8 @@ class LoadRunner {
   double Intended(int vehicle, const Cursor& c) const;
   void Push(int vehicle, double key_s) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool MaySend() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  void Complete(Rpc rpc, int vehicle, double intended_s, double sent_s,
-                const CallOutcome& outcome);
+  void Complete(Rpc rpc, int vehicle, bool with_frame, double intended_s,
+                double sent_s, const CallOutcome& outcome);
   void Report(double now) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   const RunOptions options_;

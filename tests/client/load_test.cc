@@ -117,17 +117,20 @@ TEST(ScheduleTest, FullMixLapOrdersFramesFirst) {
     Rpc rpc;
     int index;
     bool lap_start;
+    bool with_frame;  // a state call at a frame's time (only those)
   };
   const Want want[] = {
-      {Rpc::kUpdateMap, 0, true},     {Rpc::kPlanInitial, 0, true},
-      {Rpc::kDeleteVehicle, 0, true}, {Rpc::kUpdateMap, 1, false},
-      {Rpc::kStep, 1, false},         {Rpc::kUpdateMap, 2, false},
-      {Rpc::kUpdateMap, 3, false},    {Rpc::kStep, 2, false},
-      {Rpc::kCreateVehicle, 2, false}};
+      {Rpc::kUpdateMap, 0, true, false},     {Rpc::kPlanInitial, 0, true, true},
+      {Rpc::kDeleteVehicle, 0, true, false}, {Rpc::kUpdateMap, 1, false, false},
+      {Rpc::kStep, 1, false, false},  // 0.1: no frame
+      {Rpc::kUpdateMap, 2, false, false},    {Rpc::kUpdateMap, 3, false, false},
+      {Rpc::kStep, 2, false, true},  // 0.2 = 3 / 15
+      {Rpc::kCreateVehicle, 2, false, false}};
   for (size_t i = 0; i < 9; ++i) {
     EXPECT_EQ(lap.events[i].rpc, want[i].rpc) << i;
     EXPECT_EQ(lap.events[i].index, want[i].index) << i;
     EXPECT_EQ(lap.events[i].lap_start, want[i].lap_start) << i;
+    EXPECT_EQ(lap.events[i].with_frame, want[i].with_frame) << i;
   }
   EXPECT_NEAR(lap.events[6].t_s, 0.2, 1e-12);
   EXPECT_NEAR(lap.events[7].t_s, 0.2, 1e-12);
@@ -158,6 +161,14 @@ TEST(ScheduleTest, FullMixLapOrdersFramesFirst) {
   EXPECT_EQ(both.events[3].rpc, Rpc::kGetBestCandidate);
   EXPECT_EQ(both.events[2].t_s, both.events[3].t_s);
   EXPECT_FALSE(both.create_t_s.has_value());  // alone: no fresh vehicles
+  for (const LapEvent& e : both.events) EXPECT_FALSE(e.with_frame);  // none
+  only.only = {Rpc::kUpdateMap, Rpc::kStep};
+  const LapPlan frames = BuildLapPlan(shape, only);
+  ASSERT_EQ(frames.events.size(), 7u);  // U0 S0 U1 S1 U2 U3 S2
+  EXPECT_EQ(frames.events[1].rpc, Rpc::kStep);
+  EXPECT_TRUE(frames.events[1].with_frame);   // t = 0, frame 0
+  EXPECT_FALSE(frames.events[3].with_frame);  // t = 0.1
+  EXPECT_TRUE(frames.events[6].with_frame);   // t = 0.2, frame 3
 }
 
 TEST(ScheduleTest, ParsesRpcNames) {
@@ -327,6 +338,41 @@ TEST(LoadRunnerTest, RpcsAloneKeepTheirVehicleOverLaps) {
   EXPECT_NEAR(server.calls.back().stamp_s, 0.9, 1e-12);
 }
 
+TEST(LoadRunnerTest, StatesDueWithAFrameAreReportedApart) {
+  // Frames at k / 15 s and states at j / 10 s on one serial server taking
+  // 1 ms a call: a state due alone completes 1 ms after its intended time;
+  // one due with a frame (j even) is served after the frame, 2 ms.
+  LapShape shape;
+  shape.frames = 30;
+  shape.states = 20;
+  shape.map_hz = 15;
+  shape.step_hz = 10;
+  shape.lap_s = 2.0;
+  TrafficMix mix;
+  mix.only = {Rpc::kUpdateMap, Rpc::kStep};
+  const LapPlan lap = BuildLapPlan(shape, mix);
+  FakeClock clock;
+  FakeSerialServer server(&clock, /*service_s=*/0.001);
+  RunResult r;
+  {
+    LoadRunner runner(FakeRun(0.95, false), &clock, &server);
+    r = runner.Run({{&lap, 0.0, 0.0}});
+  }
+  const RpcResult& step = r.rpcs.at("Step");
+  ASSERT_EQ(step.calls, 9);                     // 0.1 ... 0.9 s
+  EXPECT_EQ(step.latency_with_frame.count, 4);  // 0.2, 0.4, 0.6, 0.8 s
+  EXPECT_NEAR(step.latency_with_frame.min_ms, 2.0, 1e-6);
+  EXPECT_NEAR(step.latency_with_frame.max_ms, 2.0, 1e-6);
+  EXPECT_EQ(step.latency_without_frame.count, 5);
+  EXPECT_NEAR(step.latency_without_frame.min_ms, 1.0, 1e-6);
+  EXPECT_NEAR(step.latency_without_frame.max_ms, 1.0, 1e-6);
+  EXPECT_NEAR(step.latency.max_ms, 2.0, 1e-6);
+  // Frames are not split.
+  const RpcResult& map = r.rpcs.at("UpdateMap");
+  EXPECT_EQ(map.calls, 14);  // 1/15 ... 14/15 s
+  EXPECT_EQ(map.latency_with_frame.count + map.latency_without_frame.count, 0);
+}
+
 TEST(LoadRunnerTest, MaxCallsBoundsTheRun) {
   FakeClock clock;
   FakeSerialServer server(&clock, 0.001);
@@ -458,6 +504,8 @@ LoadReport SampleReport(bool ramp) {
   step.compute_ms_mean = 0.4;
   step.queue_ms_mean = 0.1;
   step.stage_ms_mean["step"] = 0.39;
+  step.latency_with_frame = {40, 0.5, 1.5, 1.4, 2.0, 4.0, 5.0, 5.0};
+  step.latency_without_frame = {40, 0.1, 0.5, 0.4, 0.8, 1.0, 1.2, 1.3};
   level.run.rpcs["Step"] = step;
   RpcResult check;
   check.calls = 10;
@@ -495,11 +543,20 @@ TEST(LoadReportTest, JsonHoldsEveryFixedField) {
   EXPECT_EQ(Field(step, "compute_ms_mean").number_value(), 0.4);
   EXPECT_EQ(Field(step, "queue_ms_mean").number_value(), 0.1);
   EXPECT_NEAR(Field(step, "server_share").number_value(), 0.5, 1e-12);
+  const Struct& with_frame = Field(step, "with_frame").struct_value();
+  EXPECT_EQ(Field(with_frame, "calls").number_value(), 40);
+  EXPECT_EQ(Field(with_frame, "p99_ms").number_value(), 4.0);
+  const Struct& alone = Field(step, "without_frame").struct_value();
+  EXPECT_EQ(Field(alone, "calls").number_value(), 40);
+  EXPECT_EQ(Field(alone, "p99_ms").number_value(), 1.0);
+  EXPECT_EQ(Field(alone, "max_ms").number_value(), 1.3);
   const Struct& check = Field(rpcs, "Check").struct_value();
   EXPECT_EQ(Field(check, "calls").number_value(), 10);
   EXPECT_EQ(Field(check, "errors").struct_value().fields_size(), 0);
-  // No ComputeTiming from a health check: no server share.
+  // No ComputeTiming from a health check: no server share; not a state
+  // RPC: no split.
   EXPECT_EQ(check.fields().count("compute_ms_mean"), 0u);
+  EXPECT_EQ(check.fields().count("with_frame"), 0u);
 }
 
 TEST(LoadReportTest, RampReportsCapacityAndLevels) {
@@ -519,6 +576,8 @@ TEST(LoadReportTest, TableNamesEveryRpc) {
   EXPECT_NE(table.find("Step"), std::string::npos);
   EXPECT_NE(table.find("Check"), std::string::npos);
   EXPECT_NE(table.find("2 x DEADLINE_EXCEEDED"), std::string::npos);
+  EXPECT_NE(table.find("  with frame"), std::string::npos);
+  EXPECT_NE(table.find("  without frame"), std::string::npos);
 }
 
 // ----------------------------------------------------------------- target
@@ -612,6 +671,11 @@ TEST_F(LoadRunTest, ThreeVehiclesCountsMatchTheServer) {
   EXPECT_LE(step.calls, 3 * 40);
   EXPECT_GE(map.calls, 3 * 59 - 3);
   EXPECT_LE(map.calls, 3 * 60 + 3);
+  // Every other state (0.2 s apart) shares its instant with a frame.
+  EXPECT_EQ(step.latency_with_frame.count + step.latency_without_frame.count,
+            step.calls);
+  EXPECT_GE(step.latency_with_frame.count, step.calls / 2 - 3);
+  EXPECT_LE(step.latency_with_frame.count, step.calls / 2 + 3);
   ASSERT_TRUE(level.run.rpcs.count("CreateVehicle"));
   ASSERT_TRUE(level.run.rpcs.count("DeleteVehicle"));
   ASSERT_TRUE(level.run.rpcs.count("PlanInitial"));
