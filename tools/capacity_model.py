@@ -31,9 +31,6 @@ The model, a discrete-event simulation of the server's scheduling rules
     connector failed; BM_FlightReplay with BLINDSPOT_BENCH_SLOW_STEP_MS=1.5
     lists 2 of 327 Steps, 18.3 and 20.9 ms), the rest follow the quantiles.
   - --update_scale multiplies every UpdateMap service time.
-  - --yield_ms > 0: a call longer than that gives its worker up after each
-    yield_ms of work and waits again at planning priority behind the other
-    planning calls (a what-if: the server does not do this today).
 
 Validation (2 vCPU EPYC, docs/BENCHMARKS.md "session 6", three seeds):
 Step p99 at 10 vehicles measured 4.3-5.9 ms, model
@@ -41,14 +38,20 @@ Step p99 at 10 vehicles measured 4.3-5.9 ms, model
 in runs without a backlog, model 8.8-13.6 ms. The model has no VM stalls
 and no preemption of workers by the other threads (at 50 vehicles the
 Steps due without a frame measured p99 9-14 ms, model 4-6 ms), so it is
-optimistic near saturation: read its figures as lower bounds.
+optimistic near saturation: read its figures as lower bounds. Two
+what-ifs checked against the server: 112x84 depth frames (UpdateMap
+compute x0.81) measured Step p99 7.7 and 10.7 ms, model (--update_scale=0.81)
+6-8 ms; and long planning calls that give their worker to queued Steps every
+2 ms, which the model put at 7.1-7.4 ms, measured no better than without
+(built, measured at 30 and 50 vehicles, not kept): the model overstates what
+the rare 20 ms Steps cost the others, so it is no guide to scheduling
+changes.
 
 Run by hand:
 
   /usr/bin/python3 tools/capacity_model.py --vehicles=50
   /usr/bin/python3 tools/capacity_model.py --vehicles=50 --update_scale=0.5
   /usr/bin/python3 tools/capacity_model.py --vehicles=50 --workers=4 --cores=4
-  /usr/bin/python3 tools/capacity_model.py --vehicles=50 --yield_ms=2
 
 Bounded: --duration_s of simulated time per seed (60 s: about 30,000 Steps
 at 50 vehicles, a few seconds of CPU).
@@ -110,7 +113,7 @@ def simulate(args, seed):
         sys.exit("--background_cores must be below --cores")
     slow = max(1.0, args.workers / free_cores)
     # (t_s, order, vehicle, kind, with_frame); kind U(pdate), S(tep),
-    # D(one), Y(ielded).
+    # D(one).
     events = []
     for v in range(args.vehicles):
         phase = v / args.vehicles / args.step_hz
@@ -126,7 +129,6 @@ def simulate(args, seed):
             j += 1
     heapq.heapify(events)
     queued = {v: [] for v in range(args.vehicles)}  # (arrival_s, kind, wf)
-    yielded = {}  # vehicle -> (arrival_s, kind, wf, remaining_ms)
     busy = set()
     ready = []  # (priority, seq, vehicle); stale entries are skipped
     wanted = {}
@@ -136,9 +138,9 @@ def simulate(args, seed):
 
     def offer(v):
         nonlocal seq
-        if v in busy or not (queued[v] or v in yielded):
+        if v in busy or not queued[v]:
             return
-        planning = v in yielded or any(k == "S" for _, k, _ in queued[v])
+        planning = any(k == "S" for _, k, _ in queued[v])
         prio = 0 if planning else 1
         if wanted.get(v, 2) <= prio:
             return
@@ -148,7 +150,7 @@ def simulate(args, seed):
 
     while events:
         now, _, v, kind, wf = heapq.heappop(events)
-        if kind in ("D", "Y"):
+        if kind == "D":
             busy.discard(v)
             free += 1
         else:
@@ -161,28 +163,18 @@ def simulate(args, seed):
             del wanted[w]
             if w in busy:
                 continue
-            if w in yielded:
-                arrival, k, call_wf, left = yielded.pop(w)
-            elif queued[w]:
-                arrival, k, call_wf = queued[w].pop(0)
-                cost = (update(rng) * args.update_scale
-                        if k == "U" else step(rng))
-                left = cost + args.overhead_ms
-            else:
+            if not queued[w]:
                 continue
+            arrival, k, call_wf = queued[w].pop(0)
+            cost = update(rng) * args.update_scale if k == "U" else step(rng)
+            left = cost + args.overhead_ms
             busy.add(w)
             free -= 1
-            if 0.0 < args.yield_ms < left:
-                yielded[w] = (arrival, k, call_wf, left - args.yield_ms)
-                heapq.heappush(events,
-                               (now + args.yield_ms * slow / 1e3, 2, w, "Y",
-                                False))
-            else:
-                done = now + left * slow / 1e3
-                heapq.heappush(events, (done, 2, w, "D", False))
-                if k == "S" and arrival >= args.warmup_s:
-                    ms = (done - arrival) * 1e3 + args.transport_ms
-                    (with_ms if call_wf else without_ms).append(ms)
+            done = now + left * slow / 1e3
+            heapq.heappush(events, (done, 2, w, "D", False))
+            if k == "S" and arrival >= args.warmup_s:
+                ms = (done - arrival) * 1e3 + args.transport_ms
+                (with_ms if call_wf else without_ms).append(ms)
             offer(w)
     return with_ms, without_ms
 
@@ -211,8 +203,6 @@ def main():
     p.add_argument("--step_max_ms", type=float, default=22.1)
     p.add_argument("--step_slow_fraction", type=float, default=0.006)
     p.add_argument("--step_slow_ms", type=float, default=20.0)
-    p.add_argument("--yield_ms", type=float, default=0.0,
-                   help="what-if: long calls yield their worker this often")
     p.add_argument("--overhead_ms", type=float, default=0.10,
                    help="server work per call besides its compute")
     p.add_argument("--transport_ms", type=float, default=0.25,
@@ -236,8 +226,7 @@ def main():
                 setattr(args, f"{prefix}_{q}_ms", cpu[rpc][f"{q}_ms"])
     print(f"model: {args.vehicles} vehicles, {args.workers} workers on "
           f"{args.cores:g} cores ({args.background_cores:g} busy elsewhere), "
-          f"update x{args.update_scale:g}"
-          + (f", yield every {args.yield_ms:g} ms" if args.yield_ms > 0 else ""))
+          f"update x{args.update_scale:g}")
     print(f"{'seed':>4} {'Step p50':>9} {'p99':>8} {'with frame p99':>15} "
           f"{'without frame p99':>18}   (ms)")
     for seed in range(1, args.seeds + 1):
