@@ -128,7 +128,7 @@ LapPlan BuildLapPlan(const LapShape& shape, const TrafficMix& mix) {
     if (frame0) plan.events.push_back({0.0, Rpc::kUpdateMap, 0, true});
     if (shape.states > 0) {
       for (Rpc rpc : state_rpcs) {
-        plan.events.push_back({0.0, rpc, 0, true, frame0});
+        plan.events.push_back({0.0, rpc, 0, true, frame0 && IsStateRpc(rpc)});
       }
     }
   }
@@ -149,7 +149,8 @@ LapPlan BuildLapPlan(const LapShape& shape, const TrafficMix& mix) {
     }
     if (t_step <= t + kSameTimeS) {
       for (Rpc rpc : state_rpcs) {
-        plan.events.push_back({t_step, rpc, j, false, frame_now});
+        plan.events.push_back(
+            {t_step, rpc, j, false, frame_now && IsStateRpc(rpc)});
       }
       if (create_j == j) {
         plan.events.push_back({t_step, Rpc::kCreateVehicle, j, false});

@@ -166,9 +166,13 @@ TEST(ScheduleTest, FullMixLapOrdersFramesFirst) {
   const LapPlan frames = BuildLapPlan(shape, only);
   ASSERT_EQ(frames.events.size(), 7u);  // U0 S0 U1 S1 U2 U3 S2
   EXPECT_EQ(frames.events[1].rpc, Rpc::kStep);
-  EXPECT_TRUE(frames.events[1].with_frame);   // t = 0, frame 0
-  EXPECT_FALSE(frames.events[3].with_frame);  // t = 0.1
-  EXPECT_TRUE(frames.events[6].with_frame);   // t = 0.2, frame 3
+  EXPECT_TRUE(frames.events[1].with_frame);    // t = 0, frame 0
+  EXPECT_FALSE(frames.events[3].with_frame);   // t = 0.1
+  EXPECT_TRUE(frames.events[6].with_frame);    // t = 0.2, frame 3
+  only.only = {Rpc::kUpdateMap, Rpc::kCheck};  // not a state RPC: no flag
+  for (const LapEvent& e : BuildLapPlan(shape, only).events) {
+    EXPECT_FALSE(e.with_frame);
+  }
 }
 
 TEST(ScheduleTest, ParsesRpcNames) {
