@@ -108,10 +108,7 @@ def simulate(args, seed):
         (0.9, args.update_p90_ms), (0.99, args.update_p99_ms),
         (1.0, args.update_max_ms)])
     step = quantile_sampler(step_points(args))
-    free_cores = args.cores - args.background_cores
-    if free_cores <= 0:
-        sys.exit("--background_cores must be below --cores")
-    slow = max(1.0, args.workers / free_cores)
+    slow = max(1.0, args.workers / (args.cores - args.background_cores))
     # (t_s, order, vehicle, kind, with_frame); kind U(pdate), S(tep),
     # D(one).
     events = []
@@ -161,16 +158,13 @@ def simulate(args, seed):
             if wanted.get(w) != prio:
                 continue
             del wanted[w]
-            if w in busy:
-                continue
-            if not queued[w]:
+            if w in busy or not queued[w]:
                 continue
             arrival, k, call_wf = queued[w].pop(0)
             cost = update(rng) * args.update_scale if k == "U" else step(rng)
-            left = cost + args.overhead_ms
             busy.add(w)
             free -= 1
-            done = now + left * slow / 1e3
+            done = now + (cost + args.overhead_ms) * slow / 1e3
             heapq.heappush(events, (done, 2, w, "D", False))
             if k == "S" and arrival >= args.warmup_s:
                 ms = (done - arrival) * 1e3 + args.transport_ms
@@ -218,6 +212,8 @@ def main():
         sys.exit("--vehicles, --workers and --seeds must be >= 1")
     if not 0.0 <= args.step_slow_fraction < 0.1:
         sys.exit("--step_slow_fraction must be in [0, 0.1)")
+    if args.background_cores >= args.cores:
+        sys.exit("--background_cores must be below --cores")
     if args.from_report:
         with open(args.from_report) as f:
             cpu = json.load(f)["in_process_cpu_ms"]

@@ -1800,10 +1800,12 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
   // the per-scan marks (a random access into the window) a pixel's cell is
   // compared with the cell of the pixel to its left and of the pixel above
   // it. Both were handed to AddEndpointCell earlier in this scan (or equal
-  // one that was), which deduplicates exactly, so skipping them changes
-  // nothing. Cells off the octree's key range are not deduplicated by
-  // AddEndpointCell and never enter `above` (kNoCell instead); `left` is
-  // AddEndpoint's last_cell (kept across rows, as for a point cloud).
+  // one that was), which would skip them again or, for an endpoint outside
+  // the window beyond max range, cast a ray that frees no new cell; so
+  // skipping them changes nothing. Cells off the octree's key range are not
+  // deduplicated by AddEndpointCell and never enter `above` (kNoCell
+  // instead); `left` is AddEndpoint's last_cell (kept across rows, as for a
+  // point cloud).
   const size_t width = static_cast<size_t>(k.width);
   const Index3 kNoCell = Index3::Constant(std::numeric_limits<int>::min());
   // Previous row's cells (kNoCell where off the key range), per axis.
