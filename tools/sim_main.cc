@@ -27,6 +27,7 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "core/sim/flight.h"
 #include "core/sim/report.h"
@@ -79,6 +80,9 @@ ABSL_FLAG(std::string, plan_latency, "fixed",
 ABSL_FLAG(bool, progress, true, "print one line per trial on stderr");
 ABSL_FLAG(bool, verbose, false,
           "also print each trial's last planner decisions on stderr");
+ABSL_FLAG(int, decisions, 12,
+          "with --verbose: how many of the last decisions to print (at most "
+          "the session's 1000)");
 
 namespace {
 
@@ -184,6 +188,11 @@ int Run() {
   options.replan_rate_hz = absl::GetFlag(FLAGS_replan_rate_hz);
   options.safety_margin_m = absl::GetFlag(FLAGS_safety_margin_m);
   options.ideal_loop = absl::GetFlag(FLAGS_ideal);
+  options.last_decisions = absl::GetFlag(FLAGS_decisions);
+  if (options.last_decisions < 0) {
+    return Fail(2, absl::StrCat("--decisions must be >= 0, got ",
+                                options.last_decisions));
+  }
   {
     auto kind =
         session::ParseInitialPlannerKind(absl::GetFlag(FLAGS_initial_planner));

@@ -69,6 +69,13 @@ SwitchDecision DecideSwitch(const map::OccupancyMap& map,
     decision.kind = SwitchKind::kKeep;
     return decision;
   }
+  if (*decision.collision_time <= set.t_e) {
+    // Every candidate keeps T[0, t_e]: switching keeps the collision
+    // (docs/ALGORITHM-NOTES.md, "A switch never keeps a collision").
+    decision.kind = SwitchKind::kNoCandidate;
+    decision.collision_before_branch = true;
+    return decision;
+  }
 
   // Candidates in order of preference: primaries by score, then
   // secondaries by score; ties to the lower index.

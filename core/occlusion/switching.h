@@ -2,11 +2,12 @@
 //
 // While the vehicle has not reached p_e (t_cur < t_e) the part of the active
 // trajectory ahead of it is checked for collision (inflated occupancy)
-// after every map update. When it collides, the best candidate replaces the
-// active trajectory beyond t_e: a primary whole, a secondary cut at
-// t_c,ij - t_q; the initial planner plans a connector from the candidate's
-// end state to the goal; the result is prefix + candidate + connector,
-// continuous in p, v, a at both joins.
+// after every map update. When it collides beyond t_e, the best candidate
+// replaces the active trajectory beyond t_e (a collision before t_e lies on
+// the prefix every candidate keeps: no candidate, the caller replans): a
+// primary whole, a secondary cut at t_c,ij - t_q; the initial planner plans a
+// connector from the candidate's end state to the goal; the result is prefix +
+// candidate + connector, continuous in p, v, a at both joins.
 //
 // Times are local to the active trajectory unless stated.
 //
@@ -40,8 +41,10 @@ enum class SwitchKind {
   kSwitch = 1,       // T collides: switched to a candidate + connector
   kDiscard = 2,      // the vehicle passed t_e with no collision: candidates
                      // are discarded, T is kept
-  kNoCandidate = 3,  // T collides and no candidate (or connector) survives:
-                     // the caller falls back to a replan from its state
+  kNoCandidate = 3,  // T collides and no candidate (or connector) survives,
+                     // or T collides before t_e, where the candidates
+                     // branch off (collision_before_branch): the caller
+                     // falls back to a replan from its state
 };
 const char* SwitchKindName(SwitchKind k);
 
@@ -49,6 +52,9 @@ struct SwitchDecision {
   SwitchKind kind = SwitchKind::kKeep;
   // Local time on T of its first collision ahead of the vehicle, if any.
   std::optional<double> collision_time;
+  // kNoCandidate: the collision lies on T before t_e, on the part every
+  // candidate shares, so no candidate avoids it.
+  bool collision_before_branch = false;
   // kSwitch: the chosen candidate (index into the set) and how much of it
   // is flown (T_d for a primary, t_c,ij - t_q for a secondary).
   int candidate_index = -1;

@@ -505,7 +505,7 @@ ClassifyResult VehicleSession::Classify(const VehicleState& state,
     return result;
   }
   if (candidates_) {
-    result.note = "a candidate set is live: the periodic cycle waits for it";
+    result.note = "a candidate set is live for the active trajectory";
     return result;
   }
   absl::StatusOr<occlusion::CandidateSet> set = occlusion::GenerateCandidates(
@@ -814,10 +814,14 @@ absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,
     bool handled = false;
     if (framework && candidates_) {
       result.candidate_decision = Decide(state, log);
-      // Keep: the periodic replan waits for the live set. Discard: the
-      // normal cycle goes on this step.
-      handled =
-          result.candidate_decision->kind != occlusion::SwitchKind::kDiscard;
+      // A switch or the fallback replan made this step's trajectory. Keep
+      // and discard: the initial planner's cycle goes on as without
+      // candidates, and a trajectory it replaces takes the set with it
+      // (SetActive); the set is then made anew below for the new one
+      // (docs/ALGORITHM-NOTES.md, "Candidates do not hold back replans").
+      const occlusion::SwitchKind kind = result.candidate_decision->kind;
+      handled = kind == occlusion::SwitchKind::kSwitch ||
+                kind == occlusion::SwitchKind::kNoCandidate;
     }
     if (!handled && ego_planner_) {
       EgoCycle(state, log);

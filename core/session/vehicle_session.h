@@ -20,7 +20,8 @@
 //  - kFramework: the optimistic cycle plus sections 2-5: detection every
 //    cycle; candidates when PARTIAL or FULL; on a collision before t_e the
 //    switch takes precedence over a replan; while candidates are live the
-//    periodic replan waits; a new active trajectory discards them.
+//    replanning cycle goes on, and a new active trajectory (a replan, a
+//    switch) discards them: the next set is made for the new one.
 // With SessionConfig::initial_planner = kEgo the replanning cycle above is
 // EGO-Planner's FSM instead (EgoFsmConfig, EgoCycle): the collision check
 // covers the first 2/3 of the trajectory at 20 Hz, a failed replan keeps

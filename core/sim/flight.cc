@@ -20,8 +20,6 @@ namespace {
 
 using Eigen::Vector3d;
 constexpr double kDegToRad = M_PI / 180.0;
-// Decisions kept in TrialResult::last_decisions.
-constexpr int kLastDecisions = 12;
 
 const char* const kOutcomeNames[] = {"SUCCESS", "COLLISION", "TIMEOUT",
                                      "PLANNING_FAILURE"};
@@ -77,14 +75,16 @@ session::SessionConfig SessionConfigFor(const v1::Scenario& s,
   c.mode = options.mode;
   c.initial_planner = options.initial_planner;
   // The planner's bounds are where the vehicle's centre may be: the
-  // flyable volume shrunk by the vehicle radius, capped at the altitude
-  // limit.
+  // flyable volume (capped at the altitude limit) shrunk by the inflation
+  // radius, vehicle radius + safety margin, so the floor, the ceiling and
+  // the edges of the world keep the margin every obstacle keeps
+  // (docs/ALGORITHM-NOTES.md, "Bounds keep the safety margin").
   Eigen::AlignedBox3d bounds = ToEigen(s.bounds());
   bounds.max().z() = std::min(bounds.max().z(), s.limits().max_altitude());
-  const Vector3d shrink = Vector3d::Constant(s.vehicle_radius());
+  c.map.inflation_radius_m = s.vehicle_radius() + options.safety_margin_m;
+  const Vector3d shrink = Vector3d::Constant(c.map.inflation_radius_m);
   c.map.bounds_m =
       Eigen::AlignedBox3d(bounds.min() + shrink, bounds.max() - shrink);
-  c.map.inflation_radius_m = s.vehicle_radius() + options.safety_margin_m;
   c.map.max_range_m = s.sensor().range();
   c.planner.max_speed_mps = s.limits().max_speed();
   c.planner.max_accel_mps2 = s.limits().max_accel();
@@ -297,7 +297,7 @@ absl::StatusOr<TrialResult> FlyCreated(const v1::Scenario& scenario,
     std::tie(m.replan_time_ms_mean, m.replan_time_ms_std) =
         MeanAndSampleStd(m.replan_times_ms);
     absl::StatusOr<std::vector<session::DecisionRecord>> last =
-        backend.LastDecisions(kLastDecisions);
+        backend.LastDecisions(options.last_decisions);
     if (!last.ok()) return last.status();
     for (const session::DecisionRecord& d : *last) {
       result.last_decisions.push_back(

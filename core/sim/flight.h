@@ -64,6 +64,9 @@ struct FlightOptions {
   // request's predicted state is for) instead of after plan_latency_s
   // (--plan_latency=measured). Such runs are not repeatable bit for bit.
   bool measured_plan_latency = false;
+  // Decisions kept in TrialResult::last_decisions (the newest; at most the
+  // session's history_limit).
+  int last_decisions = 12;
 };
 
 // The loop a trial of `scenario` flies with `options` (effective values:

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <optional>
 
 #include "core/initial/initial_planner.h"
 #include "tests/initial/test_worlds.h"
@@ -197,6 +198,38 @@ TEST(SwitchingTest, CollisionWithoutUsableCandidateIsNoCandidate) {
   // The wall face minus the inflation, reached along the trajectory.
   const Vector3d hit = f.active.Position(*d.collision_time);
   EXPECT_NEAR(hit.x(), 4.0 - 0.25, 0.11);
+}
+
+// A collision on the part of T every candidate keeps (before t_e) is not
+// avoided by any of them: no switch, the caller replans. The same set with
+// the collision after t_e switches.
+TEST(SwitchingTest, CollisionBeforeTheBranchPointIsNoCandidate) {
+  Fixture f;
+  f.map.SetRegion(AlignedBox3d(Vector3d(4, -1.5, 0), Vector3d(4.3, 1.5, 3)),
+                  map::CellState::kOccupied);
+  const std::optional<double> hit =
+      FirstCollisionAhead(f.map, f.active, 0.0, 0.02);
+  ASSERT_TRUE(hit.has_value());
+  for (const double t_e : {*hit + 0.2, *hit - 0.2}) {
+    SCOPED_TRACE(t_e);
+    ASSERT_GT(t_e, 0.1);
+    CandidateSet set = f.MakeSet(t_e);
+    set.candidates.push_back(f.MakeCandidate(t_e, Vector3d(1.0, -1.5, 0),
+                                             Vector3d(1, -1, 0),
+                                             CandidateState::kPrimary, 0.9));
+    SwitchDecision d =
+        DecideSwitch(f.map, f.active, 0.1, set, kGoal, f.planner, f.config);
+    ASSERT_TRUE(d.collision_time.has_value());
+    EXPECT_NEAR(*d.collision_time, *hit, 1e-9);
+    if (t_e > *hit) {
+      EXPECT_EQ(d.kind, SwitchKind::kNoCandidate);
+      EXPECT_TRUE(d.collision_before_branch);
+      EXPECT_TRUE(d.rejected.empty());  // no candidate was even tried
+    } else {
+      EXPECT_EQ(d.kind, SwitchKind::kSwitch);
+      EXPECT_FALSE(d.collision_before_branch);
+    }
+  }
 }
 
 TEST(SwitchingTest, FirstCollisionAheadFindsTheEntryTime) {

@@ -272,6 +272,57 @@ TEST(VehicleSessionTest, FrameworkSwitchesWhenTheWayRoundTheWallIsBlocked) {
   }
 }
 
+// A live candidate set does not hold back the replanning cycle: once the
+// vehicle has flown replan_distance_m along the trajectory the session
+// replans though the set is live and p_e not yet reached, and the set goes
+// with the old trajectory (any new one branches from the new trajectory).
+TEST(VehicleSessionTest, FrameworkReplansOnScheduleWhileCandidatesAreLive) {
+  const SessionConfig config = WallWorldConfig(PlannerMode::kFramework);
+  auto s = VehicleSession::Create(config);
+  ASSERT_TRUE(s.ok());
+  VehicleSession& session = **s;
+  SeedWallWorld(&session);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  ASSERT_TRUE(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+  ASSERT_TRUE(session.candidates().has_value());
+  const uint64_t before = session.active_id();
+  const double t_e = session.candidates()->t_e;
+  const trajectory::PiecewiseTrajectory old = *session.active_trajectory();
+  // The first time the vehicle is replan_distance_m from where T started.
+  double t_due = -1.0;
+  for (double t = 0.0; t <= old.Duration(); t += 0.01) {
+    if ((old.Position(t) - old.Position(0.0)).norm() >=
+        config.replan_distance_m + 0.01) {
+      t_due = t;
+      break;
+    }
+  }
+  ASSERT_GT(t_due, 0.0);
+  ASSERT_LT(t_due, t_e) << "the test needs p_e beyond the replan point";
+  VehicleState st;
+  st.p = old.Position(t_due);
+  st.v = old.Velocity(t_due);
+  st.a = old.Acceleration(t_due);
+  st.stamp_s = t_due;
+  absl::StatusOr<StepResult> step = session.Step(nullptr, st);
+  ASSERT_TRUE(step.ok()) << step.status();
+  ASSERT_TRUE(step->candidate_decision.has_value());
+  EXPECT_EQ(step->candidate_decision->kind, occlusion::SwitchKind::kKeep);
+  bool periodic = false;
+  for (const DecisionRecord& d : step->decisions) {
+    periodic = periodic || d.kind == DecisionKind::kReplanPeriodic;
+  }
+  EXPECT_TRUE(periodic);
+  EXPECT_NE(step->trajectory_id, before);
+  EXPECT_EQ(step->trajectory_start_stamp_s, t_due);
+  if (session.candidates().has_value()) {
+    const occlusion::CandidateSet& set = *session.candidates();
+    const Vector3d p_e = session.active_trajectory()->Position(set.t_e);
+    EXPECT_LT((set.p_e - p_e).norm(), 1e-9);
+  }
+}
+
 // Runs a fixed call sequence and returns everything it produced, as bytes.
 std::string RunScript() {
   auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));

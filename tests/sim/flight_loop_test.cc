@@ -294,6 +294,23 @@ TEST(FlightLoopTest, LoopSettingsReportTheEffectiveValues) {
   EXPECT_FALSE(ideal.has_dynamics());
 }
 
+// The planner's bounds keep the inflation radius (vehicle radius + safety
+// margin) from the floor, the ceiling (capped at the altitude limit) and
+// the outer edges, as from every obstacle.
+TEST(FlightLoopTest, PlannerBoundsKeepTheInflationRadiusFromTheWorldEdges) {
+  v1::Scenario s = OpenScenario();  // bounds -20..20 x, y; 0..3 z
+  s.set_vehicle_radius(0.2);
+  s.mutable_limits()->set_max_altitude(2.5);
+  FlightOptions o = Options(30.0);
+  o.safety_margin_m = 0.15;
+  const session::SessionConfig c = SessionConfigFor(s, o);
+  EXPECT_DOUBLE_EQ(c.map.inflation_radius_m, 0.35);
+  EXPECT_TRUE(c.map.bounds_m.min().isApprox(Vector3d(-19.65, -19.65, 0.35)))
+      << c.map.bounds_m.min().transpose();
+  EXPECT_TRUE(c.map.bounds_m.max().isApprox(Vector3d(19.65, 19.65, 2.15)))
+      << c.map.bounds_m.max().transpose();
+}
+
 TEST(FlightLoopTest, LoopFieldsOutOfRangeAreRejectedNamingTheField) {
   struct Case {
     std::string json_tail;
