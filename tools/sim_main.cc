@@ -17,16 +17,20 @@
 // Exit status: 0 when the simulation ran (whatever the outcomes), 2 for a bad
 // scenario file or flag (the message names the field), 1 for an internal
 // failure or a server error (the message is the server's status).
+#include <array>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <memory>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "core/sim/flight.h"
@@ -80,6 +84,15 @@ ABSL_FLAG(std::string, plan_latency, "fixed",
 ABSL_FLAG(bool, progress, true, "print one line per trial on stderr");
 ABSL_FLAG(bool, verbose, false,
           "also print each trial's last planner decisions on stderr");
+ABSL_FLAG(double, max_speed, 0.0,
+          "fly with this speed limit, m/s per axis, instead of the "
+          "scenario's limits.max_speed (0: the scenario's)");
+ABSL_FLAG(std::string, partial_weights, "",
+          "candidate score weights under PARTIAL rules, \"w_t,w_g,w_s\" "
+          "(eq. 11; empty: the defaults 0.5,1.0,0.5)");
+ABSL_FLAG(std::string, full_weights, "",
+          "candidate score weights under FULL rules, \"w_t,w_e,w_s\" "
+          "(eq. 14; empty: the defaults 1.0,0.5,0.5)");
 ABSL_FLAG(int, decisions, 12,
           "with --verbose: how many of the last decisions to print (at most "
           "the session's 1000)");
@@ -89,6 +102,23 @@ namespace {
 using blindspot::sim::FlightOptions;
 using blindspot::sim::TrialResult;
 namespace session = blindspot::session;
+
+// "a,b,c" as three finite weights >= 0; the error names the flag.
+absl::StatusOr<std::array<double, 3>> ParseWeights(const std::string& text,
+                                                   const char* flag) {
+  std::vector<std::string> parts = absl::StrSplit(text, ',');
+  std::array<double, 3> w{};
+  bool ok = parts.size() == 3;
+  for (size_t i = 0; ok && i < 3; ++i) {
+    ok = absl::SimpleAtod(parts[i], &w[i]) && std::isfinite(w[i]) && w[i] >= 0;
+  }
+  if (!ok) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--", flag, " must be three weights >= 0, \"a,b,c\"; got \"", text,
+        "\""));
+  }
+  return w;
+}
 
 int Fail(int code, const std::string& message) {
   std::fprintf(stderr, "blindspot-sim: %s\n", message.c_str());
@@ -159,6 +189,12 @@ int Run() {
     scenario->set_trials(absl::GetFlag(FLAGS_trials));
   if (absl::GetFlag(FLAGS_seed) >= 0)
     scenario->set_seed(absl::GetFlag(FLAGS_seed));
+  if (const double v = absl::GetFlag(FLAGS_max_speed); v != 0.0) {
+    if (!(std::isfinite(v) && v > 0.0)) {
+      return Fail(2, absl::StrCat("--max_speed must be > 0 m/s, got ", v));
+    }
+    scenario->mutable_limits()->set_max_speed(v);
+  }
 
   std::vector<session::PlannerMode> modes;
   const std::string planners = absl::GetFlag(FLAGS_planner);
@@ -189,6 +225,16 @@ int Run() {
   options.safety_margin_m = absl::GetFlag(FLAGS_safety_margin_m);
   options.ideal_loop = absl::GetFlag(FLAGS_ideal);
   options.last_decisions = absl::GetFlag(FLAGS_decisions);
+  for (auto [flag, text, out] :
+       {std::tuple{"partial_weights", absl::GetFlag(FLAGS_partial_weights),
+                   &options.partial_weights},
+        std::tuple{"full_weights", absl::GetFlag(FLAGS_full_weights),
+                   &options.full_weights}}) {
+    if (text.empty()) continue;
+    absl::StatusOr<std::array<double, 3>> w = ParseWeights(text, flag);
+    if (!w.ok()) return Fail(2, std::string(w.status().message()));
+    *out = *w;
+  }
   if (options.last_decisions < 0) {
     return Fail(2, absl::StrCat("--decisions must be >= 0, got ",
                                 options.last_decisions));
@@ -263,6 +309,19 @@ int Run() {
         scenario->name(), session::PlannerModeName(mode), metrics));
     *reports.back().mutable_loop() =
         blindspot::sim::LoopSettingsFor(*scenario, options);
+    {
+      const session::SessionConfig flown =
+          blindspot::sim::SessionConfigFor(*scenario, options);
+      blindspot::sim::v1::Report& r = reports.back();
+      r.set_max_speed_mps(flown.planner.max_speed_mps);
+      auto* w = r.mutable_weights();
+      w->set_partial_w_t(flown.occlusion.partial_w_t);
+      w->set_partial_w_g(flown.occlusion.partial_w_g);
+      w->set_partial_w_s(flown.occlusion.partial_w_s);
+      w->set_full_w_t(flown.occlusion.full_w_t);
+      w->set_full_w_e(flown.occlusion.full_w_e);
+      w->set_full_w_s(flown.occlusion.full_w_s);
+    }
     reports.back().set_initial_planner(session::InitialPlannerKindName(
         mode == session::PlannerMode::kConservative
             ? session::InitialPlannerKind::kGuided

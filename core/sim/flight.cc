@@ -94,6 +94,16 @@ session::SessionConfig SessionConfigFor(const v1::Scenario& s,
   c.occlusion.max_accel_mps2 = s.limits().max_accel();
   c.occlusion.max_altitude_m = s.limits().max_altitude();
   c.goal_tolerance_m = s.goal_tolerance_m();
+  if (options.partial_weights) {
+    c.occlusion.partial_w_t = (*options.partial_weights)[0];
+    c.occlusion.partial_w_g = (*options.partial_weights)[1];
+    c.occlusion.partial_w_s = (*options.partial_weights)[2];
+  }
+  if (options.full_weights) {
+    c.occlusion.full_w_t = (*options.full_weights)[0];
+    c.occlusion.full_w_e = (*options.full_weights)[1];
+    c.occlusion.full_w_s = (*options.full_weights)[2];
+  }
   return c;
 }
 

@@ -27,7 +27,9 @@
 #ifndef BLINDSPOT_CORE_SIM_FLIGHT_H_
 #define BLINDSPOT_CORE_SIM_FLIGHT_H_
 
+#include <array>
 #include <cstdint>
+#include <optional>
 
 #include "absl/status/statusor.h"
 #include "blindspot/sim/v1/scenario.pb.h"
@@ -67,6 +69,10 @@ struct FlightOptions {
   // Decisions kept in TrialResult::last_decisions (the newest; at most the
   // session's history_limit).
   int last_decisions = 12;
+  // The candidate score weights when set (w_t, w_g, w_s of eq. 11 and
+  // w_t, w_e, w_s of eq. 14); else OcclusionConfig's defaults.
+  std::optional<std::array<double, 3>> partial_weights;
+  std::optional<std::array<double, 3>> full_weights;
 };
 
 // The loop a trial of `scenario` flies with `options` (effective values:

@@ -311,6 +311,26 @@ TEST(FlightLoopTest, PlannerBoundsKeepTheInflationRadiusFromTheWorldEdges) {
       << c.map.bounds_m.max().transpose();
 }
 
+// --partial_weights / --full_weights reach the session's occlusion config;
+// unset, the defaults stay.
+TEST(FlightLoopTest, ScoreWeightOptionsReachTheSessionConfig) {
+  const v1::Scenario s = OpenScenario();
+  FlightOptions o = Options(30.0);
+  const occlusion::OcclusionConfig defaults;
+  session::SessionConfig c = SessionConfigFor(s, o);
+  EXPECT_EQ(c.occlusion.full_w_e, defaults.full_w_e);
+  EXPECT_EQ(c.occlusion.partial_w_g, defaults.partial_w_g);
+  o.partial_weights = std::array<double, 3>{0.1, 0.2, 0.3};
+  o.full_weights = std::array<double, 3>{2.0, 0.0, 10.0};
+  c = SessionConfigFor(s, o);
+  EXPECT_EQ(c.occlusion.partial_w_t, 0.1);
+  EXPECT_EQ(c.occlusion.partial_w_g, 0.2);
+  EXPECT_EQ(c.occlusion.partial_w_s, 0.3);
+  EXPECT_EQ(c.occlusion.full_w_t, 2.0);
+  EXPECT_EQ(c.occlusion.full_w_e, 0.0);
+  EXPECT_EQ(c.occlusion.full_w_s, 10.0);
+}
+
 TEST(FlightLoopTest, LoopFieldsOutOfRangeAreRejectedNamingTheField) {
   struct Case {
     std::string json_tail;
