@@ -40,6 +40,7 @@ add_subdirectory(core)
 add_subdirectory(server)
 add_subdirectory(client)
 add_subdirectory(tools)
+include(cmake/Packaging.cmake)
 
 if(BLINDSPOT_BUILD_TESTS)
   find_package(GTest REQUIRED)

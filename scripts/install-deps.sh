@@ -16,6 +16,7 @@ PACKAGES=(
   clang-format
   haproxy
   openssl
+  dpkg-dev systemd
 )
 
 missing=()

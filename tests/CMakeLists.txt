@@ -69,3 +69,14 @@ blindspot_add_test(ego_planner_test
 blindspot_add_test(ego_fsm_test
   SOURCES session/ego_fsm_test.cc
   LIBS blindspot_session)
+
+# The Debian packages (cmake/Packaging.cmake): cpack into a temporary
+# directory, contents and dependencies, the systemd unit, and the unpacked
+# server, CLI and Python client together. Needs the whole build (the
+# packages hold every program) and the Python stubs.
+if(TARGET blindspot-server AND TARGET blindspot_python_stubs)
+  add_test(NAME debian_packages_test
+    COMMAND ${PROJECT_SOURCE_DIR}/tests/packaging/test_packages.sh
+            ${CMAKE_BINARY_DIR})
+  set_tests_properties(debian_packages_test PROPERTIES TIMEOUT 300)
+endif()

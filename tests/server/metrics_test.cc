@@ -828,12 +828,15 @@ TEST(MetricsServerTest, PlanningResponsesNameTheirStages) {
   TestServer s(MetricsOptions());
   ASSERT_TRUE(s.ok());
   ASSERT_TRUE(s.Create("uav1", WallWorldConfig()).ok());
+  // The stages are parts of the call's compute time: together no longer.
   auto names = [](const v1::ComputeTiming& timing) {
     std::vector<std::string> out;
+    double staged_ms = 0.0;
     for (const v1::StageTime& stage : timing.stages()) {
       out.push_back(stage.stage());
-      EXPECT_GE(stage.compute_ms(), 0.0);
+      staged_ms += stage.compute_ms();
     }
+    EXPECT_LE(staged_ms, timing.compute_ms() + 1e-9);
     return out;
   };
   v1::UpdateMapResponse update;

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -342,15 +343,21 @@ TEST_F(ServiceTest, UpdateMapFusesACloud) {
   ASSERT_TRUE(s().Create("uav1", WallWorldConfig()).ok());
   v1::UpdateMapResponse first;
   v1::UpdateMapRequest request = WallUpdate("uav1", 3.0, kStart, 0.0);
+  const auto called = std::chrono::steady_clock::now();
   ASSERT_TRUE(s().UpdateMap(request, &first).ok());
+  const double call_ms = std::chrono::duration<double, std::milli>(
+                             std::chrono::steady_clock::now() - called)
+                             .count();
   EXPECT_EQ(first.update().stats().points_in(),
             request.point_cloud().points_xyz_m_size() / 3);
   EXPECT_GT(first.update().stats().rays(), 0);
   EXPECT_GT(first.update().stats().occupied_updates(), 0);
   EXPECT_GT(first.update().stats().free_updates(), 0);
   EXPECT_GT(first.update().map_revision(), 0u);
-  EXPECT_GE(first.timing().queue_ms(), 0.0);
+  // The server's queue and compute times lie within the call the client
+  // timed around them.
   EXPECT_GT(first.timing().compute_ms(), 0.0);
+  EXPECT_LE(first.timing().queue_ms() + first.timing().compute_ms(), call_ms);
   v1::UpdateMapResponse second;
   ASSERT_TRUE(
       s().UpdateMap(WallUpdate("uav1", 3.0, kStart, 0.5), &second).ok());

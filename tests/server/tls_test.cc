@@ -170,7 +170,11 @@ class TlsTest : public ::testing::Test {
 
   void SetUp() override {
     if (dir_->empty() && make_error_->empty()) {
-      GTEST_SKIP() << kOpenssl << " is not installed (apt-get install openssl)";
+      // scripts/install-deps.sh installs it: a machine without it is a
+      // setup error, not a reason to test less.
+      GTEST_FAIL() << kOpenssl
+                   << " is not installed (scripts/install-deps.sh installs "
+                      "it; apt-get install openssl)";
     }
     ASSERT_TRUE(make_error_->empty()) << *make_error_;
   }

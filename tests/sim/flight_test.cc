@@ -27,6 +27,7 @@ Loaded Load(const std::string& relative) {
   const std::string path = kScenarios + relative;
   auto s = LoadScenarioFile(path);
   EXPECT_TRUE(s.ok()) << s.status();
+  if (!s.ok()) return {v1::Scenario{}, nullptr};
   auto w = World::FromScenario(
       *s, kScenarios + relative.substr(0, relative.rfind('/')));
   EXPECT_TRUE(w.ok()) << w.status();

@@ -3,7 +3,9 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <cctype>
+#include <cstdio>
 #include <fstream>
+#include <iterator>
 #include <set>
 #include <string>
 #include <vector>
@@ -441,7 +443,10 @@ TEST(SvgPlotTest, DegenerateInputsStillGiveADocument) {
 }
 
 // Writes example plots for people to look at (convert with rsvg-convert).
-TEST(SvgPlotTest, WritesExamplePlots) {
+// The plots a run writes survive the trip through a file byte for byte and
+// stay well-formed, for a single run and an overlay (in the test's own
+// temporary directory, which the runner cleans).
+TEST(SvgPlotTest, PlotsRoundTripThroughAFile) {
   const World world = MakeWorld();
   const TrialResult trial = MakeTrial();
   TrialResult other = MakeTrial();
@@ -449,17 +454,25 @@ TEST(SvgPlotTest, WritesExamplePlots) {
   other.trace.path.resize(70);
   for (PathSample& s : other.trace.path) s.p.y() += 0.8;
   const v1::Scenario scenario = MakeScenario();
-  {
-    std::ofstream out("/tmp/blindspot_plot_example.svg");
-    out << RenderSvg(world, scenario, {PlotRun{"framework", &trial}});
-    EXPECT_TRUE(out.good());
-  }
-  {
-    std::ofstream out("/tmp/blindspot_plot_overlay_example.svg");
-    out << RenderSvg(
-        world, scenario,
-        {PlotRun{"framework", &trial}, PlotRun{"optimistic", &other}});
-    EXPECT_TRUE(out.good());
+  const std::string single =
+      RenderSvg(world, scenario, {PlotRun{"framework", &trial}});
+  const std::string overlay =
+      RenderSvg(world, scenario,
+                {PlotRun{"framework", &trial}, PlotRun{"optimistic", &other}});
+  ASSERT_NE(single, overlay);
+  for (const std::string* svg : {&single, &overlay}) {
+    const std::string path = ::testing::TempDir() + "/blindspot_plot.svg";
+    {
+      std::ofstream out(path, std::ios::binary);
+      out << *svg;
+      ASSERT_TRUE(out.good()) << path;
+    }
+    std::ifstream in(path, std::ios::binary);
+    const std::string back((std::istreambuf_iterator<char>(in)),
+                           std::istreambuf_iterator<char>());
+    EXPECT_EQ(back, *svg);
+    EXPECT_EQ(CheckXml(back), "");
+    std::remove(path.c_str());
   }
 }
 
