@@ -24,8 +24,9 @@ image=${IMAGE:-blindspot:dev}
 mirror=${DEBIAN_MIRROR:-http://deb.debian.org/debian}
 work=$(mktemp -d)
 container=
+podman=(podman)
 cleanup() {
-  [ -n "$container" ] && podman rm -f "$container" >/dev/null 2>&1
+  [ -n "$container" ] && "${podman[@]}" rm -f "$container" >/dev/null 2>&1
   rm -rf "$work"
 }
 trap cleanup EXIT
@@ -57,25 +58,39 @@ base() {  # TAG: a Debian 12 minbase root file system as image TAG
 base debian:12
 base debian:12-slim
 
+# Podman's defaults raise RLIMIT_NOFILE/NPROC for every container, and its
+# default runtime crun refuses hybrid cgroups; a sandbox that forbids
+# setrlimit or mounts cgroups v1+v2 then fails every RUN. Tried first as
+# is; on failure with runc and no default ulimits, and said so.
+podman=(podman)
+if ! "${podman[@]}" run --rm debian:12 true 2>"$work/run.err"; then
+  step "podman run fails ($(tail -1 "$work/run.err")); retrying with runc and no default ulimits"
+  command -v runc >/dev/null || apt-get install -y -qq --no-install-recommends runc >/dev/null
+  printf '[containers]\ndefault_ulimits = []\n' >"$work/containers.conf"
+  podman=(env CONTAINERS_CONF="$work/containers.conf" podman --runtime runc)
+  "${podman[@]}" run --rm debian:12 true ||
+    { echo "podman cannot run a container here, even with runc" >&2; exit 1; }
+fi
+
 step "podman build --format docker -f deploy/Dockerfile -t $image ."
-podman build --format docker -f deploy/Dockerfile -t "$image" .
+"${podman[@]}" build --format docker -f deploy/Dockerfile -t "$image" .
 
 port=${PORT:-50151}
 step "podman run $image on 127.0.0.1:$port"
-container=$(podman run -d -p 127.0.0.1:"$port":50051 "$image")
+container=$("${podman[@]}" run -d -p 127.0.0.1:"$port":50051 "$image")
 healthy=
 for _ in $(seq 30); do
-  status=$(podman healthcheck run "$container" >/dev/null 2>&1 && echo healthy || echo starting)
+  status=$("${podman[@]}" healthcheck run "$container" >/dev/null 2>&1 && echo healthy || echo starting)
   if [ "$status" = healthy ]; then healthy=1; break; fi
   sleep 1
 done
-[ -n "$healthy" ] || { podman logs "$container" >&2; echo "the image's HEALTHCHECK never passed" >&2; exit 1; }
+[ -n "$healthy" ] || { "${podman[@]}" logs "$container" >&2; echo "the image's HEALTHCHECK never passed" >&2; exit 1; }
 step "blindspot-cli health against the container"
 cmake -S . -B build -DCMAKE_BUILD_TYPE=Release >/dev/null
 cmake --build build --target blindspot-cli >/dev/null
 build/bin/blindspot-cli --target=127.0.0.1:"$port" --deadline_s=5 health
 step "stopping (SIGTERM, 15 s)"
-podman stop -t 15 "$container" >/dev/null
-podman rm "$container" >/dev/null
+"${podman[@]}" stop -t 15 "$container" >/dev/null
+"${podman[@]}" rm "$container" >/dev/null
 container=
 echo "image $image: built, healthy, stopped" >&2
