@@ -62,10 +62,13 @@ def fmt(x, digits=2):
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def targets(reports):
-    """The issue's targets, checked on the main run (guided)."""
-    print("## Targets (issue 15), checked on this run\n")
-    print("Framework and optimistic on the guided initial planner. "
+def targets(reports, initial="guided"):
+    """The issue's targets, checked on the main run."""
+    title = {"guided": "the guided initial planner (the default)",
+             "ego": "the ego initial planner (`optimistic` is then "
+                    "EGO-Planner as released)"}[initial]
+    print(f"## Targets (issue 15) on {title}\n")
+    print("Framework and optimistic on that initial planner. "
           "`yes`/`no` per target: the framework 10/10; at least as many "
           "successes as `optimistic`; flight time no slower than "
           "`optimistic` on partial routes (ratio <= 1.00) and at most 0.6x "
@@ -76,8 +79,8 @@ def targets(reports):
     met = [0, 0, 0]
     rows = 0
     for scenario, by_run in sorted(reports.items()):
-        fw = by_run.get(("framework", "guided"))
-        op = by_run.get(("optimistic", "guided"))
+        fw = by_run.get(("framework", initial))
+        op = by_run.get(("optimistic", initial))
         if not fw or not op:
             continue
         rows += 1
@@ -349,7 +352,8 @@ def main(directory, svg_dir):
               f" | {ratio(aft, 'framework on EGO', 'EGO-Planner')} |")
     print("\n`-` in a planner column: no report for it in this run; in a ratio "
           "column: a planner of the pair had no successful trial.\n")
-    targets(reports)
+    targets(reports, "guided")
+    targets(reports, "ego")
     pair_table("Held-out seeds 101-110",
                "Framework and optimistic (guided) on seeds 101-110, which no "
                "decision of issue 15 part 3 looked at (`--seed=101`).",
