@@ -15,7 +15,12 @@
 # 3. Builds deploy/Dockerfile with `--format docker` (the OCI format drops
 #    HEALTHCHECK), runs the image on a free loopback port, waits for the
 #    container's own health check and asks the server's health with the
-#    CLI from the host, then stops the container (SIGTERM, 15 s).
+#    CLI from the host, then stops the container (SIGTERM, 15 s). Without
+#    systemd as PID 1 podman logs "unable to get systemd connection to add
+#    healthchecks" (its periodic timer); `podman healthcheck run` below
+#    runs the check itself.
+# Verified on a Debian 12 sandbox that needed the runc fallback below:
+# built, healthy, SERVING, stopped.
 # Every step says what it runs; the first that fails ends the script with
 # its message.
 set -euo pipefail
