@@ -116,9 +116,14 @@ b=$!
 wait "$a"
 wait "$b"
 
-rm -rf docs/results
-mkdir -p docs/results/guided docs/results/ego docs/results/sweep
-cp "$out"/guided/*.svg docs/results/guided/ 2>/dev/null || true
-cp "$out"/ego/*.svg docs/results/ego/ 2>/dev/null || true
+# The plots of the main run, replaced only when this build has that run.
+for sub in guided ego; do
+  if ls "$out/$sub"/*.svg >/dev/null 2>&1; then
+    rm -rf "docs/results/$sub"
+    mkdir -p "docs/results/$sub"
+    cp "$out/$sub"/*.svg "docs/results/$sub/"
+  fi
+done
+mkdir -p docs/results/sweep
 /usr/bin/python3 scripts/results_table.py "$out" docs/results/sweep > docs/RESULTS.md
 log "wrote docs/RESULTS.md"
