@@ -1031,8 +1031,7 @@ void CheckResampledRealMap(const std::string& path, double expect_source_res) {
 }
 
 TEST(MapBt, LoadsFr079ResampledTo10cm) {
-  CheckResampledRealMap(std::string(BLINDSPOT_MAPS_DIR) + "/fr_079.bt",
-                        0.05);
+  CheckResampledRealMap(std::string(BLINDSPOT_MAPS_DIR) + "/fr_079.bt", 0.05);
 }
 
 TEST(MapBt, LoadsGeb079ResampledTo10cm) {
