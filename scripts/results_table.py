@@ -113,10 +113,10 @@ def pair_table(title, text, reports_list):
         fw, op = by[scenario].get("framework"), by[scenario].get("optimistic")
         if not fw or not op:
             continue
-        (fs, ft), (os_, _) = successes(fw), successes(op)
+        (fs, ft), (os_, ot) = successes(fw), successes(op)
         tot = [tot[0] + fs, tot[1] + os_, tot[2] + ft]
         a, b = aft_of(fw), aft_of(op)
-        print(f"| {scenario} | {fs}/{ft} | {os_}/{ft} | {fmt(a)} | {fmt(b)} "
+        print(f"| {scenario} | {fs}/{ft} | {os_}/{ot} | {fmt(a)} | {fmt(b)} "
               f"| {fmt(a / b if a and b else None)} "
               f"| {fw['summary']['art_ms']:.2f} | {op['summary']['art_ms']:.2f} |")
     print(f"\nTotal: framework {tot[0]}/{tot[2]}, optimistic {tot[1]}/{tot[2]}.\n")

@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <memory>
 
 #include "tests/session/wall_world.h"
 
@@ -36,6 +37,29 @@ VehicleState At(const Vector3d& p, double stamp) {
   s.p = p;
   s.stamp_s = stamp;
   return s;
+}
+
+// The vehicle exactly on `traj` at its local time t, stamped `stamp`.
+VehicleState On(const trajectory::Trajectory& traj, double t, double stamp) {
+  VehicleState s;
+  s.p = traj.Position(t);
+  s.v = traj.Velocity(t);
+  s.a = traj.Acceleration(t);
+  s.stamp_s = stamp;
+  return s;
+}
+
+// A framework session at the large wall, planned from (0, 0, 1) to
+// (8, 0, 1) and stepped once at t = 0: FULL occlusion, candidates live.
+std::unique_ptr<VehicleSession> FrameworkAtTheWall() {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+  EXPECT_TRUE(s.ok()) << s.status();
+  if (!s.ok()) return nullptr;
+  SeedWallWorld(s->get());
+  EXPECT_TRUE(
+      (*s)->PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  EXPECT_TRUE((*s)->Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+  return *std::move(s);
 }
 
 TEST(VehicleSessionTest, BadConfigNamesTheField) {
@@ -222,13 +246,9 @@ TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
 }
 
 TEST(VehicleSessionTest, FrameworkSwitchesWhenTheWayRoundTheWallIsBlocked) {
-  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
-  ASSERT_TRUE(s.ok());
-  VehicleSession& session = **s;
-  SeedWallWorld(&session);
-  ASSERT_TRUE(
-      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
-  ASSERT_TRUE(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+  std::unique_ptr<VehicleSession> s = FrameworkAtTheWall();
+  ASSERT_NE(s, nullptr);
+  VehicleSession& session = *s;
   ASSERT_TRUE(session.candidates().has_value());
   const uint64_t before = session.active_id();
   const double t_e = session.candidates()->t_e;
@@ -247,11 +267,7 @@ TEST(VehicleSessionTest, FrameworkSwitchesWhenTheWayRoundTheWallIsBlocked) {
                             Vector3d(3.8, edge.y() + 1.0, 3.0));
   std::vector<Eigen::Vector3f> points = FacePoints(hidden, 0.05);
   const double stamp = 0.5 * t_e;  // before p_e
-  VehicleState st;
-  st.p = old.Position(stamp);
-  st.v = old.Velocity(stamp);
-  st.a = old.Acceleration(stamp);
-  st.stamp_s = stamp;
+  const VehicleState st = On(old, stamp, stamp);
   SensorFrame frame = PointCloudFrame{&points, st.p};
   absl::StatusOr<StepResult> step = session.Step(&frame, st);
   ASSERT_TRUE(step.ok()) << step.status();
@@ -278,13 +294,9 @@ TEST(VehicleSessionTest, FrameworkSwitchesWhenTheWayRoundTheWallIsBlocked) {
 // with the old trajectory (any new one branches from the new trajectory).
 TEST(VehicleSessionTest, FrameworkReplansOnScheduleWhileCandidatesAreLive) {
   const SessionConfig config = WallWorldConfig(PlannerMode::kFramework);
-  auto s = VehicleSession::Create(config);
-  ASSERT_TRUE(s.ok());
-  VehicleSession& session = **s;
-  SeedWallWorld(&session);
-  ASSERT_TRUE(
-      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
-  ASSERT_TRUE(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+  std::unique_ptr<VehicleSession> s = FrameworkAtTheWall();
+  ASSERT_NE(s, nullptr);
+  VehicleSession& session = *s;
   ASSERT_TRUE(session.candidates().has_value());
   const uint64_t before = session.active_id();
   const double t_e = session.candidates()->t_e;
@@ -300,12 +312,8 @@ TEST(VehicleSessionTest, FrameworkReplansOnScheduleWhileCandidatesAreLive) {
   }
   ASSERT_GT(t_due, 0.0);
   ASSERT_LT(t_due, t_e) << "the test needs p_e beyond the replan point";
-  VehicleState st;
-  st.p = old.Position(t_due);
-  st.v = old.Velocity(t_due);
-  st.a = old.Acceleration(t_due);
-  st.stamp_s = t_due;
-  absl::StatusOr<StepResult> step = session.Step(nullptr, st);
+  absl::StatusOr<StepResult> step =
+      session.Step(nullptr, On(old, t_due, t_due));
   ASSERT_TRUE(step.ok()) << step.status();
   ASSERT_TRUE(step->candidate_decision.has_value());
   EXPECT_EQ(step->candidate_decision->kind, occlusion::SwitchKind::kKeep);
@@ -346,12 +354,8 @@ std::string RunScript() {
     const double stamp = 0.1 * k;
     const trajectory::PiecewiseTrajectory& active =
         *session.active_trajectory();
-    const double t = stamp - session.active_start_stamp_s();
-    VehicleState st;
-    st.p = active.Position(t);
-    st.v = active.Velocity(t);
-    st.a = active.Acceleration(t);
-    st.stamp_s = stamp;
+    const VehicleState st =
+        On(active, stamp - session.active_start_stamp_s(), stamp);
     SensorFrame frame = PointCloudFrame{&points, st.p};
     auto step = session.Step(k >= 6 ? &frame : nullptr, st);
     if (!step.ok()) return std::string(step.status().message());
