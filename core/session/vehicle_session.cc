@@ -827,8 +827,14 @@ absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,
       EgoCycle(state, log);
     } else if (!handled) {
       const double t_cur = LocalTime(state.stamp_s);
-      const std::optional<double> hit = occlusion::FirstCollisionAhead(
-          map_, active_->trajectory, t_cur, config_.occlusion.evaluation_dt_s);
+      // A keep or discard has just checked this trajectory from t_cur on
+      // this map; its answer is this cycle's.
+      const std::optional<double> hit =
+          result.candidate_decision && result.candidate_decision->decision
+              ? result.candidate_decision->decision->collision_time
+              : occlusion::FirstCollisionAhead(
+                    map_, active_->trajectory, t_cur,
+                    config_.occlusion.evaluation_dt_s);
       const bool ended = state.stamp_s - active_->start_stamp_s >=
                          active_->trajectory.Duration();
       // Progress and the distance to the goal are measured on the active
