@@ -98,7 +98,9 @@ std::unique_ptr<Replay> Prepare(const load::RecordedFlight& flight) {
   return out;
 }
 
-void BM_FlightReplay(benchmark::State& st) {
+// `integration`: the maps' depth path (the recorded config's is PROJECTIVE,
+// the default; BM_FlightReplayRaycast replays the same calls ray cast).
+void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   const char* slow_env = std::getenv("BLINDSPOT_BENCH_SLOW_STEP_MS");
   const double slow_step_ms = slow_env != nullptr ? std::atof(slow_env) : 0.0;
   std::vector<std::unique_ptr<Replay>> replays;
@@ -115,7 +117,9 @@ void BM_FlightReplay(benchmark::State& st) {
   for (auto _ : st) {
     for (const auto& replay : replays) {
       const Replay& r = *replay;
-      auto session = std::move(*session::VehicleSession::Create(r.config));
+      session::SessionConfig config = r.config;
+      config.map.depth_integration = integration;
+      auto session = std::move(*session::VehicleSession::Create(config));
       size_t k = 0, j = 0;
       const load::RecordedFlight& flight = *r.flight;
       while (k < r.frames.size() || j < r.states.size()) {
@@ -189,7 +193,12 @@ void BM_FlightReplay(benchmark::State& st) {
   st.counters["hits_per_frame"] = hits * per_update;
   st.counters["free_updates_per_frame"] = free_updates * per_update;
 }
-BENCHMARK(BM_FlightReplay)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(FlightReplay, projective, map::DepthIntegration::kProjective)
+    ->Name("BM_FlightReplay")
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(FlightReplay, raycast, map::DepthIntegration::kRaycast)
+    ->Name("BM_FlightReplayRaycast")
+    ->Unit(benchmark::kMillisecond);
 
 // The same flights flown by N vehicles at once, their calls interleaved in
 // time order (vehicle k flies flight k % 4), as a server holding N vehicles

@@ -1,5 +1,7 @@
-// Map update benchmarks: BM_UpdateMapDepth/320x240 (OccupancyMap::
-// InsertDepthImage) and its peer BM_OctomapInsertPointCloud/320x240 (a plain
+// Map update benchmarks: BM_UpdateMapDepth/{160x120,320x240} (OccupancyMap::
+// InsertDepthImage, projective integration, the default),
+// BM_UpdateMapDepthRaycast/{160x120,320x240} (the ray-cast depth path) and
+// their peer BM_OctomapInsertPointCloud/{160x120,320x240} (a plain
 // octomap::OcTree, insertPointCloud(..., maxrange = 4 m, lazy_eval = false,
 // discretize = true)) on the same synthetic corridor frames (see
 // tests/map/corridor_scene.h), 0.1 m resolution. Both cycle through the same
@@ -7,11 +9,14 @@
 //
 // BM_WindowScroll: one 1 m window scroll (see there).
 //
-// Counters: points per frame; for BM_UpdateMapDepth also agreement_pct, the
-// share of cells touched by either map on which both agree after one pass
-// over the frames (the target is >= 99 %; tests/map checks it too).
+// Counters: points per frame; for BM_UpdateMapDepthRaycast also
+// agreement_pct, the share of cells touched by either map on which both
+// agree after one pass over the frames (the target is >= 99 %; tests/map
+// checks it too); for BM_UpdateMapDepth frustum_cells per frame.
 #include <benchmark/benchmark.h>
 
+#include <map>
+#include <utility>
 #include <vector>
 
 #include "core/map/occupancy_map.h"
@@ -23,19 +28,21 @@ namespace bm = blindspot::map;
 namespace bmt = blindspot::map::testing;
 
 constexpr int kNumFrames = 8;
-constexpr int kWidth = 320;
-constexpr int kHeight = 240;
 
-const std::vector<bmt::CorridorFrame>& Frames() {
-  static const auto* frames = [] {
-    auto* f = new std::vector<bmt::CorridorFrame>();
+// The frames of one size, made once.
+const std::vector<bmt::CorridorFrame>& Frames(int width, int height) {
+  static std::map<std::pair<int, int>, std::vector<bmt::CorridorFrame>>*
+      frames =
+          new std::map<std::pair<int, int>, std::vector<bmt::CorridorFrame>>();
+  std::vector<bmt::CorridorFrame>& f = (*frames)[{width, height}];
+  if (f.empty()) {
     for (int i = 0; i < kNumFrames; ++i) {
-      f->push_back(bmt::MakeCorridorFrame(i, kWidth, kHeight));
+      f.push_back(bmt::MakeCorridorFrame(i, width, height));
     }
-    return f;
-  }();
-  return *frames;
+  }
+  return f;
 }
+const std::vector<bmt::CorridorFrame>& Frames() { return Frames(320, 240); }
 
 bm::OccupancyMap MakeMap(const bm::OccupancyMapConfig& config) {
   bm::OccupancyMap map(config);
@@ -50,11 +57,18 @@ bm::DepthImageView View(const bmt::CorridorFrame& f) {
   return view;
 }
 
-void BM_UpdateMapDepth(benchmark::State& state) {
-  const bm::OccupancyMapConfig config;
-  const auto& frames = Frames();
+// InsertDepthImage with `integration` on the frames of one size, cycling
+// through them (an evolving map, as in flight). Counters: points, and for
+// the ray-cast path agreement_pct with OctoMap after one pass; for the
+// projective path frustum_cells per frame.
+void UpdateMapDepth(benchmark::State& state, bm::DepthIntegration integration,
+                    int width, int height) {
+  bm::OccupancyMapConfig config;
+  config.depth_integration = integration;
+  const auto& frames = Frames(width, height);
   bm::OccupancyMap map = MakeMap(config);
   size_t i = 0;
+  int64_t frustum_cells = 0;
   for (auto _ : state) {
     const bmt::CorridorFrame& f = frames[i++ % frames.size()];
     auto stats = map.InsertDepthImage(View(f), f.T_world_camera);
@@ -62,10 +76,15 @@ void BM_UpdateMapDepth(benchmark::State& state) {
       state.SkipWithError(std::string(stats.status().message()).c_str());
       return;
     }
+    frustum_cells += stats->frustum_cells;
     benchmark::DoNotOptimize(stats->rays);
   }
-  state.counters["points"] = kWidth * kHeight;
-
+  state.counters["points"] = width * height;
+  if (integration == bm::DepthIntegration::kProjective) {
+    state.counters["frustum_cells"] =
+        static_cast<double>(frustum_cells) / static_cast<double>(i);
+    return;
+  }
   // Agreement with OctoMap after one pass over the frames (not timed).
   bm::OccupancyMap fresh = MakeMap(config);
   auto peer = bmt::MakePeerTree(config);
@@ -81,15 +100,29 @@ void BM_UpdateMapDepth(benchmark::State& state) {
   state.counters["agreement_pct"] =
       bmt::CompareWithPeer(fresh, *peer).percent();
 }
-BENCHMARK(BM_UpdateMapDepth)
+BENCHMARK_CAPTURE(UpdateMapDepth, projective_160x120,
+                  bm::DepthIntegration::kProjective, 160, 120)
+    ->Name("BM_UpdateMapDepth/160x120")
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(UpdateMapDepth, projective_320x240,
+                  bm::DepthIntegration::kProjective, 320, 240)
     ->Name("BM_UpdateMapDepth/320x240")
     ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(UpdateMapDepth, raycast_160x120,
+                  bm::DepthIntegration::kRaycast, 160, 120)
+    ->Name("BM_UpdateMapDepthRaycast/160x120")
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(UpdateMapDepth, raycast_320x240,
+                  bm::DepthIntegration::kRaycast, 320, 240)
+    ->Name("BM_UpdateMapDepthRaycast/320x240")
+    ->Unit(benchmark::kMillisecond);
 
-void BM_OctomapInsertPointCloud(benchmark::State& state) {
+// OctoMap's insertPointCloud on the same frames as points.
+void OctomapInsertPointCloud(benchmark::State& state, int width, int height) {
   const bm::OccupancyMapConfig config;
   std::vector<octomap::Pointcloud> clouds;
   std::vector<octomap::point3d> origins;
-  for (const bmt::CorridorFrame& f : Frames()) {
+  for (const bmt::CorridorFrame& f : Frames(width, height)) {
     clouds.push_back(
         bmt::ToOctomapCloud(bmt::FrameToCloud(f, config.max_range_m)));
     const Eigen::Vector3d o = f.T_world_camera.translation();
@@ -102,9 +135,12 @@ void BM_OctomapInsertPointCloud(benchmark::State& state) {
     tree->insertPointCloud(clouds[k], origins[k], config.max_range_m,
                            /*lazy_eval=*/false, /*discretize=*/true);
   }
-  state.counters["points"] = kWidth * kHeight;
+  state.counters["points"] = width * height;
 }
-BENCHMARK(BM_OctomapInsertPointCloud)
+BENCHMARK_CAPTURE(OctomapInsertPointCloud, 160x120, 160, 120)
+    ->Name("BM_OctomapInsertPointCloud/160x120")
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(OctomapInsertPointCloud, 320x240, 320, 240)
     ->Name("BM_OctomapInsertPointCloud/320x240")
     ->Unit(benchmark::kMillisecond);
 

@@ -446,6 +446,24 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
                     &mc.free_ray_stop_after_seen_cells);
     BLINDSPOT_APPLY(a, m, "map", deferred_write_back_cells_per_insert,
                     &mc.deferred_write_back_cells_per_insert);
+    BLINDSPOT_APPLY(a, m, "map", depth_noise_std_m, &mc.depth_noise_std_m);
+    BLINDSPOT_APPLY(a, m, "map", depth_noise_quadratic_per_m,
+                    &mc.depth_noise_quadratic_per_m);
+    switch (m.depth_integration()) {
+      case v1::DEPTH_INTEGRATION_UNSPECIFIED:
+        break;
+      case v1::DEPTH_INTEGRATION_RAYCAST:
+        mc.depth_integration = map::DepthIntegration::kRaycast;
+        break;
+      case v1::DEPTH_INTEGRATION_PROJECTIVE:
+        mc.depth_integration = map::DepthIntegration::kProjective;
+        break;
+      default:
+        a.Fail(absl::InvalidArgumentError(
+            absl::StrCat("config.map.depth_integration ",
+                         static_cast<int>(m.depth_integration()),
+                         " is not a DepthIntegration")));
+    }
     if (a.status().ok() && m.has_window_size_m()) {
       absl::StatusOr<Vector3d> size =
           FromProto(m.window_size_m(), "config.map.window_size_m");
@@ -629,6 +647,12 @@ v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   m->set_free_ray_stop_after_seen_cells(c.map.free_ray_stop_after_seen_cells);
   m->set_deferred_write_back_cells_per_insert(
       c.map.deferred_write_back_cells_per_insert);
+  m->set_depth_integration(c.map.depth_integration ==
+                                   map::DepthIntegration::kRaycast
+                               ? v1::DEPTH_INTEGRATION_RAYCAST
+                               : v1::DEPTH_INTEGRATION_PROJECTIVE);
+  m->set_depth_noise_std_m(c.map.depth_noise_std_m);
+  m->set_depth_noise_quadratic_per_m(c.map.depth_noise_quadratic_per_m);
   v1::Box* box = m->mutable_bounds_m();
   if (c.map.bounds_m.isEmpty()) {
     *box->mutable_min_m() = ToProto(Vector3d::Constant(-kInf));

@@ -44,7 +44,10 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr uint32_t kFormatVersion = 1;
+// 2: the config carries map.depth_integration. A version-1 state was
+// written when depth images were always ray cast, so its vehicles are
+// restored (and their logs replayed) with RAYCAST when the field is unset.
+constexpr uint32_t kFormatVersion = 2;
 constexpr char kStateFileName[] = "state.pb";
 constexpr char kTmpSuffix[] = ".tmp";
 // Appended to a vehicle directory being removed. '~' is not a vehicle id
@@ -903,6 +906,10 @@ absl::StatusOr<StoredVehicle> VehicleStore::LoadOne(
       !s.ok()) {
     return absl::DataLossError(absl::StrCat(
         "'", config_path, "' is not a VehicleConfig: ", s.ToString()));
+  }
+  if (snapshot.format_version() < 2 &&
+      config.map().depth_integration() == v1::DEPTH_INTEGRATION_UNSPECIFIED) {
+    config.mutable_map()->set_depth_integration(v1::DEPTH_INTEGRATION_RAYCAST);
   }
   absl::StatusOr<session::SessionConfig> session_config =
       ToSessionConfig(config, defaults);

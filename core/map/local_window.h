@@ -98,6 +98,12 @@ class LocalWindow {
   // already seen in this scan touch one bit each.
   std::vector<uint64_t> seen_bits_;
   std::vector<uint64_t> endpoint_bits_;
+  // Whether the marks may hold bits of an earlier scan (a ray-cast scan
+  // leaves them set; a projective scan clears what it set).
+  bool marks_dirty_ = false;
+  // Projective insert scratch: the min-depth pyramid of the last frame
+  // (projective_integration.cc), kept to avoid an allocation per frame.
+  std::vector<float> depth_pyramid_;
   // Offsets (cells) of the inflation sphere, and the same as slot offsets
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;

@@ -52,6 +52,21 @@ class OcTree;
 
 namespace blindspot::map {
 
+// How InsertDepthImage fuses a depth image (point clouds are always ray
+// cast). See projective_integration.cc and docs/ALGORITHM-NOTES.md.
+enum class DepthIntegration : uint8_t {
+  // Every pixel's ray is walked cell by cell (3D DDA) as for a point cloud:
+  // the map equals OctoMap's insertPointCloud of the same points (to the
+  // free_ray_stop_after_seen_cells shortcut). The reference path.
+  kRaycast = 0,
+  // Every cell of the camera frustum is projected into the image once and
+  // freed when the minimum depth over its image footprint lies beyond it by
+  // the noise band; hits from the endpoints as for kRaycast. Cost follows
+  // the frustum's cells, not the pixels.
+  kProjective = 1,
+};
+const char* DepthIntegrationName(DepthIntegration integration);
+
 struct OccupancyMapConfig {
   // Voxel edge, metres (ALGORITHM.md section 0: 0.1 m).
   double resolution_m = 0.1;
@@ -96,6 +111,18 @@ struct OccupancyMapConfig {
   // window. Queries read the cells still pending. The map's content is the
   // same either way. 0 writes them during the scroll.
   int deferred_write_back_cells_per_insert = 4096;
+  // How depth images are fused (point clouds are always ray cast). The
+  // paper uses OctoMap's ray casting (kRaycast). kRaycast stays the default
+  // until every shipped result is re-flown on kProjective (issue 16:
+  // docs/ALGORITHM-NOTES.md, "Projective depth integration").
+  DepthIntegration depth_integration = DepthIntegration::kRaycast;
+  // The depth camera's noise model, sigma(d) = depth_noise_std_m +
+  // depth_noise_quadratic_per_m * d^2 (d the depth, metres; RealSense D4xx
+  // error grows with the square of range). Used only by kProjective: a cell
+  // at depth z is freed when the image's depth over its footprint exceeds
+  // z by max(half the cell diagonal, 3 sigma(z)).
+  double depth_noise_std_m = 0.005;
+  double depth_noise_quadratic_per_m = 0.0025;
   // Map bounds, world frame, metres. Points outside are not marked occupied
   // and rays are clipped at the bounds; cells outside are never changed.
   // Empty box (the default) means unbounded.
@@ -135,6 +162,10 @@ struct InsertStats {
   int outside_bounds = 0;    // endpoints outside the map bounds
   int occupied_updates = 0;  // cells given a hit
   int free_updates = 0;      // cells given a miss
+  // kProjective depth inserts: cells of the frustum (centre within the
+  // image, in front of the camera, within max range and the bounds) that
+  // were projected into the image (rays is 0: none are cast).
+  int frustum_cells = 0;
 };
 
 // Result of walking a segment cell by cell (3D DDA, Amanatides-Woo, no gaps).

@@ -209,6 +209,9 @@ bool SameMapConfig(const map::OccupancyMapConfig& a,
          a.free_ray_stop_after_seen_cells == b.free_ray_stop_after_seen_cells &&
          a.deferred_write_back_cells_per_insert ==
              b.deferred_write_back_cells_per_insert &&
+         a.depth_integration == b.depth_integration &&
+         a.depth_noise_std_m == b.depth_noise_std_m &&
+         a.depth_noise_quadratic_per_m == b.depth_noise_quadratic_per_m &&
          a.bounds_m.min() == b.bounds_m.min() &&
          a.bounds_m.max() == b.bounds_m.max();
 }

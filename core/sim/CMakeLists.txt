@@ -1,6 +1,7 @@
 add_library(blindspot_sim
   depth_camera.cc
   flight.cc
+  map_truth.cc
   planner_backend.cc
   report.cc
   scenario.cc

@@ -86,6 +86,9 @@ session::SessionConfig SessionConfigFor(const v1::Scenario& s,
   c.map.bounds_m =
       Eigen::AlignedBox3d(bounds.min() + shrink, bounds.max() - shrink);
   c.map.max_range_m = s.sensor().range();
+  // The camera's noise model sets the projective integration's band.
+  c.map.depth_noise_std_m = s.sensor().depth_noise_std();
+  c.map.depth_noise_quadratic_per_m = s.sensor().depth_noise_quadratic();
   c.planner.max_speed_mps = s.limits().max_speed();
   c.planner.max_accel_mps2 = s.limits().max_accel();
   c.occlusion.sensor_range_m = s.sensor().range();

@@ -6,3 +6,10 @@ if(TARGET blindspot_load AND TARGET blindspot_server)
     SOURCES client/load_test.cc
     LIBS blindspot_load blindspot_server protobuf::libprotobuf)
 endif()
+
+# The depth paths against the ground truth of recorded flights (issue 16).
+if(TARGET blindspot_load AND TARGET blindspot_convert)
+  blindspot_add_test(map_truth_test
+    SOURCES client/map_truth_test.cc
+    LIBS blindspot_load blindspot_convert blindspot_sim)
+endif()

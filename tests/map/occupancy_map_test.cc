@@ -200,6 +200,149 @@ TEST(MapInsert, NoReturnPixelsFreeUpToMaxRangeOnly) {
   EXPECT_EQ(map.State(Vector3d(4.25, 0.05, 0.05)), CellState::kUnknown);
 }
 
+// --- Projective depth integration (DepthIntegration::kProjective) ---------
+
+// A camera at (0.05, 0.05, 0.05) looking along world +x (optical z), width
+// x height pixels with focal length f and the principal point at the centre
+// pixel, every pixel at depth `depth_m`.
+struct AxisCamera {
+  AxisCamera(int width, int height, double f, float depth_m)
+      : depth(static_cast<size_t>(width) * height, depth_m) {
+    view.intrinsics = {
+        width, height, f, f, 0.5 * (width - 1), 0.5 * (height - 1)};
+    view.depth_m = depth.data();
+    T.linear() << 0, 0, 1, -1, 0, 0, 0, -1, 0;  // optical z -> world x
+    T.translation() = Vector3d(0.05, 0.05, 0.05);
+  }
+  float& At(int u, int v) {
+    return depth[static_cast<size_t>(v) * view.intrinsics.width + u];
+  }
+  std::vector<float> depth;
+  DepthImageView view;
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+};
+
+std::vector<CellState> AxisCells(const OccupancyMap& map, int n) {
+  std::vector<CellState> out;
+  for (int x = 0; x < n; ++x) out.push_back(map.State(Index3(x, 0, 0)));
+  return out;
+}
+
+TEST(MapProjective, WallFreesTheCellsInFrontByTheBand) {
+  // Wall at depth 1.96 m: world x = 2.01, the endpoints' cell is x = 20.
+  // The band at 1.9 m is the half diagonal, 0.0866 m (3 sigma = 0.042 m):
+  // cell 19's centre (depth 1.90) is within it, cell 18's (1.80) is not.
+  OccupancyMapConfig config;
+  config.depth_integration = DepthIntegration::kProjective;
+  AxisCamera camera(15, 11, 10.0, 1.96f);
+  OccupancyMap map(config);
+  const auto stats = map.InsertDepthImage(camera.view, camera.T);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_EQ(stats->rays, 0);
+  EXPECT_GT(stats->frustum_cells, 0);
+  const std::vector<CellState> axis = AxisCells(map, 30);
+  // The camera's own cell (its corners reach the camera plane) is left.
+  EXPECT_EQ(axis[0], CellState::kUnknown);
+  for (int x = 1; x <= 18; ++x) EXPECT_EQ(axis[x], CellState::kFree) << x;
+  EXPECT_EQ(axis[19], CellState::kUnknown);
+  EXPECT_EQ(axis[20], CellState::kOccupied);
+  for (int x = 21; x < 30; ++x) EXPECT_EQ(axis[x], CellState::kUnknown) << x;
+
+  // The ray-cast path frees cell 19 (the rays cross it) and the camera's.
+  config.depth_integration = DepthIntegration::kRaycast;
+  OccupancyMap raycast(config);
+  ASSERT_TRUE(raycast.InsertDepthImage(camera.view, camera.T).ok());
+  EXPECT_EQ(raycast.State(Index3(19, 0, 0)), CellState::kFree);
+  EXPECT_EQ(raycast.State(Index3(0, 0, 0)), CellState::kFree);
+  EXPECT_EQ(raycast.State(Index3(20, 0, 0)), CellState::kOccupied);
+}
+
+TEST(MapProjective, TheBandGrowsWithTheSquareOfDepth) {
+  // sigma(z) = 0.005 + 0.02 z^2: 3 sigma is 0.188 m at 1.7 m (1.888 < 1.96,
+  // freed) and 0.209 m at 1.8 m (2.009 > 1.96, not freed).
+  OccupancyMapConfig config;
+  config.depth_integration = DepthIntegration::kProjective;
+  config.depth_noise_quadratic_per_m = 0.02;
+  AxisCamera camera(15, 11, 10.0, 1.96f);
+  OccupancyMap map(config);
+  ASSERT_TRUE(map.InsertDepthImage(camera.view, camera.T).ok());
+  const std::vector<CellState> axis = AxisCells(map, 21);
+  for (int x = 1; x <= 17; ++x) EXPECT_EQ(axis[x], CellState::kFree) << x;
+  EXPECT_EQ(axis[18], CellState::kUnknown);
+  EXPECT_EQ(axis[19], CellState::kUnknown);
+  EXPECT_EQ(axis[20], CellState::kOccupied);
+}
+
+TEST(MapProjective, AThinPoleBeforeAWallIsNotErased) {
+  // Cell 20 (x in [2.0, 2.1]) holds the back of a thin pole whose front,
+  // at depth 1.93 m, is seen by pixel column 30 only (its endpoints fall in
+  // cell 19); the wall behind is at 3 m. Rays of columns 28-32 cross cell
+  // 20, so ray casting erases it; its footprint holds column 30, so the
+  // projective path keeps it.
+  AxisCamera camera(61, 41, 80.0, 3.0f);
+  for (int v = 0; v < 41; ++v) camera.At(30, v) = 1.93f;
+  const Eigen::AlignedBox3d pole_cell(Vector3d(2.01, 0.01, 0.01),
+                                      Vector3d(2.09, 0.09, 0.09));
+  OccupancyMapConfig config;
+  for (const DepthIntegration integration :
+       {DepthIntegration::kProjective, DepthIntegration::kRaycast}) {
+    config.depth_integration = integration;
+    OccupancyMap map(config);
+    map.SetRegion(pole_cell, CellState::kOccupied);
+    for (int i = 0; i < 10; ++i) {
+      ASSERT_TRUE(map.InsertDepthImage(camera.view, camera.T).ok());
+    }
+    EXPECT_EQ(map.State(Index3(20, 0, 0)),
+              integration == DepthIntegration::kProjective
+                  ? CellState::kOccupied
+                  : CellState::kFree)
+        << DepthIntegrationName(integration);
+    EXPECT_EQ(map.State(Index3(19, 0, 0)), CellState::kOccupied);
+  }
+}
+
+TEST(MapProjective, EveryInsertFindsItsEndpointsAgain) {
+  // The per-scan marks are cleared after a projective insert, and after a
+  // ray-cast insert (a point cloud) before the next projective one: each
+  // insert of the same image gives the same hits.
+  OccupancyMapConfig config;
+  config.depth_integration = DepthIntegration::kProjective;
+  OccupancyMap map(config);
+  AxisCamera camera(15, 11, 10.0, 1.96f);
+  const auto first = map.InsertDepthImage(camera.view, camera.T);
+  ASSERT_TRUE(first.ok());
+  ASSERT_GT(first->occupied_updates, 0);
+  const auto second = map.InsertDepthImage(camera.view, camera.T);
+  ASSERT_TRUE(second.ok());
+  EXPECT_EQ(second->occupied_updates, first->occupied_updates);
+  ASSERT_TRUE(map.InsertPointCloud({Vector3f(2.05f, 0.05f, 0.05f)},
+                                   camera.T.translation())
+                  .ok());
+  const auto third = map.InsertDepthImage(camera.view, camera.T);
+  ASSERT_TRUE(third.ok());
+  EXPECT_EQ(third->occupied_updates, first->occupied_updates);
+}
+
+TEST(MapProjective, FrustumCellsOutsideTheWindowAreFreedInTheOctree) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(2.0, 2.0, 2.0);  // x in [-1, 1]
+  AxisCamera camera(15, 11, 10.0, 3.0f);
+  for (const DepthIntegration integration :
+       {DepthIntegration::kProjective, DepthIntegration::kRaycast}) {
+    config.depth_integration = integration;
+    OccupancyMap map(config);
+    ASSERT_FALSE(map.InWindow(Index3(25, 0, 0)));
+    ASSERT_TRUE(map.InsertDepthImage(camera.view, camera.T).ok());
+    for (int x = 5; x <= 28; ++x) {
+      EXPECT_EQ(map.State(Index3(x, 0, 0)), CellState::kFree)
+          << x << " " << DepthIntegrationName(integration);
+    }
+    EXPECT_EQ(map.State(Index3(30, 0, 0)), CellState::kOccupied);
+    map.SyncOctree();
+    EXPECT_EQ(map.State(Index3(25, 0, 0)), CellState::kFree);
+  }
+}
+
 TEST(MapInsert, PointsOutsideBoundsAreNotOccupiedAndCellsOutsideUntouched) {
   OccupancyMapConfig config;
   config.bounds_m =
@@ -225,6 +368,8 @@ TEST(MapInsert, PointsOutsideBoundsAreNotOccupiedAndCellsOutsideUntouched) {
 
 TEST(MapInsert, DepthImageEqualsEquivalentPointCloud) {
   OccupancyMapConfig config;
+  // The ray-cast depth path is the one that equals OctoMap's rays.
+  config.depth_integration = DepthIntegration::kRaycast;
   OccupancyMap from_depth(config), from_cloud(config);
   for (int i = 0; i < 3; ++i) {
     const mt::CorridorFrame f = mt::MakeCorridorFrame(i, 160, 120);
@@ -282,6 +427,8 @@ TEST(MapInsert, DepthImageEqualsEquivalentPointCloud) {
 // either touched.
 TEST(MapInsert, AgreesWithOctomapOnCorridorFrames) {
   OccupancyMapConfig config;
+  // The ray-cast depth path is the one that equals OctoMap's rays.
+  config.depth_integration = DepthIntegration::kRaycast;
   OccupancyMap map(config);
   auto peer = mt::MakePeerTree(config);
   map.MoveWindowTo(mt::MakeCorridorFrame(0).T_world_camera.translation(), true);
@@ -309,6 +456,8 @@ TEST(MapInsert, AgreesWithOctomapOnCorridorFrames) {
 // cells (the rest: max-range cuts OctoMap computes in float).
 TEST(MapInsert, WithoutEarlyStopTheWindowPlacementChangesNoCell) {
   OccupancyMapConfig config;
+  // The ray-cast depth path is the one that equals OctoMap's rays.
+  config.depth_integration = DepthIntegration::kRaycast;
   config.free_ray_stop_after_seen_cells = 0;
   OccupancyMap centred(config), offset(config);
   auto peer = mt::MakePeerTree(config);
@@ -910,6 +1059,15 @@ TEST(MapValidation, BadConfigNamesTheField) {
   c = {};
   c.window_recenter_distance_m = std::nan("");
   expect_bad(c, "window_recenter_distance_m");
+  c = {};
+  c.depth_integration = static_cast<DepthIntegration>(7);
+  expect_bad(c, "depth_integration must be RAYCAST or PROJECTIVE, got 7");
+  c = {};
+  c.depth_noise_std_m = -0.001;
+  expect_bad(c, "depth_noise_std_m must be >= 0");
+  c = {};
+  c.depth_noise_quadratic_per_m = std::nan("");
+  expect_bad(c, "depth_noise_quadratic_per_m must be >= 0");
   EXPECT_TRUE(OccupancyMap::Create(OccupancyMapConfig{}).ok());
 }
 

@@ -141,6 +141,9 @@ const std::vector<Field>& Fields() {
             map.free_ray_stop_after_seen_cells, 0),
       FIELD("map.deferred_write_back_cells_per_insert",
             map.deferred_write_back_cells_per_insert, 0),
+      FIELD("map.depth_noise_std_m", map.depth_noise_std_m, 0.01),
+      FIELD("map.depth_noise_quadratic_per_m", map.depth_noise_quadratic_per_m,
+            0.004),
       FIELD("sensor.range_m", map.max_range_m, 5.0),
       FIELD("sensor.range_m", occlusion.sensor_range_m, 5.0),
       FIELD("sensor.hfov_deg", occlusion.sensor_hfov_deg, 80.0),
@@ -291,7 +294,8 @@ TEST(ConfigTest, ToProtoSetsEveryFieldAndTheTableCoversEveryLeaf) {
   std::vector<std::string> unset;
   Leaves(ToProto(SessionConfig{}), "", &leaves, &unset);
   EXPECT_THAT(unset, ::testing::IsEmpty());
-  std::set<std::string> expected = {"mode", "initial_planner"};
+  std::set<std::string> expected = {"mode", "initial_planner",
+                                    "map.depth_integration"};
   for (const Field& f : Fields()) expected.insert(f.wire_path);
   for (const char* axis : {"x", "y", "z"}) {
     expected.insert(std::string("map.window_size_m.") + axis);
@@ -299,6 +303,26 @@ TEST(ConfigTest, ToProtoSetsEveryFieldAndTheTableCoversEveryLeaf) {
     expected.insert(std::string("map.bounds_m.max_m.") + axis);
   }
   EXPECT_EQ(leaves, expected);
+}
+
+TEST(ConfigTest, DepthIntegrationRoundTripsAndABadValueNamesTheField) {
+  v1::VehicleConfig w = ToProto(SessionConfig{});
+  EXPECT_EQ(w.map().depth_integration(), v1::DEPTH_INTEGRATION_RAYCAST);
+  w.mutable_map()->set_depth_integration(v1::DEPTH_INTEGRATION_PROJECTIVE);
+  absl::StatusOr<SessionConfig> c = ToSessionConfig(w, SessionConfig{});
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->map.depth_integration, map::DepthIntegration::kProjective);
+  EXPECT_EQ(ToProto(*c).map().depth_integration(),
+            v1::DEPTH_INTEGRATION_PROJECTIVE);
+  w.mutable_map()->set_depth_integration(v1::DEPTH_INTEGRATION_UNSPECIFIED);
+  c = ToSessionConfig(w, SessionConfig{});
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->map.depth_integration, map::DepthIntegration::kRaycast);
+  w.mutable_map()->set_depth_integration(static_cast<v1::DepthIntegration>(9));
+  c = ToSessionConfig(w, SessionConfig{});
+  EXPECT_EQ(c.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(c.status().message()),
+              ::testing::HasSubstr("config.map.depth_integration 9"));
 }
 
 TEST(ConfigTest, DefaultsOnTheWireAreThePapersValues) {

@@ -382,6 +382,8 @@ TEST(DepthCamera, CloudAndDepthImageGiveTheSameMap) {
   ASSERT_EQ(cloud.size(), frame.depth_m.size());
   map::OccupancyMapConfig map_config;
   map_config.max_range_m = 8.0;
+  // Equal maps from a cloud and a depth image: the ray-cast depth path.
+  map_config.depth_integration = map::DepthIntegration::kRaycast;
   absl::StatusOr<map::OccupancyMap> from_image =
       map::OccupancyMap::Create(map_config);
   absl::StatusOr<map::OccupancyMap> from_cloud =

@@ -1,0 +1,1350 @@
+// Internal to core/map: the grid helpers and OccupancyMapImpl, the mutating
+// algorithms on the window and the octree (fusion, inflation, write-back,
+// scrolling, ray casting), shared by occupancy_map.cc (the facade and the
+// ray-cast inserts) and projective_integration.cc (the projective depth
+// path). Not part of the library's interface: include occupancy_map.h.
+// The algorithms are documented in occupancy_map.cc.
+#ifndef BLINDSPOT_CORE_MAP_MAP_INTERNAL_H_
+#define BLINDSPOT_CORE_MAP_MAP_INTERNAL_H_
+
+#include <octomap/OcTree.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <optional>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+#include "core/map/local_window.h"
+#include "core/map/occupancy_map.h"
+
+namespace blindspot::map {
+
+// OctoMap's 16-level keys: key = global index + tree_max_val (2^15).
+constexpr int kTreeDepth = 16;  // OctoMap's maximum depth: leaves are cells
+constexpr int kOctreeKeyOffset = 1 << 15;
+constexpr int kMinIndex = -kOctreeKeyOffset;
+constexpr int kMaxIndex = kOctreeKeyOffset - 1;
+// Indices are clamped to this before the int cast (avoids UB for far
+// points; anything beyond kMaxIndex is off the octree anyway).
+constexpr double kIndexClamp = 1 << 30;
+// Tolerance, in cells, when rounding metric sizes to whole cells and when
+// testing leaf/cell overlaps while resampling .bt leaves.
+constexpr double kCellRoundingTolerance = 1e-6;
+// Inflation counters are uint16: the sphere of this radius (in cells) has
+// about 58,000 cells, below 65,535.
+constexpr int kMaxInflationRadiusCells = 24;
+// Upper bound on window cells (12 bytes each): 2^27 cells = 1.6 GB.
+constexpr int64_t kMaxWindowCells = int64_t{1} << 27;
+// A no-return depth pixel is cast as a return at this multiple of
+// max_range_m along its pixel ray, i.e. beyond range: free space up to
+// max_range_m and no hit.
+constexpr double kNoReturnDepthFactor = 2.0;
+constexpr double kMillimetresPerMetre = 1000.0;
+
+// Per-scan bit sets over the window's cells by marks index (MarkIndex):
+// LocalWindow::seen_bits_ (the cell got its hit or its miss in this scan)
+// and endpoint_bits_ (an endpoint of this scan fell in it), cleared at the
+// start of each scan. One bit per cell keeps a scan's marks in the core's
+// L2 (72 KB each for the default window) when many vehicles share it.
+inline void SetBit(uint64_t* bits, int64_t i) {
+  bits[i >> 6] |= uint64_t{1} << (i & 63);
+}
+inline void ClearBit(uint64_t* bits, int64_t i) {
+  bits[i >> 6] &= ~(uint64_t{1} << (i & 63));
+}
+// Sets bit i; returns whether it was clear.
+inline bool TestAndSetBit(uint64_t* bits, int64_t i) {
+  uint64_t& word = bits[i >> 6];
+  const uint64_t bit = uint64_t{1} << (i & 63);
+  if (word & bit) return false;
+  word |= bit;
+  return true;
+}
+
+// Far-endpoint table (see OccupancyMapImpl::InsertFar): initial entries, and
+// the mask of the packed 3 x 16-bit key below the 16-bit generation.
+constexpr size_t kFarTableInitialSize = size_t{1} << 14;
+constexpr uint64_t kPackedKeyMask = (uint64_t{1} << 48) - 1;
+
+// floor() to int, clamped to +-kIndexClamp (NaN -> -kIndexClamp). Written
+// out because std::floor is a libm call on baseline x86-64 and this runs per
+// point.
+inline int ToIndex(double scaled) {
+  if (!(scaled >= -kIndexClamp)) return static_cast<int>(-kIndexClamp);
+  if (scaled > kIndexClamp) return static_cast<int>(kIndexClamp);
+  const int truncated = static_cast<int>(scaled);  // rounds toward zero
+  return truncated - (scaled < truncated ? 1 : 0);
+}
+
+// double -> float -> double. The barrier keeps the rounding: GCC 12's SLP
+// vectorizer was seen to drop the float conversion of a vectorized pair of
+// coordinates (so a depth image and its float point cloud gave different
+// cells).
+inline double RoundToFloat(double v) {
+  float f = static_cast<float>(v);
+#if defined(__GNUC__)
+  asm("" : "+x"(f));
+#endif
+  return f;
+}
+
+inline bool KeyInRange(const Index3& g) {
+  return g.x() >= kMinIndex && g.x() <= kMaxIndex && g.y() >= kMinIndex &&
+         g.y() <= kMaxIndex && g.z() >= kMinIndex && g.z() <= kMaxIndex;
+}
+
+inline octomap::OcTreeKey KeyOf(const Index3& g) {
+  return octomap::OcTreeKey(
+      static_cast<octomap::key_type>(g.x() + kOctreeKeyOffset),
+      static_cast<octomap::key_type>(g.y() + kOctreeKeyOffset),
+      static_cast<octomap::key_type>(g.z() + kOctreeKeyOffset));
+}
+
+inline Index3 IndexOfKey(const octomap::OcTreeKey& k) {
+  return Index3(int{k[0]} - kOctreeKeyOffset, int{k[1]} - kOctreeKeyOffset,
+                int{k[2]} - kOctreeKeyOffset);
+}
+
+// State of a cell in the octree (no window). Unknown = no node.
+inline CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
+  if (!KeyInRange(g)) return CellState::kUnknown;
+  const octomap::OcTreeNode* node = tree.search(KeyOf(g));
+  if (node == nullptr) return CellState::kUnknown;
+  return tree.isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
+}
+
+// 3D DDA (Amanatides & Woo 1987; ALGORITHM.md section 2: segment tests are
+// voxel traversals) from point a in cell ca to point b in cell cb. Steps one
+// axis at a time, so consecutive cells share a face (no gaps). The number of
+// steps per axis is fixed in advance to |cb - ca|, so the walk always ends
+// exactly in cb even when rounding would overshoot; the axis order follows
+// the ray's boundary crossings with OctoMap's tie-breaking (computeRayKeys).
+// Parameter t is the fraction of the segment a -> b.
+class GridRay {
+ public:
+  // Crossing parameters are fixed point (t * kDdaScale in an int64): the
+  // per-step compare-select-add chain is then integer, which is several
+  // times shorter than in double. 2^-40 of a ray is far below the rounding
+  // of its coordinates.
+  static constexpr double kDdaScale = double(int64_t{1} << 40);
+  static constexpr int64_t kNever = std::numeric_limits<int64_t>::max();
+  static constexpr double kDdaClamp = double(int64_t{1} << 61);
+
+  GridRay(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Index3& ca,
+          const Index3& cb, double resolution_m) {
+    num_steps_ = 0;
+    for (int i = 0; i < 3; ++i) {
+      const int n = cb[i] - ca[i];
+      left_[i] = std::abs(n);
+      num_steps_ += left_[i];
+      step_[i] = (n > 0) - (n < 0);
+      const double d = b[i] - a[i];
+      if (n == 0) {
+        t_max_[i] = kNever;
+        t_delta_[i] = 0;
+      } else if (d == 0.0 || (d > 0.0) != (n > 0)) {
+        // Only reachable through rounding at a cell border: step at once.
+        t_max_[i] = 0;
+        t_delta_[i] = 0;
+      } else {
+        const double border = (ca[i] + (n > 0 ? 1 : 0)) * resolution_m;
+        const double inv_d = 1.0 / d;
+        t_max_[i] = ToFixed((border - a[i]) * inv_d);
+        t_delta_[i] = ToFixed(resolution_m * std::abs(inv_d));
+      }
+    }
+  }
+  int num_steps() const { return num_steps_; }
+  int step(int axis) const { return step_[axis]; }
+  int64_t t_max(int axis) const { return t_max_[axis]; }
+  int64_t t_delta(int axis) const { return t_delta_[axis]; }
+  int left(int axis) const { return left_[axis]; }
+
+  // Smallest of three crossing parameters, ties as OctoMap's computeRayKeys
+  // (x only when strictly below y and z, then y when strictly below z).
+  static int MinAxis(int64_t tx, int64_t ty, int64_t tz) {
+    const bool x_lt_y = tx < ty;
+    const int64_t m = x_lt_y ? tx : ty;
+    const int dim = x_lt_y ? 0 : 1;
+    return m < tz ? dim : 2;
+  }
+
+  // Advances to the next cell; returns the axis stepped and the parameter at
+  // which the segment enters the new cell. Precondition: steps are left.
+  int Next(double* t_entry) {
+    const int dim = MinAxis(t_max_[0], t_max_[1], t_max_[2]);
+    *t_entry = t_max_[dim] / kDdaScale;
+    t_max_[dim] = --left_[dim] == 0 ? kNever : t_max_[dim] + t_delta_[dim];
+    return dim;
+  }
+
+ private:
+  static int64_t ToFixed(double t) {
+    return static_cast<int64_t>(
+        std::clamp(t * kDdaScale, -kDdaClamp, kDdaClamp));
+  }
+
+  int num_steps_;
+  int step_[3];
+  int left_[3];
+  int64_t t_max_[3];
+  int64_t t_delta_[3];
+};
+
+// Indices of the first / last cell whose centre (i + 0.5) * res lies at or
+// above / below v (inv_res = 1 / res); a centre within
+// kCellRoundingTolerance cells of v counts as on it (so a box given by a
+// cell's own centre selects it).
+inline int FirstCentreAtOrAbove(double v, double inv_res) {
+  return -ToIndex(-(v * inv_res - 0.5 - kCellRoundingTolerance));
+}
+inline int LastCentreAtOrBelow(double v, double inv_res) {
+  return ToIndex(v * inv_res - 0.5 + kCellRoundingTolerance);
+}
+
+// config.bounds_m as cell indices (the cells whose centres are inside),
+// inclusive; the whole key range when unbounded.
+inline void CellBounds(const OccupancyMapConfig& config, Index3* lo,
+                       Index3* hi) {
+  *lo = Index3::Constant(kMinIndex);
+  *hi = Index3::Constant(kMaxIndex);
+  if (config.bounds_m.isEmpty()) return;
+  const double inv_res = 1.0 / config.resolution_m;
+  for (int i = 0; i < 3; ++i) {
+    (*lo)[i] = std::max(
+        (*lo)[i], FirstCentreAtOrAbove(config.bounds_m.min()[i], inv_res));
+    (*hi)[i] = std::min((*hi)[i],
+                        LastCentreAtOrBelow(config.bounds_m.max()[i], inv_res));
+  }
+}
+
+// Mutating algorithms on the window and the octree. Constructed per call:
+// it only caches the fusion constants.
+class OccupancyMapImpl {
+ public:
+  OccupancyMapImpl(const OccupancyMapConfig& config, octomap::OcTree* tree,
+                   LocalWindow* window)
+      : config_(config),
+        tree_(*tree),
+        w_(*window),
+        res_(config.resolution_m),
+        inv_res_(1.0 / config.resolution_m),
+        hit_(tree->getProbHitLog()),
+        miss_(tree->getProbMissLog()),
+        clamp_min_(tree->getClampingThresMinLog()),
+        clamp_max_(tree->getClampingThresMaxLog()),
+        threshold_(tree->getOccupancyThresLog()),
+        bound_lo_(w_.bound_lo_),
+        bound_hi_(w_.bound_hi_) {}
+
+  // --- Geometry ------------------------------------------------------------
+  // The free functions above on this map's grid.
+  int FirstCentreAtOrAbove(double v) const {
+    return map::FirstCentreAtOrAbove(v, inv_res_);
+  }
+  int LastCentreAtOrBelow(double v) const {
+    return map::LastCentreAtOrBelow(v, inv_res_);
+  }
+  Index3 IndexOf(const Eigen::Vector3d& p) const {
+    // Same expression as OcTreeBaseImpl::coordToKey: floor(p * (1 / res)).
+    return Index3(ToIndex(inv_res_ * p.x()), ToIndex(inv_res_ * p.y()),
+                  ToIndex(inv_res_ * p.z()));
+  }
+  Eigen::Vector3d CenterOf(const Index3& g) const {
+    return (g.cast<double>().array() + 0.5).matrix() * res_;
+  }
+  bool InBounds(const Index3& g) const {
+    return (g.array() >= bound_lo_.array()).all() &&
+           (g.array() <= bound_hi_.array()).all();
+  }
+  const Index3& bound_lo() const { return bound_lo_; }
+  const Index3& bound_hi() const { return bound_hi_; }
+
+  // --- Cell updates ----------------------------------------------------------
+  CellState StateOf(float log_odds) const {
+    return log_odds >= threshold_ ? CellState::kOccupied : CellState::kFree;
+  }
+
+  // Adds `delta` to the inflation counters of the window cells within the
+  // inflation radius of g (g itself included).
+  void AdjustInflation(const Index3& g, int64_t slot, int delta) {
+    const int r = w_.inflation_cells_;
+    const Index3& n = w_.size_;
+    const Index3 local = g - w_.origin_;
+    bool fast = true;
+    for (int i = 0; i < 3 && fast; ++i) {
+      const int wrapped = LocalWindow::Wrap(g[i], n[i]);
+      fast = local[i] >= r && local[i] < n[i] - r && wrapped >= r &&
+             wrapped < n[i] - r;
+    }
+    LocalWindow::Cell* cells = w_.cells_.data();
+    if (fast) {
+      // The sphere is inside the window and does not wrap: plain offsets.
+      for (const int64_t offset : w_.inflation_slot_offsets_) {
+        cells[slot + offset].inflation_count =
+            static_cast<uint16_t>(cells[slot + offset].inflation_count + delta);
+      }
+      return;
+    }
+    for (const Index3& offset : w_.inflation_offsets_) {
+      const Index3 q = g + offset;
+      if (!w_.Contains(q)) continue;
+      LocalWindow::Cell& c = cells[w_.Slot(q)];
+      c.inflation_count = static_cast<uint16_t>(c.inflation_count + delta);
+    }
+  }
+
+  // Sets a window cell's value, maintaining inflation and the dirty flag.
+  void SetWindowCell(const Index3& g, int64_t slot, CellState state,
+                     float log_odds) {
+    LocalWindow::Cell& c = w_.cells_[slot];
+    const bool was_occupied = c.state == uint8_t(CellState::kOccupied);
+    const bool is_occupied = state == CellState::kOccupied;
+    c.state = static_cast<uint8_t>(state);
+    c.log_odds = state == CellState::kUnknown ? 0.0f : log_odds;
+    c.dirty = 1;
+    if (was_occupied != is_occupied) {
+      AdjustInflation(g, slot, is_occupied ? 1 : -1);
+    }
+  }
+
+  // One log-odds update of a window cell (OctoMap's updateNodeLogOdds).
+  // A known cell the update leaves unchanged (clamped) is not marked dirty:
+  // the octree or pending value it was loaded from is still its value, as
+  // OctoMap's updateNode returns early on a clamped node.
+  void FuseWindowCell(const Index3& g, int64_t slot, float update) {
+    LocalWindow::Cell& c = w_.cells_[slot];
+    const uint8_t old_state = c.state;
+    const bool known = old_state != uint8_t(CellState::kUnknown);
+    float value = (known ? c.log_odds : 0.0f) + update;
+    if (value < clamp_min_) value = clamp_min_;
+    if (value > clamp_max_) value = clamp_max_;
+    if (known && value == c.log_odds) return;  // same value, same state
+    const uint8_t new_state = static_cast<uint8_t>(StateOf(value));
+    c.log_odds = value;
+    c.state = new_state;
+    c.dirty = 1;
+    constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
+    if ((old_state == kOcc) != (new_state == kOcc)) {
+      AdjustInflation(g, slot, new_state == kOcc ? 1 : -1);
+    }
+  }
+
+  // --- Window <-> octree -----------------------------------------------------
+  void WriteBack(const Index3& g, int64_t slot) {
+    LocalWindow::Cell& c = w_.cells_[slot];
+    if (!c.dirty) return;
+    c.dirty = 0;
+    if (!KeyInRange(g)) return;
+    if (c.state == uint8_t(CellState::kUnknown)) {
+      tree_.deleteNode(KeyOf(g));
+    } else {
+      tree_.setNodeValue(KeyOf(g), c.log_odds, /*lazy_eval=*/true);
+    }
+    w_.octree_inner_stale_ = true;
+  }
+
+  // --- Deferred write-back (LocalWindow::pending_) ---------------------------
+  static uint64_t PackKey(const octomap::OcTreeKey& k) {
+    return (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
+  }
+  static octomap::OcTreeKey UnpackKey(uint64_t packed) {
+    return octomap::OcTreeKey(static_cast<uint16_t>(packed >> 32),
+                              static_cast<uint16_t>(packed >> 16),
+                              static_cast<uint16_t>(packed));
+  }
+  static constexpr float kPendingUnknown =
+      std::numeric_limits<float>::quiet_NaN();
+
+  // WriteBack of a cell leaving the window in a scroll: into the pending
+  // set, or straight to the octree when deferral is off.
+  void DeferWriteBack(const Index3& g, int64_t slot) {
+    if (config_.deferred_write_back_cells_per_insert == 0) {
+      WriteBack(g, slot);
+      return;
+    }
+    LocalWindow::Cell& c = w_.cells_[slot];
+    if (!c.dirty) return;
+    c.dirty = 0;
+    if (!KeyInRange(g)) return;
+    const uint64_t key = PackKey(KeyOf(g));
+    w_.pending_[key] =
+        c.state == uint8_t(CellState::kUnknown) ? kPendingUnknown : c.log_odds;
+    w_.pending_order_.push_back(key);
+  }
+  void ApplyToOctree(const octomap::OcTreeKey& key, float value) {
+    if (std::isnan(value)) {
+      tree_.deleteNode(key);
+    } else {
+      tree_.setNodeValue(key, value, /*lazy_eval=*/true);
+    }
+    w_.octree_inner_stale_ = true;
+  }
+  // Writes up to `max_cells` pending cells to the octree, oldest first.
+  void FlushPending(size_t max_cells) {
+    size_t written = 0;
+    while (written < max_cells && w_.pending_next_ < w_.pending_order_.size()) {
+      const uint64_t key = w_.pending_order_[w_.pending_next_++];
+      auto it = w_.pending_.find(key);
+      if (it == w_.pending_.end()) continue;  // reloaded or resolved since
+      ApplyToOctree(UnpackKey(key), it->second);
+      w_.pending_.erase(it);
+      ++written;
+    }
+    if (w_.pending_next_ == w_.pending_order_.size()) {
+      w_.pending_order_.clear();
+      w_.pending_next_ = 0;
+    }
+  }
+  void FlushAllPending() { FlushPending(std::numeric_limits<size_t>::max()); }
+  // The share of the pending cells one insert writes back.
+  void FlushPendingAfterInsert() {
+    if (w_.pending_.empty()) return;
+    FlushPending(std::max<size_t>(
+        static_cast<size_t>(config_.deferred_write_back_cells_per_insert),
+        (w_.pending_.size() + 3) / 4));
+  }
+  // Before a direct octree update of `key`: its pending value goes first.
+  void ResolvePending(const octomap::OcTreeKey& key) {
+    if (w_.pending_.empty()) return;
+    auto it = w_.pending_.find(PackKey(key));
+    if (it == w_.pending_.end()) return;
+    ApplyToOctree(key, it->second);
+    w_.pending_.erase(it);
+  }
+  // Before a direct octree write that replaces `key`'s value.
+  void DropPending(const octomap::OcTreeKey& key) {
+    if (!w_.pending_.empty()) w_.pending_.erase(PackKey(key));
+  }
+  // The stored (octree or pending) state of a cell outside the window.
+  CellState StoredState(const Index3& g) const {
+    if (!KeyInRange(g)) return CellState::kUnknown;
+    if (!w_.pending_.empty()) {
+      auto it = w_.pending_.find(PackKey(KeyOf(g)));
+      if (it != w_.pending_.end()) {
+        return std::isnan(it->second) ? CellState::kUnknown
+                                      : StateOf(it->second);
+      }
+    }
+    return OctreeState(tree_, g);
+  }
+
+  // Calls fn(g, slot) for every window cell, in storage-friendly order.
+  template <typename Fn>
+  void ForEachWindowCell(Fn fn) {
+    const Index3& o = w_.origin_;
+    const Index3& n = w_.size_;
+    for (int z = o.z(); z < o.z() + n.z(); ++z) {
+      for (int y = o.y(); y < o.y() + n.y(); ++y) {
+        const int64_t row = (int64_t{LocalWindow::Wrap(z, n.z())} * n.y() +
+                             LocalWindow::Wrap(y, n.y())) *
+                            n.x();
+        int wx = LocalWindow::Wrap(o.x(), n.x());
+        for (int x = o.x(); x < o.x() + n.x(); ++x) {
+          fn(Index3(x, y, z), row + wx);
+          if (++wx == n.x()) wx = 0;
+        }
+      }
+    }
+  }
+
+  void LoadAll() {
+    LoadBox(w_.origin_, w_.origin_ + w_.size_);
+    RecomputeInflation();
+  }
+
+  // Load() for every cell of window box [lo, hi): all cells become unknown,
+  // then the octree's leaves inside the box are copied in. One walk of the
+  // part of the tree inside the box instead of one root-to-leaf search per
+  // cell (most of a slab entering the window is unknown space, where the
+  // walk finds nothing).
+  //
+  // With `occupied`, the cells it loads as occupied are appended to it
+  // (possibly more than once, and possibly cells a later pending value
+  // overwrote: callers check the final state), so that a scroll need not
+  // scan the entering cells for them.
+  struct LoadedCell {
+    Index3 g;
+    int64_t slot;
+  };
+  void LoadBox(const Index3& lo, const Index3& hi,
+               std::vector<LoadedCell>* occupied = nullptr) {
+    if ((lo.array() >= hi.array()).any()) return;
+    LocalWindow::Cell* const cells = w_.cells_.data();
+    ForEachInBox(lo, hi, [&](const Index3&, int64_t slot) {
+      cells[slot] = LocalWindow::Cell{};
+    });
+    Index3 klo, khi;  // the part of the box with octree keys, inclusive
+    for (int i = 0; i < 3; ++i) {
+      klo[i] = std::max(lo[i], kMinIndex);
+      khi[i] = std::min(hi[i] - 1, kMaxIndex);
+      if (klo[i] > khi[i]) return;
+    }
+    for (auto it = tree_.begin_leafs_bbx(KeyOf(klo), KeyOf(khi)),
+              end = tree_.end_leafs_bbx();
+         it != end; ++it) {
+      // A leaf at depth d covers 2^(16 - d) cells per axis; its key is
+      // that block's centre key.
+      const int cells_per_axis = 1 << (kTreeDepth - it.getDepth());
+      const octomap::OcTreeKey key = it.getKey();
+      Index3 leaf_lo, leaf_hi;
+      for (int i = 0; i < 3; ++i) {
+        const int base = (int{key[i]} & ~(cells_per_axis - 1)) -
+                         static_cast<int>(kOctreeKeyOffset);
+        leaf_lo[i] = std::max(base, klo[i]);
+        leaf_hi[i] = std::min(base + cells_per_axis - 1, khi[i]);
+      }
+      const float log_odds = it->getLogOdds();
+      const uint8_t state = static_cast<uint8_t>(StateOf(log_odds));
+      const bool note =
+          occupied != nullptr && state == uint8_t(CellState::kOccupied);
+      ForEachInBox(leaf_lo, leaf_hi + Index3::Ones(),
+                   [&](const Index3& g, int64_t slot) {
+                     cells[slot].log_odds = log_odds;
+                     cells[slot].state = state;
+                     if (note) occupied->push_back({g, slot});
+                   });
+    }
+    // Cells pending since an earlier scroll are newer than the octree: they
+    // come back into the window (dirty: the octree still lacks them).
+    for (auto it = w_.pending_.begin(); it != w_.pending_.end();) {
+      const octomap::OcTreeKey key = UnpackKey(it->first);
+      const Index3 g(int{key[0]} - kOctreeKeyOffset,
+                     int{key[1]} - kOctreeKeyOffset,
+                     int{key[2]} - kOctreeKeyOffset);
+      if ((g.array() < klo.array()).any() || (g.array() > khi.array()).any()) {
+        ++it;
+        continue;
+      }
+      const int64_t slot = w_.Slot(g);
+      LocalWindow::Cell& c = cells[slot];
+      if (std::isnan(it->second)) {
+        c.state = uint8_t(CellState::kUnknown);
+        c.log_odds = 0.0f;
+      } else {
+        c.log_odds = it->second;
+        c.state = static_cast<uint8_t>(StateOf(it->second));
+        if (occupied != nullptr && c.state == uint8_t(CellState::kOccupied)) {
+          occupied->push_back({g, slot});
+        }
+      }
+      c.dirty = 1;
+      w_.pending_.erase(it++);
+    }
+  }
+
+  void Sync() {
+    FlushAllPending();
+    ForEachWindowCell(
+        [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
+    if (w_.octree_inner_stale_) {
+      tree_.updateInnerOccupancy();
+      tree_.prune();
+      w_.octree_inner_stale_ = false;
+    }
+  }
+
+  void RecomputeInflation() {
+    for (LocalWindow::Cell& c : w_.cells_) c.inflation_count = 0;
+    ForEachWindowCell([&](const Index3& g, int64_t slot) {
+      if (w_.cells_[slot].state == uint8_t(CellState::kOccupied)) {
+        AdjustInflation(g, slot, 1);
+      }
+    });
+  }
+
+  // Calls fn(g, slot) for every cell of the box [lo, hi) (global indices,
+  // inside the window), x fastest.
+  template <typename Fn>
+  void ForEachInBox(const Index3& lo, const Index3& hi, Fn fn) {
+    const Index3& n = w_.size_;
+    for (int z = lo.z(); z < hi.z(); ++z) {
+      for (int y = lo.y(); y < hi.y(); ++y) {
+        const int64_t row = (int64_t{LocalWindow::Wrap(z, n.z())} * n.y() +
+                             LocalWindow::Wrap(y, n.y())) *
+                            n.x();
+        int wx = LocalWindow::Wrap(lo.x(), n.x());
+        for (int x = lo.x(); x < hi.x(); ++x) {
+          fn(Index3(x, y, z), row + wx);
+          if (++wx == n.x()) wx = 0;
+        }
+      }
+    }
+  }
+
+  // The cells of window `a` (origin a, size n) that are not in window `b`
+  // (origin b), as up to three disjoint boxes [lo, hi): per axis i, the
+  // cells whose index on axis i is outside b's range while the axes before
+  // i are inside it. Precondition: the windows overlap.
+  struct Box {
+    Index3 lo, hi;
+  };
+  static int DifferenceBoxes(const Index3& a, const Index3& b, const Index3& n,
+                             Box out[3]) {
+    int count = 0;
+    Index3 lo = a, hi = a + n;  // axes < i: overlap; axes > i: all of a
+    for (int i = 0; i < 3; ++i) {
+      const int a_lo = a[i], a_hi = a[i] + n[i];
+      const int b_lo = b[i], b_hi = b[i] + n[i];
+      Box box{lo, hi};
+      if (a_lo < b_lo) {
+        box.lo[i] = a_lo;
+        box.hi[i] = b_lo;
+        out[count++] = box;
+      } else if (a_hi > b_hi) {
+        box.lo[i] = b_hi;
+        box.hi[i] = a_hi;
+        out[count++] = box;
+      }
+      lo[i] = std::max(a_lo, b_lo);
+      hi[i] = std::min(a_hi, b_hi);
+    }
+    return count;
+  }
+  static bool InBox(const Index3& g, const Box& box) {
+    return (g.array() >= box.lo.array()).all() &&
+           (g.array() < box.hi.array()).all();
+  }
+
+  // Scrolls the window. Cost proportional to the cells that leave and enter
+  // (plus the occupied cells within the inflation radius of the entering
+  // ones), not to the window: only the slabs that change are visited, and
+  // the inflation counters are updated incrementally to exactly the values
+  // RecomputeInflation() would give:
+  //  1. occupied cells leaving: -1 around them (the cells that stay lose
+  //     them; leaving cells are reset on load anyway);
+  //  2. leaving cells are written back, the origin moves, entering cells
+  //     are loaded (counter 0);
+  //  3. occupied cells entering: +1 around them (staying and entering);
+  //  4. occupied staying cells within the radius of an entering cell: +1
+  //     on the entering cells around them only.
+  // A move by a window size or more on any axis reloads everything.
+  void MoveOrigin(const Index3& new_origin) {
+    const Index3 old_origin = w_.origin_;
+    const Index3& n = w_.size_;
+    const Index3 shift = new_origin - old_origin;
+    if ((shift.array().abs() >= n.array()).any()) {
+      FlushAllPending();
+      ForEachWindowCell(
+          [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
+      w_.origin_ = new_origin;
+      LoadAll();
+      return;
+    }
+    constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
+    LocalWindow::Cell* const cells = w_.cells_.data();
+    Box leaving[3], entering[3];
+    const int num_leaving = DifferenceBoxes(old_origin, new_origin, n, leaving);
+    const int num_entering =
+        DifferenceBoxes(new_origin, old_origin, n, entering);
+    for (int b = 0; b < num_leaving; ++b) {
+      ForEachInBox(leaving[b].lo, leaving[b].hi,
+                   [&](const Index3& g, int64_t slot) {
+                     if (cells[slot].state == kOcc) {
+                       AdjustInflation(g, slot, -1);
+                     }
+                     DeferWriteBack(g, slot);
+                   });
+    }
+    w_.origin_ = new_origin;
+    std::vector<LoadedCell> loaded;
+    for (int b = 0; b < num_entering; ++b) {
+      LoadBox(entering[b].lo, entering[b].hi, &loaded);
+    }
+    // The entering cells that are occupied now, each once (the boxes are
+    // disjoint; a cell may be listed by its leaf and by a pending value).
+    std::sort(loaded.begin(), loaded.end(),
+              [](const LoadedCell& a, const LoadedCell& b) {
+                return a.slot < b.slot;
+              });
+    for (size_t i = 0; i < loaded.size(); ++i) {
+      if (i > 0 && loaded[i].slot == loaded[i - 1].slot) continue;
+      if (cells[loaded[i].slot].state == kOcc) {
+        AdjustInflation(loaded[i].g, loaded[i].slot, 1);
+      }
+    }
+    // Step 4: staying cells (old ∩ new window) within r of an entering box.
+    const int r = w_.inflation_cells_;
+    Index3 stay_lo, stay_hi;
+    for (int i = 0; i < 3; ++i) {
+      stay_lo[i] = std::max(old_origin[i], new_origin[i]);
+      stay_hi[i] = std::min(old_origin[i], new_origin[i]) + n[i];
+    }
+    Box band[3];
+    for (int b = 0; b < num_entering; ++b) {
+      for (int i = 0; i < 3; ++i) {
+        band[b].lo[i] = std::max(stay_lo[i], entering[b].lo[i] - r);
+        band[b].hi[i] = std::min(stay_hi[i], entering[b].hi[i] + r);
+      }
+    }
+    auto is_entering = [&](const Index3& q) {
+      for (int b = 0; b < num_entering; ++b) {
+        if (InBox(q, entering[b])) return true;
+      }
+      return false;
+    };
+    for (int b = 0; b < num_entering; ++b) {
+      if ((band[b].lo.array() >= band[b].hi.array()).any()) continue;
+      ForEachInBox(band[b].lo, band[b].hi, [&](const Index3& g, int64_t slot) {
+        if (cells[slot].state != kOcc) return;
+        for (int e = 0; e < b; ++e) {
+          if (InBox(g, band[e])) return;  // visited in an earlier band
+        }
+        for (const Index3& offset : w_.inflation_offsets_) {
+          const Index3 q = g + offset;
+          if (!w_.Contains(q) || !is_entering(q)) continue;
+          LocalWindow::Cell& c = cells[w_.Slot(q)];
+          c.inflation_count = static_cast<uint16_t>(c.inflation_count + 1);
+        }
+      });
+    }
+  }
+
+  // --- Queries
+  // -----------------------------------------------------------------
+  CellState State(const Index3& g) const {
+    if (w_.Contains(g)) return w_.StateAt(g);
+    return StoredState(g);
+  }
+
+  bool InflatedBruteForce(const Index3& g) const {
+    for (const Index3& offset : w_.inflation_offsets_) {
+      if (State(Index3(g + offset)) == CellState::kOccupied) return true;
+    }
+    return false;
+  }
+
+  bool IsInflated(const Index3& g) const {
+    if (w_.ContainsWithMargin(g, w_.inflation_cells_)) return w_.InflatedAt(g);
+    return InflatedBruteForce(g);
+  }
+
+  // --- Inserts
+  // -------------------------------------------------------------------
+  struct Target {
+    Index3 cell;          // the ray's last cell (excluded from the misses)
+    bool hit;             // the last cell gets a hit
+    Eigen::Vector3d end;  // where the ray ends
+  };
+  struct Scan {
+    Eigen::Vector3d origin;
+    Index3 origin_cell;
+    Index3 window_wrap;  // Wrap(window origin), per axis
+    Index3 last_cell;    // endpoint cell of the previous point
+    // Window ∩ bounds per axis as [fast_lo, fast_lo + fast_extent).
+    int fast_lo[3];
+    unsigned fast_extent[3];
+    size_t far_count = 0;  // entries in the far-endpoint table this scan
+    double max_range_m = 0.0;
+    // A projective depth insert (projective_integration.cc): the endpoints
+    // give only the hits (no free-space rays), and the marks index of every
+    // window cell this scan marks is kept in `marked`, so that the marks
+    // are cleared by what the scan touched instead of over the window.
+    bool projective = false;
+    std::vector<int64_t> marked;
+    std::vector<Target> targets;
+    // Out-of-window ray cells (rare): deduplicated in key sets.
+    octomap::KeySet out_hits, out_misses;
+    InsertStats stats;
+  };
+
+  // Checks that every cell within max range of `origin` has an octree key.
+  absl::Status CheckSensorOrigin(const Eigen::Vector3d& origin,
+                                 const char* field) const {
+    if (!origin.allFinite()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, " must be finite, got (", origin.x(), ", ",
+                       origin.y(), ", ", origin.z(), ")"));
+    }
+    const int reach =
+        static_cast<int>(std::ceil(config_.max_range_m * inv_res_)) + 2;
+    const Index3 c = IndexOf(origin);
+    for (int i = 0; i < 3; ++i) {
+      if (c[i] - reach < kMinIndex || c[i] + reach > kMaxIndex) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            field, " is outside the map's addressable range (|coordinate| < ",
+            (kOctreeKeyOffset - reach) * res_, " m)"));
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  // `projective`: see Scan::projective. A ray-cast scan clears the marks
+  // over the whole window first and leaves them set; a projective scan
+  // clears them only after a ray-cast scan and leaves them clear.
+  void BeginScan(const Eigen::Vector3d& origin, size_t num_points, Scan* scan,
+                 bool projective = false) {
+    if (!projective || w_.marks_dirty_) {
+      std::fill(w_.seen_bits_.begin(), w_.seen_bits_.end(), 0);
+      std::fill(w_.endpoint_bits_.begin(), w_.endpoint_bits_.end(), 0);
+    }
+    w_.marks_dirty_ = !projective;
+    scan->projective = projective;
+    scan->origin = origin;
+    scan->origin_cell = IndexOf(origin);
+    scan->max_range_m = config_.max_range_m;
+    scan->last_cell = Index3::Constant(std::numeric_limits<int>::min());
+    for (int i = 0; i < 3; ++i) {
+      const int n = w_.size_[i];
+      scan->window_wrap[i] = LocalWindow::Wrap(w_.origin_[i], n);
+      scan->fast_lo[i] = std::max(w_.origin_[i], bound_lo_[i]);
+      const int hi = std::min(w_.origin_[i] + n - 1, bound_hi_[i]);
+      scan->fast_extent[i] =
+          hi >= scan->fast_lo[i]
+              ? static_cast<unsigned>(hi - scan->fast_lo[i] + 1)
+              : 0u;
+    }
+    // About a third of a depth image's pixels become rays.
+    scan->targets.reserve(num_points / 2);
+    // Endpoint cells outside the window: open-addressing set, entries
+    // (generation << 48) | packed key, so it is never cleared between scans.
+    // Starts small (it is probed once per far endpoint, and a table that
+    // stays in cache matters more than its load) and doubles when half full.
+    if (w_.far_table_.empty()) w_.far_table_.assign(kFarTableInitialSize, 0);
+    if (++w_.far_generation_ == 0) {
+      std::fill(w_.far_table_.begin(), w_.far_table_.end(), 0);
+      w_.far_generation_ = 1;
+    }
+  }
+
+  // Inserts a key into this scan's far-endpoint set; false if present.
+  bool InsertFar(const Index3& cell, Scan* scan) {
+    const uint64_t packed = PackKey(KeyOf(cell));
+    const uint64_t entry = (uint64_t{w_.far_generation_} << 48) | packed;
+    if (!FarProbe(entry)) return false;
+    if (2 * ++scan->far_count > w_.far_table_.size()) GrowFarTable();
+    return true;
+  }
+  // Finds or inserts `entry`; false if it was present.
+  bool FarProbe(uint64_t entry) {
+    const size_t mask = w_.far_table_.size() - 1;
+    const uint64_t packed = entry & kPackedKeyMask;
+    // Fibonacci hashing of the packed key.
+    size_t i =
+        static_cast<size_t>((packed * 0x9E3779B97F4A7C15ull) >> 20) & mask;
+    for (;; i = (i + 1) & mask) {
+      uint64_t& e = w_.far_table_[i];
+      if (e == entry) return false;
+      if ((e >> 48) != w_.far_generation_) {
+        e = entry;
+        return true;
+      }
+    }
+  }
+  void GrowFarTable() {
+    std::vector<uint64_t> old(w_.far_table_.size() * 2, 0);
+    old.swap(w_.far_table_);
+    for (const uint64_t e : old) {
+      if ((e >> 48) == w_.far_generation_) FarProbe(e);
+    }
+  }
+
+  // Step 1 for one point (see the file comment). OctoMap's discretize: the
+  // point is replaced by its cell's centre, which decides range and bounds.
+  void AddEndpoint(const Eigen::Vector3d& p, Scan* scan) {
+    const Index3 cell = IndexOf(p);
+    if (cell == scan->last_cell) return;  // neighbouring pixels, same voxel
+    scan->last_cell = cell;
+    AddEndpointCell(p, cell, scan);
+  }
+  // AddEndpoint after the cheap same-as-previous test; `cell` is
+  // IndexOf(p). With `dedup_cut_far` false, an endpoint cell outside the
+  // window whose centre is beyond max range is not looked up in the
+  // far-endpoint table: its ray is cut and only frees cells, so casting it
+  // again changes nothing (the walk marks the same cells, or stops early on
+  // them), and the caller has already skipped the repeats it can see
+  // cheaply (a depth image: the pixels to the left and above).
+  void AddEndpointCell(const Eigen::Vector3d& p, const Index3& cell, Scan* scan,
+                       bool dedup_cut_far = true) {
+    const Eigen::Vector3d& o = scan->origin;
+    int64_t window_mark = -1;  // marks index when in the window
+    if (!KeyInRange(cell)) {
+      if (scan->projective) return;  // no hit, and no ray to cast
+      // Beyond the octree (kilometres away): only its direction matters.
+      const Eigen::Vector3d diff = p - o;
+      const Eigen::Vector3d cut = o + diff * (scan->max_range_m / diff.norm());
+      scan->targets.push_back(Target{IndexOf(cut), false, cut});
+      return;
+    }
+    const Index3 local = cell - w_.origin_;
+    const bool in_window =
+        static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
+        static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
+        static_cast<unsigned>(local.z()) < unsigned(w_.size_.z());
+    if (in_window) {
+      // Most endpoints repeat one of this scan: the bit test comes first.
+      window_mark = MarkIndex(local);
+      if (!TestAndSetBit(w_.endpoint_bits_.data(), window_mark)) return;
+      if (scan->projective) scan->marked.push_back(window_mark);
+    }
+    const Eigen::Vector3d centre = CenterOf(cell);
+    const Eigen::Vector3d diff = centre - o;
+    const double d2 = diff.squaredNorm();
+    const bool beyond_range = d2 > scan->max_range_m * scan->max_range_m;
+    if (!in_window && (dedup_cut_far || !beyond_range) &&
+        !InsertFar(cell, scan)) {
+      return;
+    }
+    if (beyond_range && scan->projective) return;  // frees, never hits
+    if (beyond_range) {
+      // Cut at max range: free space up to there, no hit.
+      const Eigen::Vector3d cut =
+          o + diff * (scan->max_range_m / std::sqrt(d2));
+      PushMissTarget(IndexOf(cut), cut, scan);
+      return;
+    }
+    if (!InBounds(cell)) {
+      ++scan->stats.outside_bounds;
+      if (!scan->projective) PushMissTarget(cell, centre, scan);
+      return;
+    }
+    if (window_mark >= 0) {
+      SetBit(w_.seen_bits_.data(), window_mark);
+    } else {
+      scan->out_hits.insert(KeyOf(cell));
+    }
+    scan->targets.push_back(Target{cell, true, centre});
+  }
+
+  // A ray that only frees cells (no hit). A ray that leaves the map
+  // bounds is cut where it does: its end moves into the first cell beyond
+  // the bounds it enters, which is then its (excluded) target. The cells it
+  // walks are those of the full ray inside the bounds (cells outside the
+  // bounds are never changed), and CastRayFast can take it.
+  void PushMissTarget(const Index3& cell, const Eigen::Vector3d& end,
+                      Scan* scan) {
+    if (!InBounds(cell) && InBounds(scan->origin_cell)) {
+      if (std::optional<Eigen::Vector3d> cut = CutAtBounds(scan->origin, end)) {
+        const Index3 cut_cell = IndexOf(*cut);
+        if (!InBounds(cut_cell)) {
+          scan->targets.push_back(Target{cut_cell, false, *cut});
+          return;
+        }
+      }
+    }
+    scan->targets.push_back(Target{cell, false, end});
+  }
+  // The point of segment o -> e halfway between where it leaves the cell
+  // grid's bounds box and its next cell-boundary crossing after that (so
+  // well inside the first cell beyond the bounds). nullopt when o -> e does
+  // not leave the box (rounding) or o is outside it.
+  std::optional<Eigen::Vector3d> CutAtBounds(const Eigen::Vector3d& o,
+                                             const Eigen::Vector3d& e) const {
+    const Eigen::Vector3d d = e - o;
+    double t_exit = 1.0;
+    for (int i = 0; i < 3; ++i) {
+      if (d[i] == 0.0) continue;
+      const double face =
+          d[i] > 0.0 ? (bound_hi_[i] + 1) * res_ : bound_lo_[i] * res_;
+      const double t = (face - o[i]) / d[i];
+      if (!(t >= 0.0)) return std::nullopt;
+      t_exit = std::min(t_exit, t);
+    }
+    if (!(t_exit < 1.0)) return std::nullopt;
+    // Next cell-boundary crossing after t_exit, any axis.
+    const Eigen::Vector3d q = o + t_exit * d;
+    double t_next = 1.0;
+    for (int i = 0; i < 3; ++i) {
+      if (d[i] == 0.0) continue;
+      const double c = q[i] * inv_res_;
+      // The boundary ahead of q in this axis, strictly beyond q's own
+      // boundary when q lies on one.
+      double b = d[i] > 0.0 ? std::floor(c) + 1.0 : std::ceil(c) - 1.0;
+      const double t = t_exit + (b * res_ - q[i]) / d[i];
+      if (t > t_exit) t_next = std::min(t_next, t);
+    }
+    return o + (0.5 * (t_exit + t_next)) * d;
+  }
+
+  // Per-point statistics (before deduplication).
+  void CountPoint(const Eigen::Vector3d& p, Scan* scan) const {
+    if ((p - scan->origin).squaredNorm() >
+        scan->max_range_m * scan->max_range_m) {
+      ++scan->stats.no_return;
+    }
+  }
+
+  // Gives the cells from the origin cell up to (excluding) the target cell a
+  // miss. The hot loop: GridRay's walk written out with scalar state and
+  // selects, slot and in-window tests updated incrementally; the compact
+  // mark array is the only memory most steps touch.
+  void CastRay(const Target& t, Scan* scan) {
+    const Index3& oc = scan->origin_cell;
+    // Cells after the origin cell to visit (the target cell is excluded):
+    // the walk takes |target - origin| steps per axis.
+    const int n_cells = (t.cell - oc).cwiseAbs().sum() - 1;
+    if (n_cells < 0) return;
+    const int stop_after = config_.free_ray_stop_after_seen_cells;
+    if (stop_after > 0 && CastRayFastBack(t, stop_after, scan)) return;
+    const GridRay ray(scan->origin, t.end, oc, t.cell, res_);
+    if (CastRayFast(ray, t.cell, n_cells, scan)) return;
+
+    const int* lo = scan->fast_lo;
+    const unsigned* extent = scan->fast_extent;
+    int gx = oc.x(), gy = oc.y(), gz = oc.z();
+    const int sx = ray.step(0), sy = ray.step(1), sz = ray.step(2);
+    int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
+    const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
+    int left_x = ray.left(0), left_y = ray.left(1), left_z = ray.left(2);
+    uint64_t* const seen = w_.seen_bits_.data();
+
+    for (int k = 0; k <= n_cells; ++k) {
+      if (k > 0) {
+        // GridRay::Next written out with scalar state.
+        const int dim = GridRay::MinAxis(tx, ty, tz);
+        const bool bx = dim == 0, by = dim == 1, bz = dim == 2;
+        gx += bx ? sx : 0;
+        gy += by ? sy : 0;
+        gz += bz ? sz : 0;
+        left_x -= bx;
+        left_y -= by;
+        left_z -= bz;
+        tx = bx ? (left_x == 0 ? GridRay::kNever : tx + dx) : tx;
+        ty = by ? (left_y == 0 ? GridRay::kNever : ty + dy) : ty;
+        tz = bz ? (left_z == 0 ? GridRay::kNever : tz + dz) : tz;
+      }
+      if (static_cast<unsigned>(gx - lo[0]) < extent[0] &&
+          static_cast<unsigned>(gy - lo[1]) < extent[1] &&
+          static_cast<unsigned>(gz - lo[2]) < extent[2]) {
+        // Its miss is fused by FuseFreedCells.
+        SetBit(seen, MarkIndex(Index3(gx, gy, gz) - w_.origin_));
+      } else {
+        MissOutsideFastBox(gx, gy, gz, scan);
+      }
+    }
+  }
+
+  // CastRayFast walked the other way, from the target back to the origin
+  // cell, stopping after `stop_after` consecutive cells that this scan has
+  // already seen (freed or hit): voxblox's max_consecutive_ray_collisions.
+  // The rays of one scan share their cells near the sensor, so most of a
+  // ray's walk is over cells an earlier ray already freed. Same conditions
+  // as CastRayFast (for the reversed ray); false (nothing touched) when they
+  // do not hold.
+  bool CastRayFastBack(const Target& t, int stop_after, Scan* scan) {
+    const Index3& oc = scan->origin_cell;
+    int outside_axis;
+    if (!InFastBox(oc, t.cell, *scan, &outside_axis)) return false;
+    const GridRay ray(t.end, scan->origin, t.cell, oc, res_);
+    const int num_steps = ray.num_steps();
+    if (num_steps <= 0) return true;
+    int64_t t_fin[3];
+    if (!PureArgminWalk(ray, t_fin)) return false;
+    // A target beyond the box: the first step must leave it along that axis.
+    if (outside_axis >= 0) {
+      for (int i = 0; i < 3; ++i) {
+        if (i != outside_axis && ray.left(i) > 0 &&
+            ray.t_max(i) <= ray.t_max(outside_axis)) {
+          return false;
+        }
+      }
+    }
+    FastWalk walk(ray, MarkIndex(t.cell - w_.origin_), w_.size_);
+    uint64_t* const seen_bits = w_.seen_bits_.data();
+    int seen = 0;
+    for (int left = num_steps; left > 0; --left) {
+      walk.Step();
+      // A new cell (its miss is fused by FuseFreedCells) resets the count.
+      seen = TestAndSetBit(seen_bits, walk.index) ? 0 : seen + 1;
+      if (seen >= stop_after) break;
+    }
+    return true;
+  }
+
+  // The fast walks' shared conditions. InFastBox: the origin cell `oc` is
+  // in the fast box (window ∩ bounds) and `end` is too, or lies one cell
+  // beyond it in one axis (*outside_axis, else -1: a ray cut at the bounds,
+  // PushMissTarget); the caller then checks that this axis takes the step
+  // that leaves the box.
+  static bool InFastBox(const Index3& oc, const Index3& end, const Scan& scan,
+                        int* outside_axis) {
+    *outside_axis = -1;
+    for (int i = 0; i < 3; ++i) {
+      if (static_cast<unsigned>(oc[i] - scan.fast_lo[i]) >=
+          scan.fast_extent[i]) {
+        return false;
+      }
+      const int64_t rel = int64_t{end[i]} - scan.fast_lo[i];
+      if (static_cast<uint64_t>(rel) < scan.fast_extent[i]) continue;
+      if (*outside_axis >= 0 ||
+          (rel != -1 && rel != int64_t{scan.fast_extent[i]})) {
+        return false;
+      }
+      *outside_axis = i;
+    }
+    return true;
+  }
+  // Condition (2) of CastRayFast for `ray`: no axis can take more crossings
+  // than it has steps, so the walk is the argmin over the three crossing
+  // parameters alone, and the sums stay in int64. t_fin[i]: axis i's last
+  // crossing (int64 min for an axis without steps).
+  static constexpr int64_t kFastDdaMaxT = int64_t{1} << 52;
+  static constexpr int kFastDdaMaxSteps = 1 << 9;
+  static bool PureArgminWalk(const GridRay& ray, int64_t t_fin[3]) {
+    int64_t t_last = std::numeric_limits<int64_t>::min();
+    for (int i = 0; i < 3; ++i) {
+      t_fin[i] = std::numeric_limits<int64_t>::min();
+      if (ray.left(i) == 0) continue;
+      // Keeps the sums below in int64 (normal rays: t <= 2^40).
+      if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
+          ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
+        return false;
+      }
+      t_fin[i] = ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i);
+      t_last = std::max(t_last, t_fin[i]);
+    }
+    for (int i = 0; i < 3; ++i) {
+      if (ray.left(i) == 0) continue;  // t_max is kNever
+      if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
+    }
+    return true;
+  }
+  // The fast walks' state: the marks index of the current cell and the
+  // crossing parameters, stepped by GridRay::MinAxis with its tie-breaking
+  // written as branches (kept in registers by the callers' loops).
+  struct FastWalk {
+    FastWalk(const GridRay& ray, int64_t start_index, const Index3& size)
+        : index(start_index),
+          tx(ray.t_max(0)),
+          ty(ray.t_max(1)),
+          tz(ray.t_max(2)),
+          dx(ray.t_delta(0)),
+          dy(ray.t_delta(1)),
+          dz(ray.t_delta(2)),
+          ms0(ray.step(0)),
+          ms1(ray.step(1) * int64_t{size.x()}),
+          ms2(ray.step(2) * int64_t{size.x()} * size.y()) {}
+    void Step() {
+      if (tx < ty) {
+        if (tx < tz) {
+          index += ms0;
+          tx += dx;
+        } else {
+          index += ms2;
+          tz += dz;
+        }
+      } else if (ty < tz) {
+        index += ms1;
+        ty += dy;
+      } else {
+        index += ms2;
+        tz += dz;
+      }
+    }
+    int64_t index;
+    int64_t tx, ty, tz;
+    const int64_t dx, dy, dz;
+    const int64_t ms0, ms1, ms2;
+  };
+
+  // Index of a window cell (local = g - window origin) in the per-scan
+  // marks. The marks are scratch of one scan, during which the window does
+  // not move, so they are laid out by local index without the ring-buffer
+  // wrap: a ray's walk then steps through them by constant strides.
+  int64_t MarkIndex(const Index3& local) const {
+    return local.x() + int64_t{w_.size_.x()} *
+                           (local.y() + int64_t{w_.size_.y()} * local.z());
+  }
+
+  // CastRay's common case, the same walk with less work per step. Applies
+  // when (1) every cell of the walk is in the window and in bounds: the walk
+  // is monotone per axis from the origin cell to the target cell, so this
+  // holds when both are in window ∩ bounds; and (2) no axis can take more
+  // crossings than it has steps: each axis' first crossing beyond its count
+  // comes after every allowed crossing of every axis (with rounding, a
+  // crossing can fall just short of the segment end; then this returns false
+  // and the checked walk runs). Under (2) GridRay's per-axis step counting
+  // never triggers, so the walk is the argmin over the three crossing
+  // parameters alone; under (1) it needs no bounds or wrap tests. The walk
+  // tracks only an index into the marks (per-axis strides) and marks the
+  // cells it crosses; FuseFreedCells decodes them. Returns false (having
+  // touched nothing) when it does not apply.
+  bool CastRayFast(const GridRay& ray, const Index3& target, int n_cells,
+                   Scan* scan) {
+    const Index3& oc = scan->origin_cell;
+    // The target may lie one cell beyond the fast box in one axis when that
+    // axis takes the walk's last step: every visited cell is then inside.
+    int outside_axis;
+    if (!InFastBox(oc, target, *scan, &outside_axis)) return false;
+    int64_t t_fin[3];
+    if (!PureArgminWalk(ray, t_fin)) return false;
+    if (outside_axis >= 0) {
+      for (int i = 0; i < 3; ++i) {
+        if (i != outside_axis && t_fin[i] >= t_fin[outside_axis]) return false;
+      }
+    }
+    // The loop keeps only the marks index and the crossing state live (so
+    // it stays in registers); FuseFreedCells fuses the cells it marks.
+    FastWalk walk(ray, MarkIndex(oc - w_.origin_), w_.size_);
+    uint64_t* const seen_bits = w_.seen_bits_.data();
+    for (int left = n_cells;; --left) {
+      SetBit(seen_bits, walk.index);
+      if (left == 0) break;
+      walk.Step();
+    }
+    return true;
+  }
+  // Step 2's misses of the window cells: every cell the walks marked in
+  // seen_bits_ except the hits (whose marks FinishScan clears first), in
+  // marks order row by row, so the cells are read almost in storage order
+  // (the ring buffer's wrap splits a row at most once per axis) instead of
+  // in the walks' scattered order. Each cell gets one miss, as before; the
+  // misses of different cells commute.
+  void FuseFreedCells(Scan* scan) {
+    const int nx = w_.size_.x(), ny = w_.size_.y(), nz = w_.size_.z();
+    const uint64_t* const bits = w_.seen_bits_.data();
+    for (int lz = 0; lz < nz; ++lz) {
+      const int64_t slot_z =
+          int64_t{nx} * ny * LocalWindow::Wrap(lz + scan->window_wrap[2], nz);
+      for (int ly = 0; ly < ny; ++ly) {
+        const int64_t row = MarkIndex(Index3(0, ly, lz));
+        const int64_t slot_row =
+            slot_z +
+            int64_t{nx} * LocalWindow::Wrap(ly + scan->window_wrap[1], ny);
+        // Bits [row, row + nx) of the marks, a word at a time.
+        for (int64_t i = row; i < row + nx;) {
+          const int shift = static_cast<int>(i & 63);
+          uint64_t word = bits[i >> 6] >> shift;
+          const int64_t span = std::min<int64_t>(64 - shift, row + nx - i);
+          if (span < 64) word &= (uint64_t{1} << span) - 1;
+          while (word != 0) {
+            const int lx = static_cast<int>(i - row) + __builtin_ctzll(word);
+            word &= word - 1;
+            int wx = lx + scan->window_wrap[0];
+            if (wx >= nx) wx -= nx;
+            ++scan->stats.free_updates;
+            FuseWindowCell(w_.origin_ + Index3(lx, ly, lz), slot_row + wx,
+                           miss_);
+          }
+          i += span;
+        }
+      }
+    }
+  }
+
+  // The rare part of CastRay's checked walk, kept out of its loop.
+  [[gnu::noinline]] void MissOutsideFastBox(int gx, int gy, int gz,
+                                            Scan* scan) {
+    const Index3 cell(gx, gy, gz);
+    // Either out of bounds (never touched) or outside the window (fused
+    // into the octree at the end of the scan).
+    if (!InBounds(cell) || w_.Contains(cell)) return;
+    scan->out_misses.insert(KeyOf(cell));
+  }
+
+  // --- Projective depth integration (projective_integration.cc) -------------
+  // The insert of a depth image after its endpoints were added to a
+  // projective scan: hits, then the frustum's free cells, then the marks
+  // cleared. See projective_integration.cc.
+  void FinishProjective(const DepthImageView& image,
+                        const Eigen::Isometry3d& T_world_camera, Scan* scan);
+
+  void FinishScan(Scan* scan) {
+    scan->stats.rays = static_cast<int>(scan->targets.size());
+    for (const Target& t : scan->targets) CastRay(t, scan);
+    // Hits, then the misses: no ray freed a hit cell (AddEndpointCell
+    // marked it first), so the two sets are disjoint and their order does
+    // not matter. A window hit's mark goes with its hit, so the marks left
+    // are the cells FuseFreedCells frees.
+    for (const Target& t : scan->targets) {
+      if (!t.hit) continue;
+      ++scan->stats.occupied_updates;
+      if (w_.Contains(t.cell)) {
+        ClearBit(w_.seen_bits_.data(), MarkIndex(t.cell - w_.origin_));
+        FuseWindowCell(t.cell, w_.Slot(t.cell), hit_);
+      } else {
+        ResolvePending(KeyOf(t.cell));
+        tree_.updateNode(KeyOf(t.cell), hit_, /*lazy_eval=*/true);
+        w_.octree_inner_stale_ = true;
+      }
+    }
+    FuseFreedCells(scan);
+    for (const octomap::OcTreeKey& key : scan->out_misses) {
+      if (scan->out_hits.count(key)) continue;
+      ++scan->stats.free_updates;
+      ResolvePending(key);
+      tree_.updateNode(key, miss_, /*lazy_eval=*/true);
+      w_.octree_inner_stale_ = true;
+    }
+  }
+
+  // --- SetRegion
+  // -----------------------------------------------------------------
+  void SetRegion(const Eigen::AlignedBox3d& box, CellState state) {
+    if (box.isEmpty()) return;
+    Index3 lo, hi;
+    for (int i = 0; i < 3; ++i) {
+      lo[i] = std::max(bound_lo_[i], FirstCentreAtOrAbove(box.min()[i]));
+      hi[i] = std::min(bound_hi_[i], LastCentreAtOrBelow(box.max()[i]));
+      if (lo[i] > hi[i]) return;
+    }
+    const float value = state == CellState::kOccupied ? clamp_max_ : clamp_min_;
+    for (int z = lo.z(); z <= hi.z(); ++z) {
+      for (int y = lo.y(); y <= hi.y(); ++y) {
+        for (int x = lo.x(); x <= hi.x(); ++x) {
+          const Index3 g(x, y, z);
+          if (w_.Contains(g)) {
+            SetWindowCell(g, w_.Slot(g), state, value);
+          } else if (state == CellState::kUnknown) {
+            DropPending(KeyOf(g));
+            tree_.deleteNode(KeyOf(g));
+            w_.octree_inner_stale_ = true;
+          } else {
+            DropPending(KeyOf(g));
+            tree_.setNodeValue(KeyOf(g), value, /*lazy_eval=*/true);
+            w_.octree_inner_stale_ = true;
+          }
+        }
+      }
+    }
+  }
+
+  // --- Resampling a loaded tree onto this grid -------------------------------
+  void ResampleFrom(const octomap::OcTree& source) {
+    const double tol = kCellRoundingTolerance * res_;
+    for (auto it = source.begin_leafs(); it != source.end_leafs(); ++it) {
+      const float value = it->getLogOdds();
+      const double half = 0.5 * it.getSize();
+      const octomap::point3d c = it.getCoordinate();
+      Index3 lo, hi;
+      for (int i = 0; i < 3; ++i) {
+        // Cells [j * res, (j + 1) * res) overlapping the leaf with positive
+        // volume.
+        lo[i] = std::max(kMinIndex, ToIndex((c(i) - half + tol) * inv_res_));
+        hi[i] = std::min(
+            kMaxIndex,
+            ToIndex(-std::floor(-((c(i) + half - tol) * inv_res_))) - 1);
+        hi[i] = std::max(hi[i], lo[i]);
+      }
+      for (int z = lo.z(); z <= hi.z(); ++z) {
+        for (int y = lo.y(); y <= hi.y(); ++y) {
+          for (int x = lo.x(); x <= hi.x(); ++x) {
+            const octomap::OcTreeKey key = KeyOf(Index3(x, y, z));
+            const octomap::OcTreeNode* node = tree_.search(key);
+            if (node != nullptr && node->getLogOdds() >= value) continue;
+            tree_.setNodeValue(key, value, /*lazy_eval=*/true);
+          }
+        }
+      }
+    }
+    tree_.updateInnerOccupancy();
+    tree_.prune();
+  }
+
+ private:
+  const OccupancyMapConfig& config_;
+  octomap::OcTree& tree_;
+  LocalWindow& w_;
+  const double res_;
+  const double inv_res_;
+  const float hit_, miss_, clamp_min_, clamp_max_, threshold_;
+  Index3 bound_lo_, bound_hi_;
+};
+
+}  // namespace blindspot::map
+
+#endif  // BLINDSPOT_CORE_MAP_MAP_INTERNAL_H_

@@ -1,0 +1,82 @@
+#include "core/sim/map_truth.h"
+
+#include <octomap/OcTree.h>
+
+#include "absl/strings/str_cat.h"
+
+namespace blindspot::sim {
+namespace {
+
+constexpr int kTreeDepth = 16;
+constexpr int kKeyOffset = 1 << 15;
+
+}  // namespace
+
+std::string MapTruth::DebugString() const {
+  return absl::StrCat(
+      "known ", known_cells, "; unambiguous free: ", unambiguous_free_free,
+      " free, ", unambiguous_free_occupied,
+      " occupied; unambiguous occupied: ", unambiguous_occupied_free, " free, ",
+      unambiguous_occupied_occupied,
+      " occupied; near, outside: ", near_outside_free, " free, ",
+      near_outside_occupied, " occupied; near, inside: ", near_inside_free,
+      " free, ", near_inside_occupied, " occupied");
+}
+
+MapTruth CompareMapWithWorld(map::OccupancyMap* map, const World& world) {
+  MapTruth out;
+  const octomap::OcTree& tree = map->octree();  // synced
+  const double res = map->resolution();
+  const Eigen::AlignedBox3d& bounds = world.bounds();
+  auto classify = [&](const Eigen::Vector3d& c, bool occupied) {
+    if (!bounds.contains(c)) return;
+    ++out.known_cells;
+    const double d = world.Distance(c, res);
+    if (d >= res) {
+      ++(occupied ? out.unambiguous_free_occupied : out.unambiguous_free_free);
+      return;
+    }
+    if (d > 0.0) {
+      ++(occupied ? out.near_outside_occupied : out.near_outside_free);
+      return;
+    }
+    bool deep = true;
+    for (int dz = -1; dz <= 1 && deep; ++dz) {
+      for (int dy = -1; dy <= 1 && deep; ++dy) {
+        for (int dx = -1; dx <= 1 && deep; ++dx) {
+          if (dx == 0 && dy == 0 && dz == 0) continue;
+          deep =
+              world.Distance(c + res * Eigen::Vector3d(dx, dy, dz), res) == 0.0;
+        }
+      }
+    }
+    if (deep) {
+      ++(occupied ? out.unambiguous_occupied_occupied
+                  : out.unambiguous_occupied_free);
+    } else {
+      ++(occupied ? out.near_inside_occupied : out.near_inside_free);
+    }
+  };
+  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
+    const bool occupied = tree.isNodeOccupied(*it);
+    const int n = 1 << (kTreeDepth - it.getDepth());
+    const octomap::OcTreeKey key = it.getKey();
+    int base[3];
+    for (int i = 0; i < 3; ++i) {
+      base[i] = (int{key[i]} & ~(n - 1)) - kKeyOffset;
+    }
+    for (int z = 0; z < n; ++z) {
+      for (int y = 0; y < n; ++y) {
+        for (int x = 0; x < n; ++x) {
+          const Eigen::Vector3d c((base[0] + x + 0.5) * res,
+                                  (base[1] + y + 0.5) * res,
+                                  (base[2] + z + 0.5) * res);
+          classify(c, occupied);
+        }
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace blindspot::sim
