@@ -93,6 +93,9 @@ ABSL_FLAG(std::string, partial_weights, "",
 ABSL_FLAG(std::string, full_weights, "",
           "candidate score weights under FULL rules, \"w_t,w_e,w_s\" "
           "(eq. 14; empty: the defaults 1.0,0.5,0.5)");
+ABSL_FLAG(std::string, depth_integration, "",
+          "how the map fuses depth images: raycast or projective (empty: the "
+          "map's default, raycast)");
 ABSL_FLAG(int, decisions, 12,
           "with --verbose: how many of the last decisions to print (at most "
           "the session's 1000)");
@@ -102,6 +105,7 @@ namespace {
 using blindspot::sim::FlightOptions;
 using blindspot::sim::TrialResult;
 namespace session = blindspot::session;
+namespace map = blindspot::map;
 
 // "a,b,c" as three finite weights >= 0; the error names the flag.
 absl::StatusOr<std::array<double, 3>> ParseWeights(const std::string& text,
@@ -225,6 +229,18 @@ int Run() {
   options.safety_margin_m = absl::GetFlag(FLAGS_safety_margin_m);
   options.ideal_loop = absl::GetFlag(FLAGS_ideal);
   options.last_decisions = absl::GetFlag(FLAGS_decisions);
+  if (const std::string d = absl::GetFlag(FLAGS_depth_integration);
+      !d.empty()) {
+    if (d == "raycast") {
+      options.depth_integration = map::DepthIntegration::kRaycast;
+    } else if (d == "projective") {
+      options.depth_integration = map::DepthIntegration::kProjective;
+    } else {
+      return Fail(2, absl::StrCat("--depth_integration must be raycast or "
+                                  "projective, got '",
+                                  d, "'"));
+    }
+  }
   for (auto [flag, text, out] :
        {std::tuple{"partial_weights", absl::GetFlag(FLAGS_partial_weights),
                    &options.partial_weights},
@@ -314,6 +330,8 @@ int Run() {
           blindspot::sim::SessionConfigFor(*scenario, options);
       blindspot::sim::v1::Report& r = reports.back();
       r.set_max_speed_mps(flown.planner.max_speed_mps);
+      r.set_depth_integration(
+          map::DepthIntegrationName(flown.map.depth_integration));
       auto* w = r.mutable_weights();
       w->set_partial_w_t(flown.occlusion.partial_w_t);
       w->set_partial_w_g(flown.occlusion.partial_w_g);

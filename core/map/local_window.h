@@ -104,6 +104,11 @@ class LocalWindow {
   // Projective insert scratch: the min-depth pyramid of the last frame
   // (projective_integration.cc), kept to avoid an allocation per frame.
   std::vector<float> depth_pyramid_;
+  std::vector<float> projective_rows_;
+  std::vector<int> projective_cells_;
+  std::vector<uint8_t> projective_fresh_;
+  std::vector<int> projective_fresh_u_;
+  std::vector<float> projective_row_test_;
   // Offsets (cells) of the inflation sphere, and the same as slot offsets
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;

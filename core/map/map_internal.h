@@ -741,9 +741,10 @@ class OccupancyMapImpl {
     size_t far_count = 0;  // entries in the far-endpoint table this scan
     double max_range_m = 0.0;
     // A projective depth insert (projective_integration.cc): the endpoints
-    // give only the hits (no free-space rays), and the marks index of every
-    // window cell this scan marks is kept in `marked`, so that the marks
-    // are cleared by what the scan touched instead of over the window.
+    // give only the hits (AddProjectiveHit, no free-space rays), and the
+    // marks index of every window cell it marks is kept in `marked`, so that
+    // the marks are cleared by what the scan touched instead of over the
+    // window.
     bool projective = false;
     std::vector<int64_t> marked;
     std::vector<Target> targets;
@@ -863,7 +864,6 @@ class OccupancyMapImpl {
     const Eigen::Vector3d& o = scan->origin;
     int64_t window_mark = -1;  // marks index when in the window
     if (!KeyInRange(cell)) {
-      if (scan->projective) return;  // no hit, and no ray to cast
       // Beyond the octree (kilometres away): only its direction matters.
       const Eigen::Vector3d diff = p - o;
       const Eigen::Vector3d cut = o + diff * (scan->max_range_m / diff.norm());
@@ -879,7 +879,6 @@ class OccupancyMapImpl {
       // Most endpoints repeat one of this scan: the bit test comes first.
       window_mark = MarkIndex(local);
       if (!TestAndSetBit(w_.endpoint_bits_.data(), window_mark)) return;
-      if (scan->projective) scan->marked.push_back(window_mark);
     }
     const Eigen::Vector3d centre = CenterOf(cell);
     const Eigen::Vector3d diff = centre - o;
@@ -889,7 +888,6 @@ class OccupancyMapImpl {
         !InsertFar(cell, scan)) {
       return;
     }
-    if (beyond_range && scan->projective) return;  // frees, never hits
     if (beyond_range) {
       // Cut at max range: free space up to there, no hit.
       const Eigen::Vector3d cut =
@@ -899,7 +897,7 @@ class OccupancyMapImpl {
     }
     if (!InBounds(cell)) {
       ++scan->stats.outside_bounds;
-      if (!scan->projective) PushMissTarget(cell, centre, scan);
+      PushMissTarget(cell, centre, scan);
       return;
     }
     if (window_mark >= 0) {
@@ -1242,6 +1240,18 @@ class OccupancyMapImpl {
   // cleared. See projective_integration.cc.
   void FinishProjective(const DepthImageView& image,
                         const Eigen::Isometry3d& T_world_camera, Scan* scan);
+  // Step 1 of a projective insert: the hit endpoints of the pixels (returns
+  // whose point lies within max range plus half a cell diagonal; the others
+  // are only counted in stats.no_return), each cell handed to
+  // AddEndpointCell once per run of equal cells to its left and above.
+  // One endpoint cell of a projective insert: its hit, once per scan (the
+  // endpoint marks deduplicate it; they also keep the cell from being
+  // freed by this scan), unless its centre is beyond max range or outside
+  // the bounds (AddEndpointCell's rules).
+  void AddProjectiveHit(const Index3& cell, Scan* scan);
+  void AddProjectiveEndpoints(const DepthImageView& image,
+                              const Eigen::Isometry3d& T_world_camera,
+                              Scan* scan);
 
   void FinishScan(Scan* scan) {
     scan->stats.rays = static_cast<int>(scan->targets.size());

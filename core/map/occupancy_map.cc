@@ -511,6 +511,12 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
       config_.depth_integration == DepthIntegration::kProjective;
   impl.BeginScan(origin, static_cast<size_t>(num_pixels), &scan, projective);
   scan.stats.points_in = static_cast<int>(num_pixels);
+  if (projective) {
+    impl.AddProjectiveEndpoints(image, T_world_camera, &scan);
+    impl.FinishProjective(image, T_world_camera, &scan);
+    EndInsert();
+    return scan.stats;
+  }
   const double no_return_depth_m = kNoReturnDepthFactor * config_.max_range_m;
   // Each pixel becomes the world point p = R p_cam + t rounded to float,
   // p_cam = ((u - cx) / fx * z, (v - cy) / fy * z, z), evaluated in the
@@ -681,11 +687,7 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
     cy[-1] = cy[width - 1];
     cz[-1] = cz[width - 1];
   }
-  if (projective) {
-    impl.FinishProjective(image, T_world_camera, &scan);
-  } else {
-    impl.FinishScan(&scan);
-  }
+  impl.FinishScan(&scan);
   EndInsert();
   return scan.stats;
 }

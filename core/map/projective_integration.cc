@@ -9,20 +9,25 @@
 // image footprint, without ray casting).
 //
 // One frame:
-//  1. Hits: the endpoints of the pixels, exactly as the ray-cast path makes
-//     them (InsertDepthImage's row loop, AddEndpointCell): the cell of every
-//     return within max range and the bounds gets one hit.
-//  2. The min-depth pyramid: level 0 is the image in metres with no-return
-//     pixels (0, NaN, +inf) as +inf; texel (i, j) of level L is the minimum
-//     over the pixels [i 2^L, (i + 1) 2^L) x [j 2^L, (j + 1) 2^L) (clipped to
-//     the image), and the top level is one texel. Built once per frame.
-//  3. The frustum: the cells whose centre lies in front of the camera,
-//     inside the image's pixel rectangle [-0.5, w - 0.5] x [-0.5, h - 0.5]
-//     when projected, within max_range_m of the camera and inside the map
-//     bounds. Enumerated row by row along x: for a row (y, z) the centres
-//     are c0 + t dc in the camera frame, and each of the four side planes,
-//     the near plane and the range sphere bounds t analytically (a linear
-//     or quadratic inequality), so only the frustum's cells are visited.
+//  1. Hits (AddProjectiveEndpoints, AddProjectiveHit): the endpoint cell of
+//     every pixel whose return lies within max range (plus half a cell
+//     diagonal) gets one hit, once per scan, unless the cell's centre is
+//     beyond max range or outside the bounds: the ray-cast path's rules,
+//     computed in float (4 pixels per SSE2 register). Neighbouring pixels in
+//     the same cell (to the left, above) are skipped before the per-scan
+//     endpoint marks.
+//  2. The min-depth table (DepthMinTable): level 0 is the image in metres
+//     with no-return pixels (0, NaN, +inf) as +inf; level L holds, per
+//     pixel, the minimum over the 2^L x 2^L square starting there (clipped
+//     to the image), up to 16 x 16. Built once per frame.
+//  3. The frustum: the cells any part of which lies inside the image's
+//     pixel rectangle [-0.5, w - 0.5] x [-0.5, h - 0.5] when projected, with
+//     the centre in front of the camera, within max_range_m of it and
+//     inside the map bounds. Enumerated row by row along x: for a row (y, z)
+//     the centres are c0 + t dc in the camera frame, and each of the four
+//     side planes (moved out by the cell's support), the near plane and the
+//     range sphere bounds t analytically (a linear or quadratic
+//     inequality), so only the frustum's cells are visited.
 //  4. Each frustum cell at camera depth z (of its centre) is freed (one
 //     miss) when z + band < min depth over its footprint, band =
 //     max(half the cell diagonal, 3 sigma(z)), sigma(z) = depth_noise_std_m
@@ -32,13 +37,16 @@
 //     projects within fx (a + |x / z| b) / (z - b) pixels of the centre's
 //     projection (|n / d - x / z| <= (|n - x| + |x / z| |d - z|) / d for the
 //     corner's n in [x - a, x + a], d in [z - b, z + b]); the box is clipped
-//     to the image and read at the pyramid level whose texel covers its
-//     longer side, which reads at most 2 x 2 texels (a superset of the box:
-//     the test is conservative, never freeing a cell a pixel of its
-//     footprint sees in front of it, so a thin pole before a wall stays).
-//     A cell hit this frame is never freed (as OctoMap: a cell both crossed
-//     and hit in one scan gets only the hit). Cells at or behind the
-//     surface stay as they are.
+//     to the image and its minimum read exactly from the table (overlapping
+//     squares). The test is conservative: a cell a pixel of its footprint
+//     sees in front of it is not freed, so a thin pole before a wall stays.
+//     It runs in two stages: the centre's pixel alone first (a row at a
+//     time, vectorized; it rejects most cells behind a surface without
+//     touching the window), then, for a cell not already at the free clamp
+//     (whose miss would change nothing, as OctoMap's updateNode returns early
+//     on a clamped node), the footprint. A cell hit this frame is never freed
+//     (as OctoMap: a cell both crossed and hit in one scan gets only the
+//     hit). Cells at or behind the surface stay as they are.
 //  5. Cells whose corners reach the camera plane (z <= b: the cells within
 //     about a cell of the camera) are left alone: their footprint is
 //     unbounded. The ray-cast path frees the camera's own cell; here it
@@ -48,11 +56,10 @@
 //  the ray cells outside it: their misses are fused into the octree of
 //  record directly (rare with the default window and range).
 //
-// Cost: one test per frustum cell (about 31,000 for the default 90 x 60
-// degree, 4 m camera at 0.1 m), independent of the image size, plus the
-// endpoints and the pyramid, which follow the pixels. A cell already at the
-// free clamp is skipped before its projection: its miss would change
-// nothing (OctoMap's updateNode returns early on a clamped node too).
+// Cost: one centre test per frustum cell (about 31,000 for the default
+// 90 x 60 degree, 4 m camera at 0.1 m), independent of the image size, a
+// footprint test for the few cells in front of a surface and not yet
+// clamped, plus the endpoints and the table, which follow the pixels.
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -66,37 +73,38 @@ namespace {
 constexpr float kNoReturn = std::numeric_limits<float>::infinity();
 constexpr float kMetresPerMillimetre = 0.001f;
 
-// The min-depth pyramid of one frame, stored level after level in `data`.
-class DepthPyramid {
+// The min-depth table of one frame, stored level after level in `data`:
+// level L holds, for every pixel (u, v), the minimum depth over the square
+// [u, u + 2^L) x [v, v + 2^L) clipped to the image (a min pyramid without
+// decimation: a 2D sparse table over squares). Level 0 is the image in
+// metres with no-return pixels as +inf. Any pixel box is then covered
+// exactly by overlapping squares of the level whose edge is the largest
+// power of two not above the box's shorter side.
+class DepthMinTable {
  public:
-  static constexpr int kMaxLevels = 20;
+  // Squares up to 2^kMaxLevel pixels: a box whose shorter side is longer
+  // (cells within about half a metre of a 160x120 camera) is read with more
+  // squares of that edge.
+  static constexpr int kMaxLevel = 4;
 
-  DepthPyramid(const DepthImageView& image, std::vector<float>* data)
-      : data_(*data) {
-    const int w = image.intrinsics.width, h = image.intrinsics.height;
-    int64_t total = 0;
-    int lw = w, lh = h;
-    for (levels_ = 0;; ++levels_) {
-      width_[levels_] = lw;
-      height_[levels_] = lh;
-      offset_[levels_] = total;
-      total += int64_t{lw} * lh;
-      if (lw == 1 && lh == 1) break;
-      lw = (lw + 1) / 2;
-      lh = (lh + 1) / 2;
-    }
-    ++levels_;
-    data_.resize(static_cast<size_t>(total));
+  DepthMinTable(const DepthImageView& image, std::vector<float>* data)
+      : data_(*data),
+        width_(image.intrinsics.width),
+        height_(image.intrinsics.height),
+        plane_(int64_t{width_} * height_) {
+    const int max_side = std::min(width_, height_);
+    levels_ = 1;
+    while (levels_ <= kMaxLevel && (1 << levels_) <= max_side) ++levels_;
+    data_.resize(static_cast<size_t>(plane_ * levels_));
     float* base = data_.data();
-    const int64_t n = int64_t{w} * h;
     if (image.depth_mm != nullptr) {
-      for (int64_t i = 0; i < n; ++i) {
+      for (int64_t i = 0; i < plane_; ++i) {
         const uint16_t mm = image.depth_mm[i];
         base[i] =
             mm > 0 ? static_cast<float>(mm) * kMetresPerMillimetre : kNoReturn;
       }
     } else {
-      for (int64_t i = 0; i < n; ++i) {
+      for (int64_t i = 0; i < plane_; ++i) {
         const float z = image.depth_m[i];
         // 0, NaN, +inf: no return (the caller rejected negative values).
         base[i] = (z > 0.0f && z <= std::numeric_limits<float>::max())
@@ -105,64 +113,175 @@ class DepthPyramid {
       }
     }
     for (int l = 1; l < levels_; ++l) {
-      const float* below = base + offset_[l - 1];
-      float* out = base + offset_[l];
-      const int bw = width_[l - 1], bh = height_[l - 1];
-      for (int j = 0; j < height_[l]; ++j) {
-        const float* r0 = below + int64_t{2 * j} * bw;
-        const float* r1 = 2 * j + 1 < bh ? r0 + bw : r0;
-        for (int i = 0; i < width_[l]; ++i) {
-          const int i0 = 2 * i, i1 = std::min(2 * i + 1, bw - 1);
-          out[int64_t{j} * width_[l] + i] =
-              std::min(std::min(r0[i0], r0[i1]), std::min(r1[i0], r1[i1]));
+      const int h = 1 << (l - 1);
+      const float* below = base + plane_ * (l - 1);
+      float* out = base + plane_ * l;
+      for (int v = 0; v < height_; ++v) {
+        const float* r0 = below + int64_t{v} * width_;
+        const float* r1 = v + h < height_ ? r0 + int64_t{h} * width_ : r0;
+        float* o = out + int64_t{v} * width_;
+        const int split = std::max(0, width_ - h);
+        for (int u = 0; u < split; ++u) {
+          o[u] =
+              std::min(std::min(r0[u], r0[u + h]), std::min(r1[u], r1[u + h]));
         }
+        for (int u = split; u < width_; ++u) o[u] = std::min(r0[u], r1[u]);
       }
     }
   }
-
-  int levels() const { return levels_; }
 
   // Depth of pixel (u, v).
   float At(int u, int v) const {
-    return data_[static_cast<size_t>(int64_t{v} * width_[0] + u)];
+    return data_[static_cast<size_t>(int64_t{v} * width_ + u)];
   }
 
   // Minimum depth over the pixel box [u0, u1] x [v0, v1] (inclusive, inside
-  // the image), or over a superset of it: a box of at most kExactPixels
-  // pixels is read pixel by pixel; a larger one at the level whose texel
-  // edge 2^level is the largest power of two not above its longer side,
-  // where it covers at most 3 x 3 texels (at most 3x its extent per axis,
-  // against 4x for the 2 x 2 texels of the next level).
-  static constexpr int kExactPixels = 36;
+  // the image), exactly.
   float MinOver(int u0, int u1, int v0, int v1) const {
-    if ((u1 - u0 + 1) * (v1 - v0 + 1) <= kExactPixels) {
-      float m = kNoReturn;
-      for (int v = v0; v <= v1; ++v) {
-        const float* row = data_.data() + int64_t{v} * width_[0];
-        for (int u = u0; u <= u1; ++u) m = std::min(m, row[u]);
-      }
-      return m;
-    }
-    const int span = std::max(u1 - u0, v1 - v0);  // >= 1 here
-    int level = 31 - __builtin_clz(static_cast<unsigned>(span));
+    const int side = std::min(u1 - u0, v1 - v0) + 1;
+    int level = 31 - __builtin_clz(static_cast<unsigned>(side));
     if (level >= levels_) level = levels_ - 1;
-    const float* texels = data_.data() + offset_[level];
-    const int stride = width_[level];
+    const int s = 1 << level;
+    const float* texels = data_.data() + plane_ * level;
     float m = kNoReturn;
-    for (int j = v0 >> level; j <= v1 >> level; ++j) {
-      const float* row = texels + int64_t{j} * stride;
-      for (int i = u0 >> level; i <= u1 >> level; ++i) m = std::min(m, row[i]);
+    // Squares starting at v0, v0 + s, ... and the last at v1 - s + 1.
+    for (int v = v0;; v += s) {
+      const int vv = std::min(v, v1 - s + 1);
+      const float* row = texels + int64_t{vv} * width_;
+      for (int u = u0;; u += s) {
+        m = std::min(m, row[std::min(u, u1 - s + 1)]);
+        if (u + s > u1) break;
+      }
+      if (v + s > v1) break;
     }
     return m;
   }
 
  private:
   std::vector<float>& data_;
-  int levels_ = 0;
-  int width_[kMaxLevels + 1] = {};
-  int height_[kMaxLevels + 1] = {};
-  int64_t offset_[kMaxLevels + 1] = {};
+  const int width_, height_;
+  const int64_t plane_;
+  int levels_ = 1;
 };
+
+// One row of AddProjectiveEndpoints: the world points p = o + z (b + xn
+// c0) of the pixels and their cells (floor(p / res)), kNoCell in x where
+// the pixel gives no hit (no return, or beyond `reach2` squared); counts
+// the no-return pixels and those beyond `range2` squared.
+constexpr int kNoCell = std::numeric_limits<int>::min();
+[[gnu::noinline]] void RowPoints(
+    const float* __restrict xn, const float* __restrict depth, size_t width,
+    const Eigen::Vector3f& o, const Eigen::Vector3f& b,
+    const Eigen::Vector3f& c0, float yn2, float range2, float reach2,
+    float inv_res, float* __restrict px, float* __restrict py,
+    float* __restrict pz, int* __restrict cx, int* __restrict cy,
+    int* __restrict cz, int* no_return) {
+  const float ox = o.x(), oy = o.y(), oz = o.z();
+  const float bx = b.x(), by = b.y(), bz = b.z();
+  const float c0x = c0.x(), c0y = c0.y(), c0z = c0.z();
+  int count = 0;
+  for (size_t u = 0; u < width; ++u) {
+    const float z = depth[u];
+    const float d2 = z * z * (yn2 + xn[u] * xn[u]);
+    const int returned = z > 0.0f;
+    const int in_range = d2 <= range2;
+    const int in_reach = d2 <= reach2;
+    count += 1 - (returned & in_range);
+    px[u] = ox + z * (bx + xn[u] * c0x);
+    py[u] = oy + z * (by + xn[u] * c0y);
+    pz[u] = oz + z * (bz + xn[u] * c0z);
+    const float sx = px[u] * inv_res, sy = py[u] * inv_res,
+                sz = pz[u] * inv_res;
+    const int tx = static_cast<int>(sx), ty = static_cast<int>(sy),
+              tz = static_cast<int>(sz);
+    // Truncation rounded up (negative values): one less.
+    const int fx = tx - static_cast<int>(sx < static_cast<float>(tx));
+    const int mask = -(returned & in_reach);  // all ones: a hit candidate
+    cx[u] = (fx & mask) | (kNoCell & ~mask);
+    cy[u] = ty - static_cast<int>(sy < static_cast<float>(ty));
+    cz[u] = tz - static_cast<int>(sz < static_cast<float>(tz));
+  }
+  *no_return += count;
+}
+
+// The centre test of FinishProjective over one row of cells (camera frame
+// c0 + i dc, i < n): per cell its projection, z + band, and whether it
+// passes (in front of the camera and not behind the surface seen at its
+// centre's pixel). Written as branch-free loops that GCC vectorizes; the
+// depth lookup is a gather from a clamped index.
+struct CentreParams {
+  float fx, fy, us_offset, vs_offset, half_diagonal, sigma0_3, sigma2_3,
+      min_depth;
+  int u_max, v_max, width;
+};
+struct RowScratch {
+  RowScratch(int n, std::vector<float>* storage) {
+    storage->resize(static_cast<size_t>(9) * (n + 1));
+    float* p = storage->data();
+    z = p;
+    xz = z + n + 1;
+    yz = xz + n + 1;
+    us = yz + n + 1;
+    vs = us + n + 1;
+    near = vs + n + 1;
+    pass = reinterpret_cast<int*>(near + n + 1);
+    kept = pass + n + 1;
+    index = kept + n + 1;
+  }
+  float *z, *xz, *yz, *us, *vs, *near;
+  int *pass, *kept, *index;
+};
+// (Restrict pointers as parameters: GCC 12 does not vectorize the loops
+// through restrict locals loaded from a struct.)
+[[gnu::noinline]] void RowCentresRaw(
+    float x0, float y0, float z0, float dx, float dy, float dz, int n,
+    const CentreParams& k, const float* __restrict depth,
+    float* __restrict z_out, float* __restrict xz_out, float* __restrict yz_out,
+    float* __restrict us_out, float* __restrict vs_out,
+    float* __restrict near_out, int* __restrict index, int* __restrict pass) {
+  const float fx = k.fx, fy = k.fy, us_offset = k.us_offset,
+              vs_offset = k.vs_offset, sigma0_3 = k.sigma0_3,
+              sigma2_3 = k.sigma2_3, half_diagonal = k.half_diagonal;
+  for (int i = 0; i < n; ++i) {
+    const float fi = static_cast<float>(i);
+    const float z = z0 + fi * dz;
+    const float inv_z = 1.0f / z;
+    const float xz = (x0 + fi * dx) * inv_z, yz = (y0 + fi * dy) * inv_z;
+    z_out[i] = z;
+    xz_out[i] = xz;
+    yz_out[i] = yz;
+    us_out[i] = fx * xz + us_offset;
+    vs_out[i] = fy * yz + vs_offset;
+    const float band = sigma0_3 + sigma2_3 * z * z;
+    near_out[i] = z + (band > half_diagonal ? band : half_diagonal);
+  }
+  for (int i = 0; i < n; ++i) {
+    const float us = us_out[i], vs = vs_out[i];
+    // The centre's pixel (us, vs >= 0: truncation is the floor), clamped
+    // into the image for the lookup; `inside` says whether it is real.
+    const int uc = static_cast<int>(us > 0.0f ? us : 0.0f);
+    const int vc = static_cast<int>(vs > 0.0f ? vs : 0.0f);
+    const int inside =
+        (us >= 0.0f) & (vs >= 0.0f) & (uc <= k.u_max) & (vc <= k.v_max);
+    const int ucc = uc < k.u_max ? uc : k.u_max;
+    const int vcc = vc < k.v_max ? vc : k.v_max;
+    index[i] = vcc * k.width + ucc;
+    pass[i] = (z_out[i] > k.min_depth) & (1 - inside);  // completed below
+  }
+  for (int i = 0; i < n; ++i) {
+    // Outside the image: the footprint test decides; inside: the centre's
+    // pixel must see beyond z + band.
+    const int in_front = near_out[i] < depth[index[i]];
+    const int valid = z_out[i] > k.min_depth;
+    pass[i] = pass[i] | (valid & in_front);
+  }
+}
+void RowCentres(float x0, float y0, float z0, float dx, float dy, float dz,
+                int n, const CentreParams& k, const float* depth,
+                const RowScratch& rs) {
+  RowCentresRaw(x0, y0, z0, dx, dy, dz, n, k, depth, rs.z, rs.xz, rs.yz, rs.us,
+                rs.vs, rs.near, rs.index, rs.pass);
+}
 
 // Interval of t with a + b t >= 0, intersected into [*lo, *hi].
 inline void ClipLinear(double a, double b, double* lo, double* hi) {
@@ -178,25 +297,136 @@ inline void ClipLinear(double a, double b, double* lo, double* hi) {
 
 }  // namespace
 
+void OccupancyMapImpl::AddProjectiveHit(const Index3& cell, Scan* scan) {
+  if (!KeyInRange(cell)) return;
+  const Index3 local = cell - w_.origin_;
+  const bool in_window =
+      static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
+      static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
+      static_cast<unsigned>(local.z()) < unsigned(w_.size_.z());
+  if (in_window) {
+    const int64_t mark = MarkIndex(local);
+    if (!TestAndSetBit(w_.endpoint_bits_.data(), mark)) return;
+    scan->marked.push_back(mark);
+  } else if (!InsertFar(cell, scan)) {
+    return;
+  }
+  const double d2 = (CenterOf(cell) - scan->origin).squaredNorm();
+  if (d2 > scan->max_range_m * scan->max_range_m) return;
+  if (!InBounds(cell)) {
+    ++scan->stats.outside_bounds;
+    return;
+  }
+  ++scan->stats.occupied_updates;
+  if (in_window) {
+    FuseWindowCell(cell, w_.Slot(cell), hit_);
+    return;
+  }
+  const octomap::OcTreeKey key = KeyOf(cell);
+  scan->out_hits.insert(key);
+  ResolvePending(key);
+  tree_.updateNode(key, hit_, /*lazy_eval=*/true);
+  w_.octree_inner_stale_ = true;
+}
+
+void OccupancyMapImpl::AddProjectiveEndpoints(
+    const DepthImageView& image, const Eigen::Isometry3d& T_world_camera,
+    Scan* scan) {
+  const PinholeIntrinsics& k = image.intrinsics;
+  const size_t width = static_cast<size_t>(k.width);
+  const Eigen::Matrix3f r = T_world_camera.linear().cast<float>();
+  const Eigen::Vector3f o = T_world_camera.translation().cast<float>();
+  const float range2 =
+      static_cast<float>(config_.max_range_m * config_.max_range_m);
+  const double reach = config_.max_range_m + 0.5 * std::sqrt(3.0) * res_;
+  const float reach2 = static_cast<float>(reach * reach);
+  const float inv_res = static_cast<float>(inv_res_);
+  // Row scratch (structure of arrays), in the window's scratch vector.
+  std::vector<float>& scratch = w_.projective_rows_;
+  scratch.resize(5 * width);
+  float* const xn = scratch.data();  // (u - cx) / fx
+  float* const depth = xn + width;
+  float* const px = depth + width;
+  float* const py = px + width;
+  float* const pz = py + width;
+  std::vector<int>& cells = w_.projective_cells_;
+  // x, y, z of this row's cells (one slot in front: the previous pixel),
+  // then of the row above; kNoCell where a pixel gives no hit.
+  cells.assign(6 * (width + 1), kNoCell);
+  int* const cx = cells.data() + 1;
+  int* const cy = cx + width + 1;
+  int* const cz = cy + width + 1;
+  int* const ax = cz + width + 1;
+  int* const ay = ax + width + 1;
+  int* const az = ay + width + 1;
+  for (size_t u = 0; u < width; ++u) {
+    xn[u] = static_cast<float>((static_cast<double>(u) - k.cx) / k.fx);
+  }
+  w_.projective_fresh_.resize(width);
+  w_.projective_fresh_u_.resize(width + 1);
+  int no_return = 0;
+  for (int v = 0; v < k.height; ++v) {
+    const float yn = static_cast<float>((v - k.cy) / k.fy);
+    const int64_t row = int64_t{v} * k.width;
+    if (image.depth_mm != nullptr) {
+      const uint16_t* mm = image.depth_mm + row;
+      for (size_t u = 0; u < width; ++u) {
+        depth[u] = static_cast<float>(mm[u]) * kMetresPerMillimetre;
+      }
+    } else {
+      const float* m = image.depth_m + row;
+      for (size_t u = 0; u < width; ++u) {
+        // NaN and +inf are no return (0); negative values were rejected.
+        depth[u] = m[u] <= std::numeric_limits<float>::max() ? m[u] : 0.0f;
+      }
+    }
+    // World point p = o + z R (xn, yn, 1): the row's part of R (xn, yn, 1)
+    // once, then per pixel. Simple loops over restrict pointers, which GCC
+    // vectorizes (4 floats per SSE2 register).
+    const Eigen::Vector3f b = r.col(1) * yn + r.col(2);
+    const float yn2 = 1.0f + yn * yn;
+    RowPoints(xn, depth, width, o, b, r.col(0).eval(), yn2, range2, reach2,
+              inv_res, px, py, pz, cx, cy, cz, &no_return);
+    // Branch-free flags (the left neighbour and the one above), then the
+    // calls.
+    uint8_t* const fresh = w_.projective_fresh_.data();
+    for (size_t u = 0; u < width; ++u) {
+      const bool same_left =
+          (cx[u] == cx[u - 1]) & (cy[u] == cy[u - 1]) & (cz[u] == cz[u - 1]);
+      const bool same_up =
+          (cx[u] == ax[u]) & (cy[u] == ay[u]) & (cz[u] == az[u]);
+      fresh[u] = (cx[u] != kNoCell) & !(same_left | same_up);
+    }
+    // The fresh pixels' indices, compacted without branches (the flags are
+    // unpredictable), then the calls.
+    int* const fresh_u = w_.projective_fresh_u_.data();
+    size_t n = 0;
+    for (size_t u = 0; u < width; ++u) {
+      fresh_u[n] = static_cast<int>(u);
+      n += fresh[u];
+    }
+    for (size_t i = 0; i < n; ++i) {
+      const int u = fresh_u[i];
+      AddProjectiveHit(Index3(cx[u], cy[u], cz[u]), scan);
+    }
+    std::copy(cx - 1, cx + width, ax - 1);
+    std::copy(cy - 1, cy + width, ay - 1);
+    std::copy(cz - 1, cz + width, az - 1);
+    cx[-1] = kNoCell;
+  }
+  scan->stats.no_return += no_return;
+}
+
 void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
                                         const Eigen::Isometry3d& T_world_camera,
                                         Scan* scan) {
-  // 1. Hits (window cells keep their mark until the end: no miss for them).
-  for (const Target& t : scan->targets) {
-    if (!t.hit) continue;
-    ++scan->stats.occupied_updates;
-    if (w_.Contains(t.cell)) {
-      FuseWindowCell(t.cell, w_.Slot(t.cell), hit_);
-    } else {
-      ResolvePending(KeyOf(t.cell));
-      tree_.updateNode(KeyOf(t.cell), hit_, /*lazy_eval=*/true);
-      w_.octree_inner_stale_ = true;
-    }
-  }
+  // 1. The hits were fused by AddProjectiveHit; their marks stay until the
+  // end (no miss for them).
   scan->stats.rays = 0;
 
-  // 2. The pyramid.
-  const DepthPyramid pyramid(image, &w_.depth_pyramid_);
+  // 2. The min-depth table.
+  const DepthMinTable pyramid(image, &w_.depth_pyramid_);
+
   const PinholeIntrinsics& k = image.intrinsics;
 
   // 3. The frustum. Camera frame: c = R^T (p - o).
@@ -244,7 +474,6 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     if (lo[i] > hi[i]) {
       for (const int64_t m : scan->marked) {
         ClearBit(w_.endpoint_bits_.data(), m);
-        ClearBit(w_.seen_bits_.data(), m);
       }
       return;
     }
@@ -277,48 +506,85 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   const double pad_y_hi = ay + std::abs(ky_hi) * az;
 
   LocalWindow::Cell* const cells = w_.cells_.data();
-  const uint64_t* const hit_bits = w_.seen_bits_.data();
+  const uint64_t* const hit_bits = w_.endpoint_bits_.data();
   const Index3& wo = w_.origin_;
   const Index3& wn = w_.size_;
   constexpr uint8_t kFreeState = uint8_t(CellState::kFree);
   int frustum_cells = 0, free_updates = 0;
 
   // Whether the cell at camera frame c is freed by this image.
-  // Whether the cell at camera frame c is freed by this image. The cheap
-  // test first: the pixel of the centre is in the footprint, so a cell
-  // behind the surface there (most of those the frustum holds) fails on it
-  // alone, before the footprint is computed.
+  // The test of a cell at camera frame c, in two stages. Centre: whether
+  // the pixel of the cell's centre (in the footprint) already sees a
+  // surface at or before z + band, which rejects most cells behind a
+  // surface (most of those the frustum holds) without touching the window;
+  // *near is z + band. Footprint: the whole test.
   const float* const depth0 = w_.depth_pyramid_.data();
   const int width = k.width;
-  auto frees = [&](const Eigen::Vector3d& c) {
-    const double z = c.z();
-    if (!(z > min_depth)) return false;
-    const double inv_z = 1.0 / z;
-    const double xz = c.x() * inv_z, yz = c.y() * inv_z;
-    const double u = fx * xz + cx, v = fy * yz + cy;
-    const double near =
-        z + std::max(half_diagonal, 3.0 * (sigma0 + sigma2 * z * z));
-    // Pixel i covers [i - 0.5, i + 0.5); u + 0.5 >= 0 is the centre's
-    // pixel's condition, so truncation is the floor there.
-    const double us = u + 0.5, vs = v + 0.5;
-    if (us >= 0.0 && vs >= 0.0) {
-      const int uc = static_cast<int>(us), vc = static_cast<int>(vs);
+  // In float: camera-frame coordinates within max range of the camera, so
+  // float's 2^-24 relative rounding is far below a micrometre.
+  const float fxf = static_cast<float>(fx), fyf = static_cast<float>(fy);
+  const float us_offset = static_cast<float>(cx + 0.5);
+  const float vs_offset = static_cast<float>(cy + 0.5);
+  const float axf = static_cast<float>(ax), ayf = static_cast<float>(ay),
+              azf = static_cast<float>(az);
+  const float half_diagonal_f = static_cast<float>(half_diagonal);
+  const float sigma0_3 = static_cast<float>(3.0 * sigma0);
+  const float sigma2_3 = static_cast<float>(3.0 * sigma2);
+  const float min_depth_f = static_cast<float>(min_depth);
+  struct Projected {
+    float z, xz, yz, us, vs, near;
+  };
+  auto centre_rejects = [&](float x, float y, float z, Projected* p) {
+    if (!(z > min_depth_f)) return true;
+    const float inv_z = 1.0f / z;
+    p->z = z;
+    p->xz = x * inv_z;
+    p->yz = y * inv_z;
+    // Pixel i covers [i - 0.5, i + 0.5): us >= 0 is the centre's pixel's
+    // condition, so truncation is the floor there.
+    p->us = fxf * p->xz + us_offset;
+    p->vs = fyf * p->yz + vs_offset;
+    p->near = z + std::max(half_diagonal_f, sigma0_3 + sigma2_3 * z * z);
+    if (p->us >= 0.0f && p->vs >= 0.0f) {
+      const int uc = static_cast<int>(p->us), vc = static_cast<int>(p->vs);
       if (uc <= u_max && vc <= v_max &&
-          !(near < depth0[int64_t{vc} * width + uc])) {
-        return false;
+          !(p->near < depth0[int64_t{vc} * width + uc])) {
+        return true;
       }
     }
-    const double inv_near = 1.0 / (z - az);
-    const double hu = fx * (ax + std::abs(xz) * az) * inv_near;
-    const double hv = fy * (ay + std::abs(yz) * az) * inv_near;
-    const int u0 = std::max(0, static_cast<int>(std::floor(us - hu)));
-    const int u1 = std::min(u_max, static_cast<int>(std::floor(us + hu)));
-    const int v0 = std::max(0, static_cast<int>(std::floor(vs - hv)));
-    const int v1 = std::min(v_max, static_cast<int>(std::floor(vs + hv)));
+    return false;
+  };
+  auto footprint_frees = [&](const Projected& p) {
+    const float inv_near = 1.0f / (p.z - azf);
+    const float hu = fxf * (axf + std::abs(p.xz) * azf) * inv_near;
+    const float hv = fyf * (ayf + std::abs(p.yz) * azf) * inv_near;
+    const int u0 = std::max(0, static_cast<int>(std::floor(p.us - hu)));
+    const int u1 = std::min(u_max, static_cast<int>(std::floor(p.us + hu)));
+    const int v0 = std::max(0, static_cast<int>(std::floor(p.vs - hv)));
+    const int v1 = std::min(v_max, static_cast<int>(std::floor(p.vs + hv)));
     if (u0 > u1 || v0 > v1) return false;  // outside the image
-    return near < pyramid.MinOver(u0, u1, v0, v1);
+    return p.near < pyramid.MinOver(u0, u1, v0, v1);
+  };
+  auto frees = [&](const Eigen::Vector3d& c) {
+    Projected p;
+    return !centre_rejects(static_cast<float>(c.x()), static_cast<float>(c.y()),
+                           static_cast<float>(c.z()), &p) &&
+           footprint_frees(p);
   };
 
+  CentreParams centre_params;
+  centre_params.fx = fxf;
+  centre_params.fy = fyf;
+  centre_params.us_offset = us_offset;
+  centre_params.vs_offset = vs_offset;
+  centre_params.half_diagonal = half_diagonal_f;
+  centre_params.sigma0_3 = sigma0_3;
+  centre_params.sigma2_3 = sigma2_3;
+  centre_params.min_depth = min_depth_f;
+  centre_params.u_max = u_max;
+  centre_params.v_max = v_max;
+  centre_params.width = width;
+  RowScratch rs(wn.x(), &w_.projective_row_test_);
   for (int gz = lo.z(); gz <= hi.z(); ++gz) {
     for (int gy = lo.y(); gy <= hi.y(); ++gy) {
       // The row's centres: c(t) = base + t dcx, t the x index.
@@ -371,14 +637,50 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
           wn.x();
       const int64_t row_mark = MarkIndex(Index3(0, gy - wo.y(), gz - wo.z()));
       int wx = LocalWindow::Wrap(w_lo, wn.x());
-      Eigen::Vector3d c = base + w_lo * dcx;
-      for (int gx = w_lo; gx <= w_hi;
-           ++gx, wx = wx + 1 == wn.x() ? 0 : wx + 1, c += dcx) {
-        const int64_t slot = row_slot + wx;
+      // The next row (y + 1) mostly spans the same x: its cells are fetched
+      // while this row is tested (the window does not fit in the cache, and
+      // a row's first cells would otherwise wait on memory).
+      {
+        const int64_t next_row =
+            (int64_t{LocalWindow::Wrap(gz, wn.z())} * wn.y() +
+             LocalWindow::Wrap(gy + 1, wn.y())) *
+            wn.x();
+        const char* first =
+            reinterpret_cast<const char*>(cells + next_row + wx);
+        const int64_t bytes = int64_t{std::min(w_hi - w_lo + 1, wn.x() - wx)} *
+                              static_cast<int64_t>(sizeof(LocalWindow::Cell));
+        for (int64_t b = 0; b < bytes; b += 64) __builtin_prefetch(first + b);
+      }
+      const Eigen::Vector3d c0 = base + w_lo * dcx;
+      const int n = w_hi - w_lo + 1;
+      // Pass 1 (vectorized): the centre test of every cell of the row.
+      RowCentres(static_cast<float>(c0.x()), static_cast<float>(c0.y()),
+                 static_cast<float>(c0.z()), static_cast<float>(dcx.x()),
+                 static_cast<float>(dcx.y()), static_cast<float>(dcx.z()), n,
+                 centre_params, depth0, rs);
+      // Pass 2: the cells that pass it, compacted without branches.
+      int kept = 0;
+      for (int i = 0; i < n; ++i) {
+        rs.kept[kept] = i;
+        kept += rs.pass[i];
+      }
+      for (int j = 0; j < kept; ++j) {
+        const int i = rs.kept[j];
+        int w = wx + i;
+        if (w >= wn.x()) w -= wn.x();
+        const int64_t slot = row_slot + w;
         const LocalWindow::Cell& cell = cells[slot];
         // At the free clamp a miss changes nothing.
         if (cell.state == kFreeState && cell.log_odds == clamp_min_) continue;
-        if (!frees(c)) continue;
+        Projected p;
+        p.z = rs.z[i];
+        p.xz = rs.xz[i];
+        p.yz = rs.yz[i];
+        p.us = rs.us[i];
+        p.vs = rs.vs[i];
+        p.near = rs.near[i];
+        if (!footprint_frees(p)) continue;
+        const int gx = w_lo + i;
         const int64_t mark = row_mark + (gx - wo.x());
         if (hit_bits[mark >> 6] & (uint64_t{1} << (mark & 63))) continue;
         ++free_updates;
@@ -395,10 +697,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     w_.octree_inner_stale_ = true;
   }
   // The marks this scan set (endpoint cells, hits), cleared.
-  for (const int64_t m : scan->marked) {
-    ClearBit(w_.endpoint_bits_.data(), m);
-    ClearBit(w_.seen_bits_.data(), m);
-  }
+  for (const int64_t m : scan->marked) ClearBit(w_.endpoint_bits_.data(), m);
 }
 
 }  // namespace blindspot::map

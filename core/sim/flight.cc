@@ -97,6 +97,9 @@ session::SessionConfig SessionConfigFor(const v1::Scenario& s,
   c.occlusion.max_accel_mps2 = s.limits().max_accel();
   c.occlusion.max_altitude_m = s.limits().max_altitude();
   c.goal_tolerance_m = s.goal_tolerance_m();
+  if (options.depth_integration) {
+    c.map.depth_integration = *options.depth_integration;
+  }
   if (options.partial_weights) {
     c.occlusion.partial_w_t = (*options.partial_weights)[0];
     c.occlusion.partial_w_g = (*options.partial_weights)[1];

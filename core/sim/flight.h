@@ -73,6 +73,9 @@ struct FlightOptions {
   // w_t, w_e, w_s of eq. 14); else OcclusionConfig's defaults.
   std::optional<std::array<double, 3>> partial_weights;
   std::optional<std::array<double, 3>> full_weights;
+  // The map's depth integration when set (--depth_integration); else the
+  // map's default.
+  std::optional<map::DepthIntegration> depth_integration;
 };
 
 // The loop a trial of `scenario` flies with `options` (effective values:
