@@ -87,6 +87,8 @@ struct LoadOptions {
   int depth_height = 120;
   bool depth_uint16_mm = true;  // false: float32 metres on the wire
   session::PlannerMode mode = session::PlannerMode::kFramework;
+  // The vehicles' map depth integration when set; else the map's default.
+  std::optional<map::DepthIntegration> depth_integration;
   bool closed_loop = false;
   // The full mix (UpdateMap + cycle, Step by default) or some RPCs alone
   // (schedule.h).

@@ -61,6 +61,9 @@ ABSL_FLAG(std::string, depth_encoding, "mm",
           "mm (uint16 millimetres, as depth cameras send) or m (float32)");
 ABSL_FLAG(std::string, planner, "framework",
           "vehicle planner mode: framework, optimistic or conservative");
+ABSL_FLAG(std::string, depth_integration, "",
+          "the vehicles' map depth integration: raycast or projective "
+          "(empty: the map's default, raycast)");
 ABSL_FLAG(bool, closed_loop, kDefaults.closed_loop,
           "send a vehicle's next call only after its previous one completed "
           "(latency from the actual send); default open loop (latency from "
@@ -159,6 +162,18 @@ int main(int argc, char** argv) {
         blindspot::session::ParsePlannerMode(absl::GetFlag(FLAGS_planner));
     if (!mode.ok()) return Fail(2, "--planner: " + mode.status().ToString());
     options.mode = *mode;
+  }
+  if (const std::string d = absl::GetFlag(FLAGS_depth_integration);
+      !d.empty()) {
+    if (d == "raycast") {
+      options.depth_integration = blindspot::map::DepthIntegration::kRaycast;
+    } else if (d == "projective") {
+      options.depth_integration = blindspot::map::DepthIntegration::kProjective;
+    } else {
+      return Fail(
+          2,
+          "--depth_integration must be raycast or projective, got '" + d + "'");
+    }
   }
   options.closed_loop = absl::GetFlag(FLAGS_closed_loop);
   const std::vector<std::string> only =

@@ -38,6 +38,7 @@
 #define BLINDSPOT_CLIENT_LOAD_RECORDED_FLIGHT_H_
 
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -51,6 +52,8 @@ namespace blindspot::load {
 
 struct RecordOptions {
   session::PlannerMode mode = session::PlannerMode::kFramework;
+  // The vehicles' map depth integration when set; else the map's default.
+  std::optional<map::DepthIntegration> depth_integration;
   double step_hz = 10.0;  // planner cycles (states) per simulated second
   double map_hz = 15.0;   // depth frames per simulated second
   // Depth image size; 0 keeps the scenario's sensor.width / height.

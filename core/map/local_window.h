@@ -98,6 +98,11 @@ class LocalWindow {
   // already seen in this scan touch one bit each.
   std::vector<uint64_t> seen_bits_;
   std::vector<uint64_t> endpoint_bits_;
+  // One bit per slot: the cell is free at the clamp (state kFree, log-odds
+  // clamping_min), where a miss changes nothing. Kept by every write of a
+  // cell (occupancy_map.cc), so that the projective insert skips those
+  // cells reading 72 KB (the default window) instead of the 4.6 MB of cells.
+  std::vector<uint64_t> free_clamp_bits_;
   // Whether the marks may hold bits of an earlier scan (a ray-cast scan
   // leaves them set; a projective scan clears what it set).
   bool marks_dirty_ = false;

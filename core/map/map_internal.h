@@ -298,6 +298,22 @@ class OccupancyMapImpl {
     }
   }
 
+  // Keeps LocalWindow::free_clamp_bits_ for a cell just written.
+  void NoteFreeClamp(int64_t slot, uint8_t state, float log_odds) {
+    const uint64_t bit = uint64_t{1} << (slot & 63);
+    uint64_t& word = w_.free_clamp_bits_[static_cast<size_t>(slot >> 6)];
+    if (state == uint8_t(CellState::kFree) && log_odds == clamp_min_) {
+      word |= bit;
+    } else {
+      word &= ~bit;
+    }
+  }
+  bool AtFreeClamp(int64_t slot) const {
+    return (w_.free_clamp_bits_[static_cast<size_t>(slot >> 6)] >>
+            (slot & 63)) &
+           1;
+  }
+
   // Sets a window cell's value, maintaining inflation and the dirty flag.
   void SetWindowCell(const Index3& g, int64_t slot, CellState state,
                      float log_odds) {
@@ -307,6 +323,7 @@ class OccupancyMapImpl {
     c.state = static_cast<uint8_t>(state);
     c.log_odds = state == CellState::kUnknown ? 0.0f : log_odds;
     c.dirty = 1;
+    NoteFreeClamp(slot, c.state, c.log_odds);
     if (was_occupied != is_occupied) {
       AdjustInflation(g, slot, is_occupied ? 1 : -1);
     }
@@ -328,6 +345,7 @@ class OccupancyMapImpl {
     c.log_odds = value;
     c.state = new_state;
     c.dirty = 1;
+    NoteFreeClamp(slot, new_state, value);
     constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
     if ((old_state == kOcc) != (new_state == kOcc)) {
       AdjustInflation(g, slot, new_state == kOcc ? 1 : -1);
@@ -477,6 +495,7 @@ class OccupancyMapImpl {
     LocalWindow::Cell* const cells = w_.cells_.data();
     ForEachInBox(lo, hi, [&](const Index3&, int64_t slot) {
       cells[slot] = LocalWindow::Cell{};
+      NoteFreeClamp(slot, cells[slot].state, cells[slot].log_odds);
     });
     Index3 klo, khi;  // the part of the box with octree keys, inclusive
     for (int i = 0; i < 3; ++i) {
@@ -506,6 +525,7 @@ class OccupancyMapImpl {
                    [&](const Index3& g, int64_t slot) {
                      cells[slot].log_odds = log_odds;
                      cells[slot].state = state;
+                     NoteFreeClamp(slot, state, log_odds);
                      if (note) occupied->push_back({g, slot});
                    });
     }
@@ -533,6 +553,7 @@ class OccupancyMapImpl {
         }
       }
       c.dirty = 1;
+      NoteFreeClamp(slot, c.state, c.log_odds);
       w_.pending_.erase(it++);
     }
   }

@@ -238,6 +238,7 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
   const size_t words = static_cast<size_t>((w.num_cells() + 63) / 64);
   w.seen_bits_.assign(words, 0);
   w.endpoint_bits_.assign(words, 0);
+  w.free_clamp_bits_.assign(words, 0);  // every cell unknown
 
   // Inflation sphere: offsets d with |d| * res <= inflation_radius_m, tested
   // in cell units with a rounding tolerance.
@@ -690,6 +691,25 @@ absl::StatusOr<InsertStats> OccupancyMap::InsertDepthImage(
   impl.FinishScan(&scan);
   EndInsert();
   return scan.stats;
+}
+
+absl::Status OccupancyMap::VerifyWindowCaches() const {
+  const LocalWindow& w = *window_;
+  const float clamp_min = tree_->getClampingThresMinLog();
+  for (int64_t slot = 0; slot < w.num_cells(); ++slot) {
+    const LocalWindow::Cell& c = w.cells_[static_cast<size_t>(slot)];
+    const bool expected =
+        c.state == uint8_t(CellState::kFree) && c.log_odds == clamp_min;
+    const bool bit =
+        (w.free_clamp_bits_[static_cast<size_t>(slot >> 6)] >> (slot & 63)) & 1;
+    if (bit != expected) {
+      return absl::InternalError(absl::StrCat(
+          "window slot ", slot, ": free-clamp bit ", bit, ", cell ",
+          CellStateName(static_cast<CellState>(c.state)), " log-odds ",
+          c.log_odds));
+    }
+  }
+  return absl::OkStatus();
 }
 
 void OccupancyMap::SetRegion(const Eigen::AlignedBox3d& box_world,

@@ -300,6 +300,11 @@ class OccupancyMap {
   std::optional<Eigen::Vector3d> NearestOccupied(const Eigen::Vector3d& p_world,
                                                  double radius_m) const;
 
+  // For tests and debugging: InternalError naming the first window cell
+  // whose cached per-cell datum (LocalWindow's free-clamp bit) differs from
+  // its value recomputed from the cell. Cost: one pass over the window.
+  absl::Status VerifyWindowCaches() const;
+
   // The dense window, for hot loops that need inline per-cell access
   // (A*, candidate sampling). Valid until the next non-const call.
   const LocalWindow& window() const { return *window_; }

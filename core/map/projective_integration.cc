@@ -637,20 +637,6 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
           wn.x();
       const int64_t row_mark = MarkIndex(Index3(0, gy - wo.y(), gz - wo.z()));
       int wx = LocalWindow::Wrap(w_lo, wn.x());
-      // The next row (y + 1) mostly spans the same x: its cells are fetched
-      // while this row is tested (the window does not fit in the cache, and
-      // a row's first cells would otherwise wait on memory).
-      {
-        const int64_t next_row =
-            (int64_t{LocalWindow::Wrap(gz, wn.z())} * wn.y() +
-             LocalWindow::Wrap(gy + 1, wn.y())) *
-            wn.x();
-        const char* first =
-            reinterpret_cast<const char*>(cells + next_row + wx);
-        const int64_t bytes = int64_t{std::min(w_hi - w_lo + 1, wn.x() - wx)} *
-                              static_cast<int64_t>(sizeof(LocalWindow::Cell));
-        for (int64_t b = 0; b < bytes; b += 64) __builtin_prefetch(first + b);
-      }
       const Eigen::Vector3d c0 = base + w_lo * dcx;
       const int n = w_hi - w_lo + 1;
       // Pass 1 (vectorized): the centre test of every cell of the row.
@@ -669,9 +655,9 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
         int w = wx + i;
         if (w >= wn.x()) w -= wn.x();
         const int64_t slot = row_slot + w;
-        const LocalWindow::Cell& cell = cells[slot];
-        // At the free clamp a miss changes nothing.
-        if (cell.state == kFreeState && cell.log_odds == clamp_min_) continue;
+        // At the free clamp a miss changes nothing (a bit per cell: the
+        // cells themselves are mostly not in the cache).
+        if (AtFreeClamp(slot)) continue;
         Projected p;
         p.z = rs.z[i];
         p.xz = rs.xz[i];

@@ -47,6 +47,8 @@ Replayed Replay(const load::RecordedFlight& flight, const sim::World& world,
     EXPECT_TRUE(result.ok()) << result.status();
     if (result.ok()) out.frustum_cells += result->stats.frustum_cells;
   }
+  // The window's per-cell caches agree with the cells after a flight.
+  EXPECT_TRUE((*session)->map().VerifyWindowCaches().ok());
   out.truth = sim::CompareMapWithWorld(&(*session)->mutable_map(), world);
   return out;
 }

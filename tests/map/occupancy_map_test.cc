@@ -659,6 +659,11 @@ TEST(MapWindow, AfterRandomInsertsAndScrollsWindowAgreesWithOctree) {
               .cast<float>());
     }
     ASSERT_TRUE(map.InsertPointCloud(points, vehicle).ok());
+    if (step % 10 == 5) {
+      map.SetRegion(Eigen::AlignedBox3d(vehicle, vehicle + Vector3d::Ones()),
+                    step % 20 == 5 ? CellState::kFree : CellState::kOccupied);
+    }
+    ASSERT_TRUE(map.VerifyWindowCaches().ok()) << step;
   }
   EXPECT_GT(scrolls, 5);
   map.SyncOctree();
@@ -677,6 +682,7 @@ TEST(MapWindow, AfterRandomInsertsAndScrollsWindowAgreesWithOctree) {
   ASSERT_TRUE(map.InWindow(patch_cell));
   EXPECT_EQ(map.window().StateAt(patch_cell), CellState::kOccupied);
   EXPECT_EQ(map.window().StateAt(patch_free), CellState::kFree);
+  EXPECT_TRUE(map.VerifyWindowCaches().ok());
 }
 
 TEST(MapWindow, MoveWindowHysteresis) {
