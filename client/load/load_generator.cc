@@ -203,6 +203,7 @@ absl::StatusOr<Prepared> Prepare(const LoadOptions& options,
   RecordOptions record;
   record.mode = options.mode;
   record.depth_integration = options.depth_integration;
+  record.initial_planner = options.initial_planner;
   record.step_hz = options.step_hz;
   record.map_hz = options.map_hz;
   record.depth_width = options.depth_width;

@@ -89,6 +89,9 @@ struct LoadOptions {
   session::PlannerMode mode = session::PlannerMode::kFramework;
   // The vehicles' map depth integration when set; else the map's default.
   std::optional<map::DepthIntegration> depth_integration;
+  // The vehicles' initial planner (GUIDED: the server's default).
+  session::InitialPlannerKind initial_planner =
+      session::InitialPlannerKind::kGuided;
   bool closed_loop = false;
   // The full mix (UpdateMap + cycle, Step by default) or some RPCs alone
   // (schedule.h).

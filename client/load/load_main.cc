@@ -61,6 +61,9 @@ ABSL_FLAG(std::string, depth_encoding, "mm",
           "mm (uint16 millimetres, as depth cameras send) or m (float32)");
 ABSL_FLAG(std::string, planner, "framework",
           "vehicle planner mode: framework, optimistic or conservative");
+ABSL_FLAG(std::string, initial_planner, "guided",
+          "the vehicles' initial planner: guided (the server's default) or "
+          "ego");
 ABSL_FLAG(std::string, depth_integration, "",
           "the vehicles' map depth integration: raycast or projective "
           "(empty: the map's default, raycast)");
@@ -162,6 +165,15 @@ int main(int argc, char** argv) {
         blindspot::session::ParsePlannerMode(absl::GetFlag(FLAGS_planner));
     if (!mode.ok()) return Fail(2, "--planner: " + mode.status().ToString());
     options.mode = *mode;
+  }
+  {
+    absl::StatusOr<blindspot::session::InitialPlannerKind> kind =
+        blindspot::session::ParseInitialPlannerKind(
+            absl::GetFlag(FLAGS_initial_planner));
+    if (!kind.ok()) {
+      return Fail(2, "--initial_planner: " + kind.status().ToString());
+    }
+    options.initial_planner = *kind;
   }
   if (const std::string d = absl::GetFlag(FLAGS_depth_integration);
       !d.empty()) {

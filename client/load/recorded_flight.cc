@@ -177,6 +177,7 @@ absl::StatusOr<RecordedFlight> RecordFlight(const sim::v1::Scenario& scenario,
   sim::FlightOptions flight_options;
   flight_options.mode = options.mode;
   flight_options.depth_integration = options.depth_integration;
+  flight_options.initial_planner = options.initial_planner;
   flight_options.replan_rate_hz = options.step_hz;
   flight_options.stuck_timeout_s = options.stuck_timeout_s;
   flight_options.record_trace = false;

@@ -54,6 +54,10 @@ struct RecordOptions {
   session::PlannerMode mode = session::PlannerMode::kFramework;
   // The vehicles' map depth integration when set; else the map's default.
   std::optional<map::DepthIntegration> depth_integration;
+  // The initial planner the vehicles fly: the server's default (GUIDED),
+  // as blindspot-sim's --initial_planner default.
+  session::InitialPlannerKind initial_planner =
+      session::InitialPlannerKind::kGuided;
   double step_hz = 10.0;  // planner cycles (states) per simulated second
   double map_hz = 15.0;   // depth frames per simulated second
   // Depth image size; 0 keeps the scenario's sensor.width / height.
