@@ -781,6 +781,54 @@ TEST_F(PersistenceTest, ConsistentButInvalidStatesAreSkippedWithTheReason) {
   EXPECT_THAT(warnings[3], HasSubstr("someone-else"));
 }
 
+TEST_F(PersistenceTest, AVersionOneStateRestoresWithRayCasting) {
+  // Format 1 was written when depth images were always ray cast: a config
+  // without map.depth_integration restores as RAYCAST there, and as the
+  // defaults' value (here PROJECTIVE) in a newer state.
+  std::unique_ptr<VehicleSession> flying = MidFlight(PlannerMode::kFramework);
+  ASSERT_NE(flying, nullptr);
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  for (const char* id : {"format-1", "format-2"}) {
+    ASSERT_TRUE(store->Save(id, *flying).ok()) << id;
+    const std::string config_path =
+        FindFile(store->VehicleDir(id), "config.", ".json");
+    v1::VehicleConfig config;
+    ASSERT_TRUE(google::protobuf::util::JsonStringToMessage(
+                    ReadFile(config_path), &config)
+                    .ok());
+    ASSERT_EQ(config.map().depth_integration(), v1::DEPTH_INTEGRATION_RAYCAST);
+    config.mutable_map()->clear_depth_integration();
+    std::string json;
+    ASSERT_TRUE(
+        google::protobuf::util::MessageToJsonString(config, &json).ok());
+    WriteFile(config_path, json);
+    const bool old = std::string(id) == "format-1";
+    RewriteState(store->VehicleDir(id),
+                 [&json, old](persist::VehicleSnapshot* s) {
+                   s->mutable_config_file()->set_size_bytes(json.size());
+                   s->mutable_config_file()->set_fnv1a64(Fnv1a64(json));
+                   if (old) s->set_format_version(1);
+                 });
+  }
+  session::SessionConfig defaults;
+  defaults.map.depth_integration = map::DepthIntegration::kProjective;
+  store.reset();
+  store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  std::vector<std::string> warnings;
+  absl::StatusOr<std::vector<StoredVehicle>> loaded =
+      store->LoadAll(defaults, &warnings);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  ASSERT_EQ(loaded->size(), 2u) << ::testing::PrintToString(warnings);
+  for (const StoredVehicle& v : *loaded) {
+    EXPECT_EQ(v.session->config().map.depth_integration,
+              v.vehicle_id == "format-1" ? map::DepthIntegration::kRaycast
+                                         : map::DepthIntegration::kProjective)
+        << v.vehicle_id;
+  }
+}
+
 TEST_F(PersistenceTest, AMapFromAnotherSaveIsDetected) {
   // The map file of one vehicle put in place of another's (what a crash
   // between the map and state.pb would look like with fixed file names).
