@@ -109,6 +109,45 @@ inline Index3 IndexOfKey(const octomap::OcTreeKey& k) {
                 int{k[2]} - kOctreeKeyOffset);
 }
 
+// Deletes the leaf of `key` (the cell becomes unknown), as OcTree::deleteNode
+// does, but with every inner node it empties freed whole: deleteNode leaves
+// an emptied node's children array allocated, and Debian's liboctomap
+// (asserts on) aborts when it then deletes that node (OctoMap/octomap#283,
+// #287; fix #288 not merged). An emptied node's array is freed by refilling
+// it with eight equal leaves and pruning them (pruneNode frees it); an
+// emptied root clears the tree (a childless root would read as one known
+// block). Pruned blocks on the way are expanded, as deleteNode does. Inner
+// occupancy is left stale (the callers mark it so).
+inline void DeleteCell(octomap::OcTree* tree, const octomap::OcTreeKey& key) {
+  octomap::OcTreeNode* node = tree->getRoot();
+  if (node == nullptr) return;
+  constexpr unsigned kDepth = 16;
+  octomap::OcTreeNode* path[kDepth];
+  unsigned child[kDepth];
+  for (unsigned d = 0; d < kDepth; ++d) {
+    const unsigned pos = octomap::computeChildIdx(key, kDepth - 1 - d);
+    if (!tree->nodeChildExists(node, pos)) {
+      // A childless inner node other than the root is a pruned block.
+      if (tree->nodeHasChildren(node) || node == tree->getRoot()) return;
+      tree->expandNode(node);
+    }
+    path[d] = node;
+    child[d] = pos;
+    node = tree->getNodeChild(node, pos);
+  }
+  for (int d = static_cast<int>(kDepth) - 1; d >= 0; --d) {
+    octomap::OcTreeNode* parent = path[d];
+    tree->deleteNodeChild(parent, child[d]);
+    if (tree->nodeHasChildren(parent)) return;
+    if (d == 0) {
+      tree->clear();  // the root lost its last child
+      return;
+    }
+    for (unsigned i = 0; i < 8; ++i) tree->createNodeChild(parent, i);
+    tree->pruneNode(parent);  // frees the array; parent goes next
+  }
+}
+
 // State of a cell in the octree (no window). Unknown = no node.
 inline CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
   if (!KeyInRange(g)) return CellState::kUnknown;
@@ -359,7 +398,7 @@ class OccupancyMapImpl {
     c.dirty = 0;
     if (!KeyInRange(g)) return;
     if (c.state == uint8_t(CellState::kUnknown)) {
-      tree_.deleteNode(KeyOf(g));
+      DeleteCell(&tree_, KeyOf(g));
     } else {
       tree_.setNodeValue(KeyOf(g), c.log_odds, /*lazy_eval=*/true);
     }
@@ -396,7 +435,7 @@ class OccupancyMapImpl {
   }
   void ApplyToOctree(const octomap::OcTreeKey& key, float value) {
     if (std::isnan(value)) {
-      tree_.deleteNode(key);
+      DeleteCell(&tree_, key);
     } else {
       tree_.setNodeValue(key, value, /*lazy_eval=*/true);
     }
@@ -1322,7 +1361,7 @@ class OccupancyMapImpl {
             SetWindowCell(g, w_.Slot(g), state, value);
           } else if (state == CellState::kUnknown) {
             DropPending(KeyOf(g));
-            tree_.deleteNode(KeyOf(g));
+            DeleteCell(&tree_, KeyOf(g));
             w_.octree_inner_stale_ = true;
           } else {
             DropPending(KeyOf(g));

@@ -661,7 +661,7 @@ TEST(MapWindow, AfterRandomInsertsAndScrollsWindowAgreesWithOctree) {
     ASSERT_TRUE(map.InsertPointCloud(points, vehicle).ok());
     if (step % 10 == 5) {
       map.SetRegion(Eigen::AlignedBox3d(vehicle, vehicle + Vector3d::Ones()),
-                    step % 20 == 5 ? CellState::kFree : CellState::kOccupied);
+                    step % 20 == 5 ? CellState::kFree : CellState::kUnknown);
     }
     ASSERT_TRUE(map.VerifyWindowCaches().ok()) << step;
   }
@@ -703,6 +703,52 @@ TEST(MapWindow, MoveWindowHysteresis) {
 
 // --- SetRegion and revision
 // ----------------------------------------------------------
+
+TEST(MapRegion, ForgettingWholeOctreeBlocksKeepsTheTreeSound) {
+  // Cells outside the window made unknown again, whole 2x2x2 and 4x4x4
+  // blocks and then everything: OcTree::deleteNode would leave each emptied
+  // parent's children array allocated and abort (Debian's liboctomap keeps
+  // its asserts) when deleting that parent (OctoMap/octomap#287).
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(1.0, 1.0, 1.0);
+  OccupancyMap map(config);
+  const Eigen::AlignedBox3d far(Vector3d(20.0, 20.0, 0.0),
+                                Vector3d(20.8, 20.8, 0.8));
+  map.SetRegion(far, CellState::kOccupied);
+  map.SetRegion(Eigen::AlignedBox3d(Vector3d(30.0, 30.0, 0.0),
+                                    Vector3d(30.05, 30.05, 0.05)),
+                CellState::kFree);
+  map.SyncOctree();
+  const Index3 corner = map.IndexOf(Vector3d(20.05, 20.05, 0.05));
+  ASSERT_FALSE(map.InWindow(corner));
+  ASSERT_EQ(map.State(corner), CellState::kOccupied);
+  // A 2x2x2 block (one octree parent), then a 4x4x4 one.
+  map.SetRegion(Eigen::AlignedBox3d(Vector3d(20.0, 20.0, 0.0),
+                                    Vector3d(20.19, 20.19, 0.19)),
+                CellState::kUnknown);
+  map.SetRegion(Eigen::AlignedBox3d(Vector3d(20.4, 20.4, 0.4),
+                                    Vector3d(20.79, 20.79, 0.79)),
+                CellState::kUnknown);
+  map.SyncOctree();
+  EXPECT_EQ(map.State(corner), CellState::kUnknown);
+  EXPECT_EQ(map.State(Vector3d(20.45, 20.45, 0.45)), CellState::kUnknown);
+  EXPECT_EQ(map.State(Vector3d(20.25, 20.25, 0.25)), CellState::kOccupied);
+  // Everything: the tree empties, and every cell reads unknown (a childless
+  // root left behind would read as one known block).
+  map.SetRegion(far, CellState::kUnknown);
+  map.SetRegion(Eigen::AlignedBox3d(Vector3d(30.0, 30.0, 0.0),
+                                    Vector3d(30.05, 30.05, 0.05)),
+                CellState::kUnknown);
+  map.SyncOctree();
+  EXPECT_EQ(map.KnownLeaves(), 0u);
+  EXPECT_EQ(map.State(Vector3d(25.05, 25.05, 0.05)), CellState::kUnknown);
+  EXPECT_EQ(map.State(corner), CellState::kUnknown);
+  // And the map takes new knowledge again.
+  map.SetRegion(far, CellState::kFree);
+  map.SyncOctree();
+  EXPECT_EQ(map.State(corner), CellState::kFree);
+  EXPECT_TRUE(map.VerifyWindowCaches().ok());
+}
 
 TEST(MapRegion, SetRegionInsideAndOutsideWindowAndRevision) {
   OccupancyMapConfig config;
