@@ -106,9 +106,10 @@ class LocalWindow {
   // Whether the marks may hold bits of an earlier scan (a ray-cast scan
   // leaves them set; a projective scan clears what it set).
   bool marks_dirty_ = false;
-  // Projective insert scratch: the min-depth pyramid of the last frame
-  // (projective_integration.cc), kept to avoid an allocation per frame.
-  std::vector<float> depth_pyramid_;
+  // Projective insert scratch (projective_integration.cc: the min-depth
+  // table of the last frame, the endpoint rows, the row tests), kept to
+  // avoid allocations per frame.
+  std::vector<float> depth_min_table_;
   std::vector<float> projective_rows_;
   std::vector<int> projective_cells_;
   std::vector<uint8_t> projective_fresh_;

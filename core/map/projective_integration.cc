@@ -425,7 +425,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   scan->stats.rays = 0;
 
   // 2. The min-depth table.
-  const DepthMinTable pyramid(image, &w_.depth_pyramid_);
+  const DepthMinTable min_table(image, &w_.depth_min_table_);
 
   const PinholeIntrinsics& k = image.intrinsics;
 
@@ -505,11 +505,9 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   const double pad_y_lo = ay + std::abs(ky_lo) * az;
   const double pad_y_hi = ay + std::abs(ky_hi) * az;
 
-  LocalWindow::Cell* const cells = w_.cells_.data();
   const uint64_t* const hit_bits = w_.endpoint_bits_.data();
   const Index3& wo = w_.origin_;
   const Index3& wn = w_.size_;
-  constexpr uint8_t kFreeState = uint8_t(CellState::kFree);
   int frustum_cells = 0, free_updates = 0;
 
   // Whether the cell at camera frame c is freed by this image.
@@ -518,7 +516,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   // surface at or before z + band, which rejects most cells behind a
   // surface (most of those the frustum holds) without touching the window;
   // *near is z + band. Footprint: the whole test.
-  const float* const depth0 = w_.depth_pyramid_.data();
+  const float* const depth0 = w_.depth_min_table_.data();
   const int width = k.width;
   // In float: camera-frame coordinates within max range of the camera, so
   // float's 2^-24 relative rounding is far below a micrometre.
@@ -563,7 +561,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     const int v0 = std::max(0, static_cast<int>(std::floor(p.vs - hv)));
     const int v1 = std::min(v_max, static_cast<int>(std::floor(p.vs + hv)));
     if (u0 > u1 || v0 > v1) return false;  // outside the image
-    return p.near < pyramid.MinOver(u0, u1, v0, v1);
+    return p.near < min_table.MinOver(u0, u1, v0, v1);
   };
   auto frees = [&](const Eigen::Vector3d& c) {
     Projected p;
