@@ -231,11 +231,8 @@ int Run() {
   options.last_decisions = absl::GetFlag(FLAGS_decisions);
   if (const std::string d = absl::GetFlag(FLAGS_depth_integration);
       !d.empty()) {
-    if (d == "raycast") {
-      options.depth_integration = map::DepthIntegration::kRaycast;
-    } else if (d == "projective") {
-      options.depth_integration = map::DepthIntegration::kProjective;
-    } else {
+    options.depth_integration = map::ParseDepthIntegration(d);
+    if (!options.depth_integration) {
       return Fail(2, absl::StrCat("--depth_integration must be raycast or "
                                   "projective, got '",
                                   d, "'"));

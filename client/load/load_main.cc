@@ -177,11 +177,8 @@ int main(int argc, char** argv) {
   }
   if (const std::string d = absl::GetFlag(FLAGS_depth_integration);
       !d.empty()) {
-    if (d == "raycast") {
-      options.depth_integration = blindspot::map::DepthIntegration::kRaycast;
-    } else if (d == "projective") {
-      options.depth_integration = blindspot::map::DepthIntegration::kProjective;
-    } else {
+    options.depth_integration = blindspot::map::ParseDepthIntegration(d);
+    if (!options.depth_integration) {
       return Fail(
           2,
           "--depth_integration must be raycast or projective, got '" + d + "'");

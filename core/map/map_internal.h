@@ -800,12 +800,9 @@ class OccupancyMapImpl {
     unsigned fast_extent[3];
     size_t far_count = 0;  // entries in the far-endpoint table this scan
     double max_range_m = 0.0;
-    // A projective depth insert (projective_integration.cc): the endpoints
-    // give only the hits (AddProjectiveHit, no free-space rays), and the
-    // marks index of every window cell it marks is kept in `marked`, so that
-    // the marks are cleared by what the scan touched instead of over the
-    // window.
-    bool projective = false;
+    // A projective depth insert (projective_integration.cc) keeps the marks
+    // index of every window cell it marks, so that the marks are cleared by
+    // what the scan touched instead of over the window (ClearScanMarks).
     std::vector<int64_t> marked;
     std::vector<Target> targets;
     // Out-of-window ray cells (rare): deduplicated in key sets.
@@ -834,9 +831,10 @@ class OccupancyMapImpl {
     return absl::OkStatus();
   }
 
-  // `projective`: see Scan::projective. A ray-cast scan clears the marks
-  // over the whole window first and leaves them set; a projective scan
-  // clears them only after a ray-cast scan and leaves them clear.
+  // A ray-cast scan clears the marks over the whole window first and leaves
+  // them set; a projective scan (`projective`) clears them only after a
+  // ray-cast scan and leaves them clear (Scan::marked). Only a ray-cast scan
+  // collects targets.
   void BeginScan(const Eigen::Vector3d& origin, size_t num_points, Scan* scan,
                  bool projective = false) {
     if (!projective || w_.marks_dirty_) {
@@ -844,7 +842,6 @@ class OccupancyMapImpl {
       std::fill(w_.endpoint_bits_.begin(), w_.endpoint_bits_.end(), 0);
     }
     w_.marks_dirty_ = !projective;
-    scan->projective = projective;
     scan->origin = origin;
     scan->origin_cell = IndexOf(origin);
     scan->max_range_m = config_.max_range_m;
@@ -860,7 +857,7 @@ class OccupancyMapImpl {
               : 0u;
     }
     // About a third of a depth image's pixels become rays.
-    scan->targets.reserve(num_points / 2);
+    if (!projective) scan->targets.reserve(num_points / 2);
     // Endpoint cells outside the window: open-addressing set, entries
     // (generation << 48) | packed key, so it is never cleared between scans.
     // Starts small (it is probed once per far endpoint, and a table that
@@ -1300,6 +1297,10 @@ class OccupancyMapImpl {
   // cleared. See projective_integration.cc.
   void FinishProjective(const DepthImageView& image,
                         const Eigen::Isometry3d& T_world_camera, Scan* scan);
+  // Clears the endpoint marks a projective scan set (Scan::marked).
+  void ClearScanMarks(const Scan& scan) {
+    for (const int64_t m : scan.marked) ClearBit(w_.endpoint_bits_.data(), m);
+  }
   // Step 1 of a projective insert: the hit endpoints of the pixels (returns
   // whose point lies within max range plus half a cell diagonal; the others
   // are only counted in stats.no_return), each cell handed to

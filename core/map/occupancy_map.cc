@@ -70,6 +70,12 @@ const char* CellStateName(CellState state) {
   return "invalid";
 }
 
+std::optional<DepthIntegration> ParseDepthIntegration(std::string_view text) {
+  if (text == "raycast") return DepthIntegration::kRaycast;
+  if (text == "projective") return DepthIntegration::kProjective;
+  return std::nullopt;
+}
+
 const char* DepthIntegrationName(DepthIntegration integration) {
   switch (integration) {
     case DepthIntegration::kRaycast:

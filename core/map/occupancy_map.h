@@ -40,6 +40,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -66,6 +67,8 @@ enum class DepthIntegration : uint8_t {
   kProjective = 1,
 };
 const char* DepthIntegrationName(DepthIntegration integration);
+// "raycast" or "projective" (the command-line spelling); nullopt otherwise.
+std::optional<DepthIntegration> ParseDepthIntegration(std::string_view text);
 
 struct OccupancyMapConfig {
   // Voxel edge, metres (ALGORITHM.md section 0: 0.1 m).

@@ -299,13 +299,9 @@ inline void ClipLinear(double a, double b, double* lo, double* hi) {
 
 void OccupancyMapImpl::AddProjectiveHit(const Index3& cell, Scan* scan) {
   if (!KeyInRange(cell)) return;
-  const Index3 local = cell - w_.origin_;
-  const bool in_window =
-      static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
-      static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
-      static_cast<unsigned>(local.z()) < unsigned(w_.size_.z());
+  const bool in_window = w_.Contains(cell);
   if (in_window) {
-    const int64_t mark = MarkIndex(local);
+    const int64_t mark = MarkIndex(cell - w_.origin_);
     if (!TestAndSetBit(w_.endpoint_bits_.data(), mark)) return;
     scan->marked.push_back(mark);
   } else if (!InsertFar(cell, scan)) {
@@ -472,9 +468,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     lo[i] = std::max(lo[i], bound_lo_[i]);
     hi[i] = std::min(hi[i], bound_hi_[i]);
     if (lo[i] > hi[i]) {
-      for (const int64_t m : scan->marked) {
-        ClearBit(w_.endpoint_bits_.data(), m);
-      }
+      ClearScanMarks(*scan);
       return;
     }
   }
@@ -510,79 +504,52 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   const Index3& wn = w_.size_;
   int frustum_cells = 0, free_updates = 0;
 
-  // Whether the cell at camera frame c is freed by this image.
-  // The test of a cell at camera frame c, in two stages. Centre: whether
-  // the pixel of the cell's centre (in the footprint) already sees a
-  // surface at or before z + band, which rejects most cells behind a
-  // surface (most of those the frustum holds) without touching the window;
-  // *near is z + band. Footprint: the whole test.
-  const float* const depth0 = w_.depth_min_table_.data();
-  const int width = k.width;
+  // The test of a cell at camera frame c, in two stages (RowCentres, then
+  // footprint_frees): the pixel of the cell's centre (in the footprint)
+  // alone, which rejects most cells behind a surface (most of those the
+  // frustum holds) without touching the window; then the whole footprint.
   // In float: camera-frame coordinates within max range of the camera, so
   // float's 2^-24 relative rounding is far below a micrometre.
+  const float* const depth0 = w_.depth_min_table_.data();
   const float fxf = static_cast<float>(fx), fyf = static_cast<float>(fy);
-  const float us_offset = static_cast<float>(cx + 0.5);
-  const float vs_offset = static_cast<float>(cy + 0.5);
   const float axf = static_cast<float>(ax), ayf = static_cast<float>(ay),
               azf = static_cast<float>(az);
-  const float half_diagonal_f = static_cast<float>(half_diagonal);
-  const float sigma0_3 = static_cast<float>(3.0 * sigma0);
-  const float sigma2_3 = static_cast<float>(3.0 * sigma2);
-  const float min_depth_f = static_cast<float>(min_depth);
-  struct Projected {
-    float z, xz, yz, us, vs, near;
-  };
-  auto centre_rejects = [&](float x, float y, float z, Projected* p) {
-    if (!(z > min_depth_f)) return true;
-    const float inv_z = 1.0f / z;
-    p->z = z;
-    p->xz = x * inv_z;
-    p->yz = y * inv_z;
-    // Pixel i covers [i - 0.5, i + 0.5): us >= 0 is the centre's pixel's
-    // condition, so truncation is the floor there.
-    p->us = fxf * p->xz + us_offset;
-    p->vs = fyf * p->yz + vs_offset;
-    p->near = z + std::max(half_diagonal_f, sigma0_3 + sigma2_3 * z * z);
-    if (p->us >= 0.0f && p->vs >= 0.0f) {
-      const int uc = static_cast<int>(p->us), vc = static_cast<int>(p->vs);
-      if (uc <= u_max && vc <= v_max &&
-          !(p->near < depth0[int64_t{vc} * width + uc])) {
-        return true;
-      }
-    }
-    return false;
-  };
-  auto footprint_frees = [&](const Projected& p) {
-    const float inv_near = 1.0f / (p.z - azf);
-    const float hu = fxf * (axf + std::abs(p.xz) * azf) * inv_near;
-    const float hv = fyf * (ayf + std::abs(p.yz) * azf) * inv_near;
-    const int u0 = std::max(0, static_cast<int>(std::floor(p.us - hu)));
-    const int u1 = std::min(u_max, static_cast<int>(std::floor(p.us + hu)));
-    const int v0 = std::max(0, static_cast<int>(std::floor(p.vs - hv)));
-    const int v1 = std::min(v_max, static_cast<int>(std::floor(p.vs + hv)));
-    if (u0 > u1 || v0 > v1) return false;  // outside the image
-    return p.near < min_table.MinOver(u0, u1, v0, v1);
-  };
-  auto frees = [&](const Eigen::Vector3d& c) {
-    Projected p;
-    return !centre_rejects(static_cast<float>(c.x()), static_cast<float>(c.y()),
-                           static_cast<float>(c.z()), &p) &&
-           footprint_frees(p);
-  };
-
   CentreParams centre_params;
   centre_params.fx = fxf;
   centre_params.fy = fyf;
-  centre_params.us_offset = us_offset;
-  centre_params.vs_offset = vs_offset;
-  centre_params.half_diagonal = half_diagonal_f;
-  centre_params.sigma0_3 = sigma0_3;
-  centre_params.sigma2_3 = sigma2_3;
-  centre_params.min_depth = min_depth_f;
+  centre_params.us_offset = static_cast<float>(cx + 0.5);
+  centre_params.vs_offset = static_cast<float>(cy + 0.5);
+  centre_params.half_diagonal = static_cast<float>(half_diagonal);
+  centre_params.sigma0_3 = static_cast<float>(3.0 * sigma0);
+  centre_params.sigma2_3 = static_cast<float>(3.0 * sigma2);
+  centre_params.min_depth = static_cast<float>(min_depth);
   centre_params.u_max = u_max;
   centre_params.v_max = v_max;
-  centre_params.width = width;
+  centre_params.width = k.width;
   RowScratch rs(wn.x(), &w_.projective_row_test_);
+  // The footprint test of cell i of the row RowCentres last filled `rs`
+  // with.
+  auto footprint_frees = [&](int i) {
+    const float inv_near = 1.0f / (rs.z[i] - azf);
+    const float hu = fxf * (axf + std::abs(rs.xz[i]) * azf) * inv_near;
+    const float hv = fyf * (ayf + std::abs(rs.yz[i]) * azf) * inv_near;
+    const float us = rs.us[i], vs = rs.vs[i];
+    const int u0 = std::max(0, static_cast<int>(std::floor(us - hu)));
+    const int u1 = std::min(u_max, static_cast<int>(std::floor(us + hu)));
+    const int v0 = std::max(0, static_cast<int>(std::floor(vs - hv)));
+    const int v1 = std::min(v_max, static_cast<int>(std::floor(vs + hv)));
+    if (u0 > u1 || v0 > v1) return false;  // outside the image
+    return rs.near[i] < min_table.MinOver(u0, u1, v0, v1);
+  };
+  // Both stages for one cell (outside the window, before the row's window
+  // part reuses `rs`).
+  auto frees = [&](const Eigen::Vector3d& c) {
+    RowCentres(static_cast<float>(c.x()), static_cast<float>(c.y()),
+               static_cast<float>(c.z()), 0.0f, 0.0f, 0.0f, 1, centre_params,
+               depth0, rs);
+    return rs.pass[0] && footprint_frees(0);
+  };
+
   for (int gz = lo.z(); gz <= hi.z(); ++gz) {
     for (int gy = lo.y(); gy <= hi.y(); ++gy) {
       // The row's centres: c(t) = base + t dcx, t the x index.
@@ -656,14 +623,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
         // At the free clamp a miss changes nothing (a bit per cell: the
         // cells themselves are mostly not in the cache).
         if (AtFreeClamp(slot)) continue;
-        Projected p;
-        p.z = rs.z[i];
-        p.xz = rs.xz[i];
-        p.yz = rs.yz[i];
-        p.us = rs.us[i];
-        p.vs = rs.vs[i];
-        p.near = rs.near[i];
-        if (!footprint_frees(p)) continue;
+        if (!footprint_frees(i)) continue;
         const int gx = w_lo + i;
         const int64_t mark = row_mark + (gx - wo.x());
         if (hit_bits[mark >> 6] & (uint64_t{1} << (mark & 63))) continue;
@@ -681,7 +641,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     w_.octree_inner_stale_ = true;
   }
   // The marks this scan set (endpoint cells, hits), cleared.
-  for (const int64_t m : scan->marked) ClearBit(w_.endpoint_bits_.data(), m);
+  ClearScanMarks(*scan);
 }
 
 }  // namespace blindspot::map
