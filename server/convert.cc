@@ -90,6 +90,10 @@ class ConfigApplier {
     if (!status_.ok() || !has) return;
     *out = value;
   }
+  void Set(bool has, bool value, const char* /*path*/, bool* out) {
+    if (!status_.ok() || !has) return;
+    *out = value;
+  }
   void Fail(absl::Status s) {
     if (status_.ok()) status_ = std::move(s);
   }
@@ -617,6 +621,17 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
     BLINDSPOT_APPLY(a, r, "replan", history_limit, &c.history_limit);
   }
 
+  if (config.has_blind_motion()) {
+    const v1::BlindMotionConfig& b = config.blind_motion();
+    occlusion::BlindMotionConfig& bc = c.blind_motion;
+    BLINDSPOT_APPLY(a, b, "blind_motion", enabled, &bc.enabled);
+    BLINDSPOT_APPLY(a, b, "blind_motion", yaw_rate_max_deg_s,
+                    &bc.yaw_rate_max_deg_s);
+    BLINDSPOT_APPLY(a, b, "blind_motion", perception_delay_s,
+                    &bc.perception_delay_s);
+    BLINDSPOT_APPLY(a, b, "blind_motion", min_speed_mps, &bc.min_speed_mps);
+  }
+
   if (!a.status().ok()) return a.status();
   if (absl::Status s = session::ValidateSessionConfig(c); !s.ok()) {
     return WireValidationError(s);
@@ -732,6 +747,12 @@ v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   r->set_emergency_min_stop_factor(c.emergency_min_stop_factor);
   r->set_goal_tolerance_m(c.goal_tolerance_m);
   r->set_history_limit(c.history_limit);
+
+  v1::BlindMotionConfig* b = out.mutable_blind_motion();
+  b->set_enabled(c.blind_motion.enabled);
+  b->set_yaw_rate_max_deg_s(c.blind_motion.yaw_rate_max_deg_s);
+  b->set_perception_delay_s(c.blind_motion.perception_delay_s);
+  b->set_min_speed_mps(c.blind_motion.min_speed_mps);
   return out;
 }
 

@@ -301,6 +301,10 @@ persist::VehicleSnapshot ToSnapshotProto(
     *out.mutable_local_goal() = ToProto(snapshot.active->local_goal);
     *out.mutable_planned_from() = ToProto(snapshot.active->planned_from);
     out.set_active_emergency_hold(snapshot.active->emergency_hold);
+    if (snapshot.active->blind_release_local_s) {
+      out.set_active_blind_release_local_s(
+          *snapshot.active->blind_release_local_s);
+    }
   }
   if (snapshot.last_collision_check_stamp_s) {
     out.set_last_collision_check_stamp_s(
@@ -381,6 +385,14 @@ absl::StatusOr<session::SessionSnapshot> FromSnapshotProto(
     active.local_goal = *local_goal;
     active.planned_from = *planned_from;
     active.emergency_hold = in.active_emergency_hold();
+    if (in.has_active_blind_release_local_s()) {
+      if (absl::Status s = FiniteOrDataLoss(in.active_blind_release_local_s(),
+                                            "active_blind_release_local_s");
+          !s.ok()) {
+        return s;
+      }
+      active.blind_release_local_s = in.active_blind_release_local_s();
+    }
     out.active = std::move(active);
   }
   if (in.has_last_collision_check_stamp_s()) {

@@ -29,6 +29,10 @@ blindspot_add_test(detection_test
   SOURCES occlusion/detection_test.cc
   LIBS blindspot_occlusion)
 
+blindspot_add_test(blind_motion_test
+  SOURCES occlusion/blind_motion_test.cc
+  LIBS blindspot_occlusion)
+
 blindspot_add_test(candidates_test
   SOURCES occlusion/candidates_test.cc
   LIBS blindspot_occlusion)

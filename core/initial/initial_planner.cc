@@ -209,6 +209,22 @@ AstarBsplinePlanner::AstarBsplinePlanner(const InitialPlannerConfig& config)
 absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
     const map::OccupancyMap& map, const trajectory::BoundaryState& start,
     const Vector3d& goal_world) {
+  return PlanAtSpeed(map, start, goal_world, config_.max_speed_mps);
+}
+
+absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
+    const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+    const Vector3d& goal_world, double cruise_speed_mps) {
+  if (!(cruise_speed_mps > 0.0) ||
+      cruise_speed_mps > config_.max_speed_mps * (1.0 + 1e-12)) {
+    return MakePlanError(PlanError::kInvalidRequest,
+                         absl::StrCat("cruise speed ", cruise_speed_mps,
+                                      " m/s must be in (0, max_speed_mps = ",
+                                      config_.max_speed_mps, "]"));
+  }
+  const bool capped = cruise_speed_mps < config_.max_speed_mps;
+  const double horizon_m =
+      config_.planning_horizon_m * cruise_speed_mps / config_.max_speed_mps;
   if (!AllFinite(start.p) || !AllFinite(start.v) || !AllFinite(start.a)) {
     return MakePlanError(PlanError::kInvalidRequest,
                          "start p, v and a must be finite");
@@ -336,8 +352,8 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
     double walked = 0.0;
     for (size_t i = 1; i < path.size(); ++i) {
       const double len = (path[i] - path[i - 1]).norm();
-      if (walked + len > config_.planning_horizon_m) {
-        const double f = (config_.planning_horizon_m - walked) / len;
+      if (walked + len > horizon_m) {
+        const double f = (horizon_m - walked) / len;
         path[i] = path[i - 1] + f * (path[i] - path[i - 1]);
         path.resize(i + 1);
         plan.local_goal = local_goal = path.back();
@@ -375,8 +391,8 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
   };
   double dt = dt_initial;
   Eigen::Matrix3Xd q =
-      seed(SpeedProfile(length, start_speed, config_.max_speed_mps,
-                        config_.max_accel_mps2),
+      seed(SpeedProfile(length, start_speed, cruise_speed_mps,
+                        config_.max_accel_mps2, /*brake_from_start=*/capped),
            dt);
 
   // 4. Optimize, re-time while the limits are exceeded.
@@ -455,7 +471,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::Plan(
            !opt.collision_free && f >= config_.min_fallback_speed_fraction;
            f *= config_.fallback_speed_factor) {
         Eigen::Matrix3Xd slow =
-            seed(SpeedProfile(length, start_speed, f * config_.max_speed_mps,
+            seed(SpeedProfile(length, start_speed, f * cruise_speed_mps,
                               config_.max_accel_mps2,
                               /*brake_from_start=*/true),
                  dt);

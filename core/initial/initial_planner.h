@@ -133,6 +133,16 @@ class AstarBsplinePlanner : public InitialPlanner {
                                    const trajectory::BoundaryState& start,
                                    const Eigen::Vector3d& goal_world) override;
 
+  // Plan with the cruise speed of step 3 at cruise_speed_mps (in
+  // (0, max_speed_mps]; kInvalidRequest otherwise) and the horizon scaled by
+  // cruise_speed_mps / max_speed_mps, so that the plan lasts about as long
+  // as a full-speed one; a start speed above it is braked at max_accel_mps2
+  // first. The limits the optimizer and the re-timing enforce stay the
+  // configured ones. Plan(...) is PlanAtSpeed(..., max_speed_mps).
+  absl::StatusOr<InitialPlan> PlanAtSpeed(
+      const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+      const Eigen::Vector3d& goal_world, double cruise_speed_mps);
+
   const InitialPlannerConfig& config() const { return config_; }
 
  private:

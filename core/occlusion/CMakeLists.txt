@@ -1,4 +1,5 @@
 add_library(blindspot_occlusion
+  blind_motion.cc
   candidates.cc
   detection.cc
   occlusion_config.cc

@@ -128,6 +128,10 @@ absl::Status ValidateSessionConfig(const SessionConfig& c) {
       !s.ok()) {
     return Prefixed(s, "occlusion.");
   }
+  if (absl::Status s = occlusion::ValidateBlindMotionConfig(c.blind_motion);
+      !s.ok()) {
+    return s;
+  }
   if (c.map.max_range_m != c.occlusion.sensor_range_m) {
     return absl::InvalidArgumentError(absl::StrCat(
         "map.max_range_m (", c.map.max_range_m,
@@ -263,8 +267,10 @@ absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Restore(
       new VehicleSession(Effective(config), std::move(map)));
   if (snapshot.active) {
     const SessionSnapshot::ActiveTrajectory& a = *snapshot.active;
-    session->active_ = Active{a.trajectory, a.start_stamp_s, a.id,
-                              a.local_goal, a.planned_from,  a.emergency_hold};
+    session->active_ =
+        Active{a.trajectory,           a.start_stamp_s, a.id,
+               a.local_goal,           a.planned_from,  a.emergency_hold,
+               a.blind_release_local_s};
   }
   if (snapshot.ego_planner && session->ego_planner_) {
     if (absl::Status s =
@@ -293,9 +299,14 @@ absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Restore(
 SessionSnapshot VehicleSession::Snapshot() const {
   SessionSnapshot s;
   if (active_) {
-    s.active = SessionSnapshot::ActiveTrajectory{
-        active_->trajectory, active_->start_stamp_s, active_->id,
-        active_->local_goal, active_->planned_from,  active_->emergency_hold};
+    s.active =
+        SessionSnapshot::ActiveTrajectory{active_->trajectory,
+                                          active_->start_stamp_s,
+                                          active_->id,
+                                          active_->local_goal,
+                                          active_->planned_from,
+                                          active_->emergency_hold,
+                                          active_->blind_release_local_s};
   }
   if (ego_planner_) s.ego_planner = ego_planner_->State();
   s.last_collision_check_stamp_s = last_collision_check_stamp_s_;
@@ -356,8 +367,78 @@ void VehicleSession::MakePlanner() {
     ego_planner_ = ego.get();
     planner_ = std::move(ego);
   } else {
-    planner_ = std::make_unique<initial::AstarBsplinePlanner>(config_.planner);
+    auto guided =
+        std::make_unique<initial::AstarBsplinePlanner>(config_.planner);
+    guided_planner_ = guided.get();
+    planner_ = std::move(guided);
   }
+}
+
+absl::StatusOr<initial::InitialPlan> VehicleSession::PlanToGoal(
+    const BoundaryState& start, const Vector3d& goal,
+    std::optional<double> yaw_rad, std::optional<double>* release_local_s,
+    std::string* note) {
+  release_local_s->reset();
+  absl::StatusOr<initial::InitialPlan> plan = planner_->Plan(map_, start, goal);
+  if (!plan.ok() || guided_planner_ == nullptr || !yaw_rad ||
+      !config_.blind_motion.enabled ||
+      config_.mode == PlannerMode::kConservative) {
+    return plan;
+  }
+  const double hfov_rad = config_.occlusion.sensor_hfov_deg * M_PI / 180.0;
+  const std::optional<occlusion::BlindEntry> entry = occlusion::FindBlindEntry(
+      map_, plan->trajectory, start.p, *yaw_rad, hfov_rad,
+      config_.planner.max_accel_mps2, config_.map.inflation_radius_m,
+      config_.occlusion.evaluation_dt_s, config_.planner.max_speed_mps,
+      config_.blind_motion);
+  if (!entry || entry->safe) return plan;
+  // The optimizer smooths the capped speed profile (its peak rises above
+  // the cruise speed), so the capped plan is checked again and its cruise
+  // lowered until it is braking-safe or at min_speed_mps.
+  constexpr int kMaxCappings = 4;
+  double cruise_mps = entry->speed_cap_mps;
+  absl::StatusOr<initial::InitialPlan> capped;
+  std::optional<occlusion::BlindEntry> capped_entry;
+  for (int i = 0; i < kMaxCappings; ++i) {
+    absl::StatusOr<initial::InitialPlan> p =
+        guided_planner_->PlanAtSpeed(map_, start, goal, cruise_mps);
+    if (!p.ok()) {
+      if (!capped.ok() || i == 0) capped = p.status();
+      break;
+    }
+    capped = std::move(p);
+    capped_entry = occlusion::FindBlindEntry(
+        map_, capped->trajectory, start.p, *yaw_rad, hfov_rad,
+        config_.planner.max_accel_mps2, config_.map.inflation_radius_m,
+        config_.occlusion.evaluation_dt_s, config_.planner.max_speed_mps,
+        config_.blind_motion);
+    const double floor_mps = std::min(config_.blind_motion.min_speed_mps,
+                                      config_.planner.max_speed_mps);
+    if (!capped_entry || capped_entry->safe || cruise_mps <= floor_mps) break;
+    // The cruise the entry's condition asks for, scaled by how far the
+    // plan's speed at t_see overshoots it.
+    const double v_see =
+        capped->trajectory.Velocity(capped_entry->t_see).norm();
+    const double scale =
+        v_see > 0.0 ? std::min(1.0, capped_entry->speed_cap_mps / v_see) : 1.0;
+    cruise_mps =
+        std::max(floor_mps, std::min(0.8 * cruise_mps, cruise_mps * scale));
+  }
+  if (!capped.ok()) {
+    *note = absl::StrFormat(
+        "; enters blind space at %s (t_see %.2f s) too fast, a plan at "
+        "%.2f m/s failed (%s)",
+        Fmt(entry->p_u), entry->t_see, cruise_mps, capped.status().message());
+    return plan;
+  }
+  const occlusion::BlindEntry& e = capped_entry ? *capped_entry : *entry;
+  *release_local_s = e.t_see;
+  *note = absl::StrFormat(
+      "; cruise %.2f m/s: enters blind space at %s %.0f deg outside the "
+      "field of view, seen at t_see %.2f s%s",
+      cruise_mps, Fmt(e.p_u), e.outside_fov_rad * 180.0 / M_PI, e.t_see,
+      e.safe ? "" : " (not braking-safe at the lowest cruise)");
+  return capped;
 }
 
 absl::Status VehicleSession::CheckState(const VehicleState& s) const {
@@ -404,8 +485,9 @@ void VehicleSession::SetActive(PiecewiseTrajectory traj, double start_stamp_s,
                                const Vector3d& local_goal,
                                const Vector3d& planned_from,
                                bool emergency_hold) {
-  active_ = Active{std::move(traj), start_stamp_s, next_trajectory_id_++,
-                   local_goal,      planned_from,  emergency_hold};
+  active_ =
+      Active{std::move(traj), start_stamp_s,  next_trajectory_id_++, local_goal,
+             planned_from,    emergency_hold, std::nullopt};
   candidates_.reset();
 }
 
@@ -474,8 +556,10 @@ absl::StatusOr<PlanResult> VehicleSession::PlanInitial(
       return s;
     }
   }
+  std::optional<double> release_local_s;
+  std::string note;
   absl::StatusOr<initial::InitialPlan> plan =
-      planner_->Plan(map_, start, goal_world);
+      PlanToGoal(start, goal_world, state.yaw_rad, &release_local_s, &note);
   if (!plan.ok()) return plan.status();
   last_collision_check_stamp_s_.reset();
   ego_replan_pending_ = false;
@@ -484,10 +568,12 @@ absl::StatusOr<PlanResult> VehicleSession::PlanInitial(
   goal_ = goal_world;
   goal_reached_ = false;
   SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal, state.p);
+  active_->blind_release_local_s = release_local_s;
   ++counters_.plans;
   Record(state.stamp_s, DecisionKind::kPlanInitial,
          absl::StrCat("to local goal ", Fmt(plan->local_goal), ", ",
-                      absl::StrFormat("%.2f s", plan->trajectory.Duration())),
+                      absl::StrFormat("%.2f s", plan->trajectory.Duration()),
+                      note),
          nullptr);
   return PlanResult{*std::move(plan), state.stamp_s};
 }
@@ -639,18 +725,21 @@ bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
   const double t_cur = LocalTime(state.stamp_s);
   const BoundaryState start = from ? *from : PlanFrom(state);
   map_.MoveWindowTo(start.p);
+  std::optional<double> release_local_s;
+  std::string note;
   absl::StatusOr<initial::InitialPlan> plan =
-      planner_->Plan(map_, start, *goal_);
+      PlanToGoal(start, *goal_, state.yaw_rad, &release_local_s, &note);
   ego_replan_pending_ = ego_planner_ != nullptr && !plan.ok();
   if (plan.ok()) {
     ++counters_.replans;
     ++counters_.plans;
     Record(state.stamp_s, why,
            absl::StrCat("from ", Fmt(start.p), " to local goal ",
-                        Fmt(plan->local_goal)),
+                        Fmt(plan->local_goal), note),
            log);
     SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal,
               start.p);
+    active_->blind_release_local_s = release_local_s;
     return true;
   }
   ++counters_.replan_failures;
@@ -849,9 +938,11 @@ absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,
       const Vector3d on_trajectory = active_->trajectory.Position(t_cur);
       const bool near_goal =
           (on_trajectory - *goal_).norm() <= config_.no_replan_goal_distance_m;
+      const bool blind_released = active_->blind_release_local_s &&
+                                  t_cur >= *active_->blind_release_local_s;
       if (hit) {
         Replan(state, DecisionKind::kReplanCollision, hit, log);
-      } else if (ended) {
+      } else if (ended || blind_released) {
         Replan(state, DecisionKind::kReplanPeriodic, std::nullopt, log);
       } else if (!near_goal && (on_trajectory - active_->planned_from).norm() >=
                                    config_.replan_distance_m) {

@@ -55,6 +55,7 @@
 #include "core/initial/ego_planner.h"
 #include "core/initial/initial_planner.h"
 #include "core/map/occupancy_map.h"
+#include "core/occlusion/blind_motion.h"
 #include "core/occlusion/candidates.h"
 #include "core/occlusion/detection.h"
 #include "core/occlusion/occlusion_config.h"
@@ -122,6 +123,9 @@ struct SessionConfig {
   // planner.astar.unknown_is_occupied is set by the mode (conservative).
   initial::InitialPlannerConfig planner;
   occlusion::OcclusionConfig occlusion;
+  // The guided initial planner's speed into unknown space outside the
+  // camera's field of view (core/occlusion/blind_motion.h).
+  occlusion::BlindMotionConfig blind_motion;
   // Periodic replan after flying this far since the last plan, metres
   // (EGO-Planner: 1.5 m).
   double replan_distance_m = 1.5;
@@ -256,6 +260,8 @@ struct SessionSnapshot {
     Eigen::Vector3d local_goal = Eigen::Vector3d::Zero();
     Eigen::Vector3d planned_from = Eigen::Vector3d::Zero();
     bool emergency_hold = false;  // an EGO emergency stop's position hold
+    // A plan capped for blind motion: local time of its full-speed replan.
+    std::optional<double> blind_release_local_s;
   };
   std::optional<ActiveTrajectory> active;
   std::optional<occlusion::CandidateSet> candidates;
@@ -371,6 +377,9 @@ class VehicleSession {
     Eigen::Vector3d local_goal = Eigen::Vector3d::Zero();
     Eigen::Vector3d planned_from = Eigen::Vector3d::Zero();  // p at plan time
     bool emergency_hold = false;  // an EGO emergency stop's position hold
+    // A plan capped for blind motion: its local time at which the camera
+    // can see the entry point, when the cycle replans at full speed.
+    std::optional<double> blind_release_local_s;
   };
 
   VehicleSession(const SessionConfig& config, map::OccupancyMap map);
@@ -402,6 +411,15 @@ class VehicleSession {
                 std::vector<DecisionRecord>* step_log);
   // The planner for config_ (planner_, ego_planner_).
   void MakePlanner();
+  // The initial planner's plan from `start` to `goal`. With the guided
+  // planner, blind_motion enabled, a mode that takes unknown as free and a
+  // known yaw, a plan that enters blind space unsafely is planned again at
+  // the capped cruise speed (blind_motion.h); then *release_local_s is the
+  // capped plan's t_see and *note says why.
+  absl::StatusOr<initial::InitialPlan> PlanToGoal(
+      const trajectory::BoundaryState& start, const Eigen::Vector3d& goal,
+      std::optional<double> yaw_rad, std::optional<double>* release_local_s,
+      std::string* note);
   ClassifyResult Classify(const VehicleState& state,
                           std::vector<DecisionRecord>* step_log);
   CandidateDecision Decide(const VehicleState& state,
@@ -413,6 +431,7 @@ class VehicleSession {
   // same object when it is the EGO planner (null otherwise).
   std::unique_ptr<initial::InitialPlanner> planner_;
   initial::EgoPlanner* ego_planner_ = nullptr;
+  initial::AstarBsplinePlanner* guided_planner_ = nullptr;
   std::optional<double> last_collision_check_stamp_s_;
   // EGO's REPLAN_TRAJ state: a replan failed and the old trajectory is
   // flown; every cycle retries (FSM:273-286).

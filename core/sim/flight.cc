@@ -97,6 +97,13 @@ session::SessionConfig SessionConfigFor(const v1::Scenario& s,
   c.occlusion.max_accel_mps2 = s.limits().max_accel();
   c.occlusion.max_altitude_m = s.limits().max_altitude();
   c.goal_tolerance_m = s.goal_tolerance_m();
+  // Blind motion (docs/ALGORITHM-NOTES.md) with the vehicle's own yaw rate
+  // and the loop's sensing delay; the IDEAL loop's camera turns with the
+  // direction of flight at once, so nothing is ever behind it.
+  const bool ideal = options.ideal_loop || s.loop() == v1::Scenario::IDEAL;
+  c.blind_motion.enabled = !ideal;
+  c.blind_motion.yaw_rate_max_deg_s = s.dynamics().yaw_rate_max_deg_s();
+  c.blind_motion.perception_delay_s = s.sensor_latency_s();
   if (options.depth_integration) {
     c.map.depth_integration = *options.depth_integration;
   }

@@ -228,6 +228,11 @@ const std::vector<Field>& Fields() {
       FIELD("replan.emergency_min_stop_factor", emergency_min_stop_factor, 1.5),
       FIELD("replan.goal_tolerance_m", goal_tolerance_m, 0.4),
       FIELD("replan.history_limit", history_limit, 50),
+      FIELD("blind_motion.yaw_rate_max_deg_s", blind_motion.yaw_rate_max_deg_s,
+            120.0),
+      FIELD("blind_motion.perception_delay_s", blind_motion.perception_delay_s,
+            0.05),
+      FIELD("blind_motion.min_speed_mps", blind_motion.min_speed_mps, 0.4),
   };
   return *fields;
 }
@@ -295,7 +300,8 @@ TEST(ConfigTest, ToProtoSetsEveryFieldAndTheTableCoversEveryLeaf) {
   Leaves(ToProto(SessionConfig{}), "", &leaves, &unset);
   EXPECT_THAT(unset, ::testing::IsEmpty());
   std::set<std::string> expected = {"mode", "initial_planner",
-                                    "map.depth_integration"};
+                                    "map.depth_integration",
+                                    "blind_motion.enabled"};
   for (const Field& f : Fields()) expected.insert(f.wire_path);
   for (const char* axis : {"x", "y", "z"}) {
     expected.insert(std::string("map.window_size_m.") + axis);
@@ -303,6 +309,20 @@ TEST(ConfigTest, ToProtoSetsEveryFieldAndTheTableCoversEveryLeaf) {
     expected.insert(std::string("map.bounds_m.max_m.") + axis);
   }
   EXPECT_EQ(leaves, expected);
+}
+
+TEST(ConfigTest, BlindMotionEnabledRoundTripsAndUnsetKeepsTheBase) {
+  EXPECT_TRUE(ToProto(SessionConfig{}).blind_motion().enabled());
+  v1::VehicleConfig w;
+  w.mutable_blind_motion()->set_enabled(false);
+  absl::StatusOr<SessionConfig> c = ToSessionConfig(w, SessionConfig{});
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_FALSE(c->blind_motion.enabled);
+  EXPECT_FALSE(ToProto(*c).blind_motion().enabled());
+  // Unset: the base's value (here the disabled one) stays.
+  c = ToSessionConfig(v1::VehicleConfig{}, *c);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_FALSE(c->blind_motion.enabled);
 }
 
 TEST(ConfigTest, DepthIntegrationRoundTripsAndABadValueNamesTheField) {

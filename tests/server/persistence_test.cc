@@ -283,8 +283,11 @@ void ExpectSameSession(const VehicleSession& a, const VehicleSession& b) {
   EXPECT_EQ(sa.goal_reached, sb.goal_reached);
   ExpectSameCounters(sa.counters, sb.counters);
   EXPECT_EQ(sa.window_origin, sb.window_origin);
-  if (sa.active)
+  if (sa.active) {
     EXPECT_EQ(sa.active->emergency_hold, sb.active->emergency_hold);
+    EXPECT_EQ(sa.active->blind_release_local_s,
+              sb.active->blind_release_local_s);
+  }
   EXPECT_EQ(sa.last_collision_check_stamp_s, sb.last_collision_check_stamp_s);
   EXPECT_EQ(sa.ego_replan_pending, sb.ego_replan_pending);
   ASSERT_EQ(sa.ego_planner.has_value(), sb.ego_planner.has_value());
@@ -497,6 +500,50 @@ TEST_F(PersistenceTest, EgoVehicleComesBackWithItsPlannerState) {
     ASSERT_TRUE(b.ok()) << b.status();
     ExpectSameStep(*a, *b);
   }
+  ExpectSameSession(original, restored);
+}
+
+TEST_F(PersistenceTest, APlanCappedForBlindMotionComesBackCapped) {
+  session::SessionConfig config;
+  config.mode = PlannerMode::kFramework;
+  config.initial_planner = session::InitialPlannerKind::kGuided;
+  config.map.bounds_m = AlignedBox3d(Vector3d(-6, -4, 0), Vector3d(8, 4, 3));
+  absl::StatusOr<std::unique_ptr<VehicleSession>> created =
+      VehicleSession::Create(config);
+  ASSERT_TRUE(created.ok()) << created.status();
+  VehicleSession& original = **created;
+  // Free ahead of a camera facing +x, unknown behind it, the goal behind:
+  // the plan is capped until the camera has turned (blind_motion.h).
+  original.mutable_map().MoveWindowTo(Vector3d(1, 0, 1), /*force=*/true);
+  original.mutable_map().SetRegion(
+      AlignedBox3d(Vector3d(0, -3, 0.2), Vector3d(6, 3, 2.5)),
+      map::CellState::kFree);
+  VehicleState start = At(Vector3d(1, 0, 1.025), 0.0);
+  start.yaw_rad = 0.0;
+  ASSERT_TRUE(original.PlanInitial(start, Vector3d(-4, 0, 1.025)).ok());
+  const SessionSnapshot snap = original.Snapshot();
+  ASSERT_TRUE(snap.active.has_value());
+  ASSERT_TRUE(snap.active->blind_release_local_s.has_value());
+  const double release_s = *snap.active->blind_release_local_s;
+
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("blind-1", original).ok());
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  VehicleSession& restored = *loaded[0].session;
+  ExpectSameSession(original, restored);
+  // Both replan at the release, the same way.
+  VehicleState st = OnActive(original, release_s + 0.01);
+  st.yaw_rad = 3.14159265358979323846;
+  absl::StatusOr<StepResult> a = original.Step(nullptr, st);
+  absl::StatusOr<StepResult> b = restored.Step(nullptr, st);
+  ASSERT_TRUE(a.ok()) << a.status();
+  ASSERT_TRUE(b.ok()) << b.status();
+  ExpectSameStep(*a, *b);
+  EXPECT_FALSE(original.Snapshot().active->blind_release_local_s.has_value());
   ExpectSameSession(original, restored);
 }
 

@@ -532,5 +532,104 @@ TEST(VehicleSessionTest, ReplaceMapAndMapStampsGoForward) {
   EXPECT_TRUE(s->has_active());
 }
 
+// --- Blind motion (core/occlusion/blind_motion.h) ---------------------------
+
+// Known free ahead of a camera at (1, 0, 1) facing +x (x in [0, 6]),
+// unknown behind it; the goal 5 m behind the camera.
+constexpr double kBlindPi = 3.14159265358979323846;
+const Vector3d kBlindStart(1.0, 0.0, 1.025);
+const Vector3d kBlindGoal(-4.0, 0.0, 1.025);
+
+std::unique_ptr<VehicleSession> BlindSession(SessionConfig c) {
+  c.map.bounds_m = AlignedBox3d(Vector3d(-6, -4, 0), Vector3d(8, 4, 3));
+  auto s = VehicleSession::Create(c);
+  EXPECT_TRUE(s.ok()) << s.status();
+  if (!s.ok()) return nullptr;
+  map::OccupancyMap& m = (*s)->mutable_map();
+  m.MoveWindowTo(kBlindStart, /*force=*/true);
+  m.SetRegion(AlignedBox3d(Vector3d(0, -3, 0.2), Vector3d(6, 3, 2.5)),
+              map::CellState::kFree);
+  return *std::move(s);
+}
+
+double PeakSpeed(const trajectory::Trajectory& t) {
+  double v = 0.0;
+  for (double u = 0.0; u <= t.Duration(); u += 0.01) {
+    v = std::max(v, t.Velocity(u).norm());
+  }
+  return v;
+}
+
+VehicleState Facing(const Vector3d& p, double yaw_rad, double stamp) {
+  VehicleState s = At(p, stamp);
+  s.yaw_rad = yaw_rad;
+  return s;
+}
+
+TEST(VehicleSessionTest, APlanBehindTheCameraIsCappedUntilItCanSee) {
+  SessionConfig c;
+  c.initial_planner = InitialPlannerKind::kGuided;
+  std::unique_ptr<VehicleSession> s = BlindSession(c);
+  ASSERT_NE(s, nullptr);
+  ASSERT_TRUE(s->PlanInitial(Facing(kBlindStart, 0.0, 0.0), kBlindGoal).ok());
+  // The entry is x < 0, 1 m behind and 135 deg outside the half field of
+  // view: the camera can see it at t_see = 1/30 + 0.75 s (180 deg/s). The
+  // plan must then still brake to rest 0.25 m (the inflation radius) short
+  // of it (blind_motion.h), and reach it no earlier.
+  const double t_see = c.blind_motion.perception_delay_s + 0.75;
+  const double a = c.planner.max_accel_mps2;
+  ASSERT_NE(s->active_trajectory(), nullptr);
+  const trajectory::Trajectory& plan = *s->active_trajectory();
+  const double room_m = plan.Position(t_see).x() - c.map.inflation_radius_m;
+  const double v_see = plan.Velocity(t_see).norm();
+  EXPECT_GE(room_m, v_see * v_see / (2.0 * a)) << s->history().back().detail;
+  EXPECT_LT(PeakSpeed(plan), 1.5);
+  EXPECT_NE(s->history().back().detail.find("blind space"), std::string::npos)
+      << s->history().back().detail;
+  // Before t_see the cycle keeps the capped plan; at t_see (the camera has
+  // turned) it replans, now at full speed: the entry is in view.
+  const trajectory::PiecewiseTrajectory capped = *s->active_trajectory();
+  const uint64_t capped_id = s->active_id();
+  auto before = s->Step(nullptr, Facing(capped.Position(0.5 * t_see),
+                                        0.5 * kBlindPi, 0.5 * t_see));
+  ASSERT_TRUE(before.ok()) << before.status();
+  EXPECT_EQ(s->active_id(), capped_id);
+  auto after = s->Step(
+      nullptr, Facing(capped.Position(t_see + 0.01), kBlindPi, t_see + 0.01));
+  ASSERT_TRUE(after.ok()) << after.status();
+  EXPECT_NE(s->active_id(), capped_id);
+  bool periodic = false;
+  for (const DecisionRecord& r : after->decisions) {
+    periodic = periodic || r.kind == DecisionKind::kReplanPeriodic;
+  }
+  EXPECT_TRUE(periodic);
+  EXPECT_GT(PeakSpeed(*s->active_trajectory()), 2.0);
+}
+
+TEST(VehicleSessionTest, BlindMotionNeedsTheYawTheRuleAndTheGuidedPlanner) {
+  SessionConfig c;
+  c.initial_planner = InitialPlannerKind::kGuided;
+  {
+    // No yaw reported: no bearing, no cap.
+    std::unique_ptr<VehicleSession> s = BlindSession(c);
+    ASSERT_TRUE(s->PlanInitial(At(kBlindStart, 0.0), kBlindGoal).ok());
+    EXPECT_GT(PeakSpeed(*s->active_trajectory()), 2.0);
+  }
+  {
+    SessionConfig off = c;
+    off.blind_motion.enabled = false;
+    std::unique_ptr<VehicleSession> s = BlindSession(off);
+    ASSERT_TRUE(s->PlanInitial(Facing(kBlindStart, 0.0, 0.0), kBlindGoal).ok());
+    EXPECT_GT(PeakSpeed(*s->active_trajectory()), 2.0);
+  }
+  {
+    // Facing the goal: the unknown is in view.
+    std::unique_ptr<VehicleSession> s = BlindSession(c);
+    ASSERT_TRUE(
+        s->PlanInitial(Facing(kBlindStart, kBlindPi, 0.0), kBlindGoal).ok());
+    EXPECT_GT(PeakSpeed(*s->active_trajectory()), 2.0);
+  }
+}
+
 }  // namespace
 }  // namespace blindspot::session
