@@ -301,6 +301,7 @@ persist::VehicleSnapshot ToSnapshotProto(
     *out.mutable_local_goal() = ToProto(snapshot.active->local_goal);
     *out.mutable_planned_from() = ToProto(snapshot.active->planned_from);
     out.set_active_emergency_hold(snapshot.active->emergency_hold);
+    out.set_active_emergency_stop(snapshot.active->emergency_stop);
     if (snapshot.active->blind_release_local_s) {
       out.set_active_blind_release_local_s(
           *snapshot.active->blind_release_local_s);
@@ -385,6 +386,7 @@ absl::StatusOr<session::SessionSnapshot> FromSnapshotProto(
     active.local_goal = *local_goal;
     active.planned_from = *planned_from;
     active.emergency_hold = in.active_emergency_hold();
+    active.emergency_stop = in.active_emergency_stop();
     if (in.has_active_blind_release_local_s()) {
       if (absl::Status s = FiniteOrDataLoss(in.active_blind_release_local_s(),
                                             "active_blind_release_local_s");

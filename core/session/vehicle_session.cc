@@ -267,10 +267,14 @@ absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Restore(
       new VehicleSession(Effective(config), std::move(map)));
   if (snapshot.active) {
     const SessionSnapshot::ActiveTrajectory& a = *snapshot.active;
-    session->active_ =
-        Active{a.trajectory,           a.start_stamp_s, a.id,
-               a.local_goal,           a.planned_from,  a.emergency_hold,
-               a.blind_release_local_s};
+    session->active_ = Active{a.trajectory,
+                              a.start_stamp_s,
+                              a.id,
+                              a.local_goal,
+                              a.planned_from,
+                              a.emergency_hold,
+                              a.blind_release_local_s,
+                              a.emergency_stop};
   }
   if (snapshot.ego_planner && session->ego_planner_) {
     if (absl::Status s =
@@ -299,14 +303,14 @@ absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Restore(
 SessionSnapshot VehicleSession::Snapshot() const {
   SessionSnapshot s;
   if (active_) {
-    s.active =
-        SessionSnapshot::ActiveTrajectory{active_->trajectory,
-                                          active_->start_stamp_s,
-                                          active_->id,
-                                          active_->local_goal,
-                                          active_->planned_from,
-                                          active_->emergency_hold,
-                                          active_->blind_release_local_s};
+    s.active = SessionSnapshot::ActiveTrajectory{active_->trajectory,
+                                                 active_->start_stamp_s,
+                                                 active_->id,
+                                                 active_->local_goal,
+                                                 active_->planned_from,
+                                                 active_->emergency_hold,
+                                                 active_->blind_release_local_s,
+                                                 active_->emergency_stop};
   }
   if (ego_planner_) s.ego_planner = ego_planner_->State();
   s.last_collision_check_stamp_s = last_collision_check_stamp_s_;
@@ -485,9 +489,14 @@ void VehicleSession::SetActive(PiecewiseTrajectory traj, double start_stamp_s,
                                const Vector3d& local_goal,
                                const Vector3d& planned_from,
                                bool emergency_hold) {
-  active_ =
-      Active{std::move(traj), start_stamp_s,  next_trajectory_id_++, local_goal,
-             planned_from,    emergency_hold, std::nullopt};
+  active_ = Active{std::move(traj),
+                   start_stamp_s,
+                   next_trajectory_id_++,
+                   local_goal,
+                   planned_from,
+                   emergency_hold,
+                   std::nullopt,
+                   /*emergency_stop=*/false};
   candidates_.reset();
 }
 
@@ -867,6 +876,13 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
     }
   }
   if (!brake) return;
+  // An emergency stop already braking toward a nearer stop point is kept:
+  // planning the stop again from its own state restarts the deceleration
+  // ramp and brakes less (docs/ALGORITHM-NOTES.md, "Emergency stop").
+  if (active_ && active_->emergency_stop &&
+      (active_->local_goal - start.p).norm() <= (stop - start.p).norm()) {
+    return;
+  }
   PiecewiseTrajectory traj;
   traj.Append(*brake).IgnoreError();  // first segment: no join
   ++counters_.emergency_stops;
@@ -875,6 +891,7 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
                          duration, Fmt(stop)),
          log);
   SetActive(std::move(traj), state.stamp_s, stop, start.p);
+  active_->emergency_stop = true;
 }
 
 absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,

@@ -262,6 +262,7 @@ struct SessionSnapshot {
     bool emergency_hold = false;  // an EGO emergency stop's position hold
     // A plan capped for blind motion: local time of its full-speed replan.
     std::optional<double> blind_release_local_s;
+    bool emergency_stop = false;  // the optimistic cycle's braking stop
   };
   std::optional<ActiveTrajectory> active;
   std::optional<occlusion::CandidateSet> candidates;
@@ -380,6 +381,7 @@ class VehicleSession {
     // A plan capped for blind motion: its local time at which the camera
     // can see the entry point, when the cycle replans at full speed.
     std::optional<double> blind_release_local_s;
+    bool emergency_stop = false;  // EmergencyStop's braking trajectory
   };
 
   VehicleSession(const SessionConfig& config, map::OccupancyMap map);

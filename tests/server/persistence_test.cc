@@ -287,6 +287,7 @@ void ExpectSameSession(const VehicleSession& a, const VehicleSession& b) {
     EXPECT_EQ(sa.active->emergency_hold, sb.active->emergency_hold);
     EXPECT_EQ(sa.active->blind_release_local_s,
               sb.active->blind_release_local_s);
+    EXPECT_EQ(sa.active->emergency_stop, sb.active->emergency_stop);
   }
   EXPECT_EQ(sa.last_collision_check_stamp_s, sb.last_collision_check_stamp_s);
   EXPECT_EQ(sa.ego_replan_pending, sb.ego_replan_pending);
@@ -544,6 +545,53 @@ TEST_F(PersistenceTest, APlanCappedForBlindMotionComesBackCapped) {
   ASSERT_TRUE(b.ok()) << b.status();
   ExpectSameStep(*a, *b);
   EXPECT_FALSE(original.Snapshot().active->blind_release_local_s.has_value());
+  ExpectSameSession(original, restored);
+}
+
+TEST_F(PersistenceTest, AnEmergencyStopComesBackAsOne) {
+  // A vehicle at 4 m/s 1.8 m short of a wall across the whole flyable
+  // cross-section brakes; restored, it keeps braking on the same stop.
+  session::SessionConfig config;
+  config.mode = PlannerMode::kOptimistic;
+  config.initial_planner = session::InitialPlannerKind::kGuided;
+  config.map.bounds_m =
+      AlignedBox3d(Vector3d(-1, -1.5, 0), Vector3d(8, 1.5, 3));
+  absl::StatusOr<std::unique_ptr<VehicleSession>> created =
+      VehicleSession::Create(config);
+  ASSERT_TRUE(created.ok()) << created.status();
+  VehicleSession& original = **created;
+  map::OccupancyMap& m = original.mutable_map();
+  m.MoveWindowTo(Vector3d(0.5, 0, 1), /*force=*/true);
+  m.SetRegion(AlignedBox3d(Vector3d(-1, -1.5, 0), Vector3d(8, 1.5, 3)),
+              map::CellState::kFree);
+  VehicleState start = At(Vector3d(0.5, 0, 1.025), 0.0);
+  start.v = Vector3d(4, 0, 0);
+  ASSERT_TRUE(original.PlanInitial(start, Vector3d(7, 0, 1.025)).ok());
+  m.SetRegion(AlignedBox3d(Vector3d(2.3, -1.5, 0), Vector3d(2.5, 1.5, 3)),
+              map::CellState::kOccupied);
+  ASSERT_TRUE(original.Step(nullptr, OnActive(original, 0.01)).ok());
+  ASSERT_EQ(original.counters().emergency_stops, 1);
+  ASSERT_TRUE(original.Snapshot().active->emergency_stop);
+
+  std::unique_ptr<VehicleStore> store = OpenStore();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->Save("stop-1", original).ok());
+  std::vector<std::string> warnings;
+  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+  EXPECT_THAT(warnings, ::testing::IsEmpty());
+  ASSERT_EQ(loaded.size(), 1u);
+  VehicleSession& restored = *loaded[0].session;
+  ExpectSameSession(original, restored);
+  for (int k = 1; k <= 4; ++k) {
+    SCOPED_TRACE(k);
+    const VehicleState st = OnActive(original, 0.01 + 0.033 * k);
+    absl::StatusOr<StepResult> a = original.Step(nullptr, st);
+    absl::StatusOr<StepResult> b = restored.Step(nullptr, st);
+    ASSERT_TRUE(a.ok()) << a.status();
+    ASSERT_TRUE(b.ok()) << b.status();
+    ExpectSameStep(*a, *b);
+  }
+  EXPECT_EQ(restored.counters().emergency_stops, 1);
   ExpectSameSession(original, restored);
 }
 

@@ -631,5 +631,43 @@ TEST(VehicleSessionTest, BlindMotionNeedsTheYawTheRuleAndTheGuidedPlanner) {
   }
 }
 
+// A vehicle at 4 m/s 1.8 m short of a wall that closes the whole flyable
+// cross-section: no plan avoids it (braking takes 2 m), so the cycle
+// brakes (EMERGENCY_STOP). The next cycles' replans fail too; the stop
+// already braking is kept, not planned again from its own state (which
+// would restart its deceleration ramp).
+TEST(VehicleSessionTest, AnEmergencyStopInProgressIsKept) {
+  SessionConfig c;
+  c.mode = PlannerMode::kOptimistic;
+  c.initial_planner = InitialPlannerKind::kGuided;
+  c.map.bounds_m = AlignedBox3d(Vector3d(-1, -1.5, 0), Vector3d(8, 1.5, 3));
+  auto created = VehicleSession::Create(c);
+  ASSERT_TRUE(created.ok()) << created.status();
+  VehicleSession& s = **created;
+  map::OccupancyMap& m = s.mutable_map();
+  m.MoveWindowTo(Vector3d(0.5, 0, 1), /*force=*/true);
+  m.SetRegion(AlignedBox3d(Vector3d(-1, -1.5, 0), Vector3d(8, 1.5, 3)),
+              map::CellState::kFree);
+  VehicleState start = At(Vector3d(0.5, 0, 1.025), 0.0);
+  start.v = Vector3d(4, 0, 0);
+  ASSERT_TRUE(s.PlanInitial(start, Vector3d(7, 0, 1.025)).ok());
+  m.SetRegion(AlignedBox3d(Vector3d(2.3, -1.5, 0), Vector3d(2.5, 1.5, 3)),
+              map::CellState::kOccupied);
+  auto first = s.Step(nullptr, On(*s.active_trajectory(), 0.01, 0.01));
+  ASSERT_TRUE(first.ok()) << first.status();
+  ASSERT_EQ(s.counters().emergency_stops, 1);
+  const uint64_t stop_id = s.active_id();
+  const double stop_start_s = s.active_start_stamp_s();
+  for (double t = 0.05; t < 0.3; t += 0.033) {
+    SCOPED_TRACE(t);
+    auto step =
+        s.Step(nullptr, On(*s.active_trajectory(), t - stop_start_s, t));
+    ASSERT_TRUE(step.ok()) << step.status();
+    EXPECT_EQ(s.active_id(), stop_id);
+  }
+  EXPECT_EQ(s.counters().emergency_stops, 1);
+  EXPECT_GE(s.counters().replan_failures, 2);
+}
+
 }  // namespace
 }  // namespace blindspot::session
