@@ -222,9 +222,6 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
                                       " m/s must be in (0, max_speed_mps = ",
                                       config_.max_speed_mps, "]"));
   }
-  const bool capped = cruise_speed_mps < config_.max_speed_mps;
-  const double horizon_m =
-      config_.planning_horizon_m * cruise_speed_mps / config_.max_speed_mps;
   if (!AllFinite(start.p) || !AllFinite(start.v) || !AllFinite(start.a)) {
     return MakePlanError(PlanError::kInvalidRequest,
                          "start p, v and a must be finite");
@@ -232,20 +229,38 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
   if (!AllFinite(goal_world)) {
     return MakePlanError(PlanError::kInvalidRequest, "goal must be finite");
   }
-  const bool conservative = config_.astar.unknown_is_occupied;
-  InitialPlan plan;
   if (absl::Status s = CheckPlanStart(map, start.p); !s.ok()) return s;
-  const map::Index3 start_cell = map.IndexOf(start.p);
+  InitialPlan plan;
+  // 1. Local goal on the straight line.
+  if (absl::Status s = PlaceLocalGoal(map, start.p, goal_world, &plan);
+      !s.ok()) {
+    return s;
+  }
+  if (absl::Status s = CheckStartCanAvoid(map, start); !s.ok()) return s;
+  // 2. A* to it, cut at the (scaled) horizon, pruned.
+  if (absl::Status s = SearchGuide(
+          map, start.p,
+          config_.planning_horizon_m * cruise_speed_mps / config_.max_speed_mps,
+          &plan);
+      !s.ok()) {
+    return s;
+  }
+  // 3-4. Time allocation, optimization and re-timing.
+  return OptimizeAlongGuide(map, start, cruise_speed_mps, std::move(plan));
+}
 
-  // 1. Local goal on the straight line, within the horizon and the window,
-  // moved back toward the start out of (inflated) obstacles.
+absl::Status AstarBsplinePlanner::PlaceLocalGoal(const map::OccupancyMap& map,
+                                                 const Vector3d& start_p,
+                                                 const Vector3d& goal_world,
+                                                 InitialPlan* plan) const {
   // The A* target is the goal itself when it lies in the window, else the
   // last point of the straight line to it inside the window; the local goal
   // is then the point planning_horizon_m along the A* path (ALGORITHM.md
   // section 1: "the point of ... the previous global path at the horizon
   // distance", with A* on the window as the global path), so the horizon
   // follows corridors instead of cutting through their walls.
-  const Vector3d to_goal = goal_world - start.p;
+  const map::Index3 start_cell = map.IndexOf(start_p);
+  const Vector3d to_goal = goal_world - start_p;
   const double goal_dist = to_goal.norm();
   Vector3d local_goal = goal_world;
   {
@@ -253,7 +268,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
     const double step = 0.5 * map.resolution();
     double last_inside = 0.0;
     for (double s = 0.0; s <= goal_dist; s += step) {
-      const map::Index3 c = map.IndexOf(start.p + to_goal * (s / goal_dist));
+      const map::Index3 c = map.IndexOf(start_p + to_goal * (s / goal_dist));
       if (!map.window().ContainsWithMargin(c, margin) || !map.InBounds(c)) {
         break;
       }
@@ -261,64 +276,66 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
     }
     if (goal_dist > 0.0 &&
         !map.window().ContainsWithMargin(map.IndexOf(goal_world), margin)) {
-      local_goal = start.p + to_goal * (last_inside / goal_dist);
+      local_goal = start_p + to_goal * (last_inside / goal_dist);
     }
   }
-  {
-    const double line_len = (local_goal - start.p).norm();
-    const double step = 0.5 * map.resolution();
-    const int start_margin = map.window().inflation_cells();
-    double s = line_len;
-    Vector3d candidate = local_goal;
-    bool found = false;
-    while (s >= 0.0) {
-      candidate =
-          line_len > 0.0
-              ? Vector3d(start.p + (local_goal - start.p) * (s / line_len))
-              : start.p;
-      const map::Index3 cell = map.IndexOf(candidate);
-      // Moved back out of obstacles only: an unknown local goal in
-      // conservative mode stays, and A* below aims at it partially (it
-      // ends at the known free cell nearest to it).
-      if (map.window().Contains(cell) && map.InBounds(cell) &&
-          !map.IsInflatedOccupied(cell)) {
-        found = true;
-        break;
-      }
-      // Within the start's own inflation the start cell itself is the goal.
-      if ((cell - start_cell).cwiseAbs().maxCoeff() <= start_margin) break;
-      s -= step;
+  // Moved back toward the start out of (inflated) obstacles.
+  const double line_len = (local_goal - start_p).norm();
+  const double step = 0.5 * map.resolution();
+  const int start_margin = map.window().inflation_cells();
+  double s = line_len;
+  Vector3d candidate = local_goal;
+  bool found = false;
+  while (s >= 0.0) {
+    candidate =
+        line_len > 0.0
+            ? Vector3d(start_p + (local_goal - start_p) * (s / line_len))
+            : start_p;
+    const map::Index3 cell = map.IndexOf(candidate);
+    // Moved back out of obstacles only: an unknown local goal in
+    // conservative mode stays, and A* aims at it partially (it ends at the
+    // known free cell nearest to it).
+    if (map.window().Contains(cell) && map.InBounds(cell) &&
+        !map.IsInflatedOccupied(cell)) {
+      found = true;
+      break;
     }
-    if (!found) {
-      return MakePlanError(
-          PlanError::kGoalUnreachable,
-          absl::StrCat("no passable cell on the line from the start ",
-                       Fmt(start.p), " to the goal ", Fmt(goal_world),
-                       " within the local window"));
-    }
-    plan.local_goal_moved = (candidate - local_goal).norm() > 1e-9;
-    local_goal = candidate;
+    // Within the start's own inflation the start cell itself is the goal.
+    if ((cell - start_cell).cwiseAbs().maxCoeff() <= start_margin) break;
+    s -= step;
   }
-  plan.local_goal = local_goal;
-  plan.reached_final_goal =
-      (local_goal - goal_world).norm() <= map.resolution();
+  if (!found) {
+    return MakePlanError(
+        PlanError::kGoalUnreachable,
+        absl::StrCat("no passable cell on the line from the start ",
+                     Fmt(start_p), " to the goal ", Fmt(goal_world),
+                     " within the local window"));
+  }
+  plan->local_goal_moved = (candidate - local_goal).norm() > 1e-9;
+  plan->local_goal = candidate;
+  plan->reached_final_goal =
+      (candidate - goal_world).norm() <= map.resolution();
+  return absl::OkStatus();
+}
 
+absl::Status AstarBsplinePlanner::CheckStartCanAvoid(
+    const map::OccupancyMap& map,
+    const trajectory::BoundaryState& start) const {
   // A start state that runs into blocked cells within the first knot spans
   // whatever the control points (its velocity carries it there before any
   // acceleration within the limits can turn it) fails every collision
-  // check below: fail now instead of after the search, all rebound rounds,
-  // re-timings and slow seeds. Every spline this planner returns passes
-  // FirstCollision at its final knot span (>= the initial one, so it lasts
-  // at least kDegree initial spans) and LimitRatios, so
+  // check of OptimizeAlongGuide: fail now instead of after the search, all
+  // rebound rounds, re-timings and slow seeds. Every spline this planner
+  // returns passes FirstCollision at its final knot span (>= the initial
+  // one, so it lasts at least kDegree initial spans) and LimitRatios, so
   // UnavoidableCollision's preconditions hold for it.
-  const double collision_sample_dt_s = config_.collision_check_cell_fraction *
-                                       map.resolution() / config_.max_speed_mps;
   const double dt_initial =
       config_.control_point_spacing_m / config_.max_speed_mps;
   if (const double t_hit = BsplineOptimizer::UnavoidableCollision(
           map, start.p, start.v, start.a,
           config_.max_accel_mps2 * (1.0 + config_.limit_tolerance),
-          kDegree * dt_initial, conservative, collision_sample_dt_s);
+          kDegree * dt_initial, config_.astar.unknown_is_occupied,
+          CollisionSampleDt(map));
       t_hit >= 0.0) {
     return MakePlanError(
         PlanError::kOptimizerFailed,
@@ -328,44 +345,63 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
                      "blocked cells at t = ",
                      t_hit, " s"));
   }
+  return absl::OkStatus();
+}
 
-  // 2. A* and pruning.
+double AstarBsplinePlanner::CollisionSampleDt(
+    const map::OccupancyMap& map) const {
+  return config_.collision_check_cell_fraction * map.resolution() /
+         config_.max_speed_mps;
+}
+
+absl::Status AstarBsplinePlanner::SearchGuide(const map::OccupancyMap& map,
+                                              const Vector3d& start_p,
+                                              double horizon_m,
+                                              InitialPlan* plan) {
   // When the local goal is only a point on the line to a farther goal, it
   // may lie in a pocket the vehicle cannot reach: then aim for the reachable
   // cell nearest to it. So also for a goal the planner may not enter yet
   // (unknown, in conservative mode). A passable goal within the horizon
   // must be reached.
-  const bool allow_partial = !plan.reached_final_goal ||
-                             !astar_.Passable(map, map.IndexOf(local_goal));
+  const bool allow_partial =
+      !plan->reached_final_goal ||
+      !astar_.Passable(map, map.IndexOf(plan->local_goal));
   absl::StatusOr<AstarResult> astar =
-      astar_.Search(map, start.p, local_goal, allow_partial);
+      astar_.Search(map, start_p, plan->local_goal, allow_partial);
   if (!astar.ok()) return astar.status();
   if (!astar->reached_goal) {
-    plan.local_goal = local_goal = astar->path_world.back();
-    plan.local_goal_moved = true;
+    plan->local_goal = astar->path_world.back();
+    plan->local_goal_moved = true;
   }
-  plan.astar_expansions = astar->expansions;
-  plan.astar_path = std::move(astar->path_world);
+  plan->astar_expansions = astar->expansions;
+  plan->astar_path = std::move(astar->path_world);
   // Cut the path at the horizon.
-  {
-    std::vector<Vector3d>& path = plan.astar_path;
-    double walked = 0.0;
-    for (size_t i = 1; i < path.size(); ++i) {
-      const double len = (path[i] - path[i - 1]).norm();
-      if (walked + len > horizon_m) {
-        const double f = (horizon_m - walked) / len;
-        path[i] = path[i - 1] + f * (path[i] - path[i - 1]);
-        path.resize(i + 1);
-        plan.local_goal = local_goal = path.back();
-        plan.local_goal_moved = true;
-        plan.reached_final_goal = false;
-        break;
-      }
-      walked += len;
+  std::vector<Vector3d>& path = plan->astar_path;
+  double walked = 0.0;
+  for (size_t i = 1; i < path.size(); ++i) {
+    const double len = (path[i] - path[i - 1]).norm();
+    if (walked + len > horizon_m) {
+      const double f = (horizon_m - walked) / len;
+      path[i] = path[i - 1] + f * (path[i] - path[i - 1]);
+      path.resize(i + 1);
+      plan->local_goal = path.back();
+      plan->local_goal_moved = true;
+      plan->reached_final_goal = false;
+      break;
     }
+    walked += len;
   }
-  plan.guide_path = PrunePath(map, plan.astar_path, conservative);
+  plan->guide_path =
+      PrunePath(map, plan->astar_path, config_.astar.unknown_is_occupied);
+  return absl::OkStatus();
+}
 
+absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
+    const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+    double cruise_speed_mps, InitialPlan plan) {
+  const bool conservative = config_.astar.unknown_is_occupied;
+  const bool capped = cruise_speed_mps < config_.max_speed_mps;
+  const Vector3d local_goal = plan.local_goal;
   // 3. Time allocation and control points.
   double length = 0.0;
   for (size_t i = 1; i < plan.guide_path.size(); ++i) {
@@ -389,7 +425,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
     SetStartState(start, dt, &q);
     return q;
   };
-  double dt = dt_initial;
+  double dt = config_.control_point_spacing_m / config_.max_speed_mps;
   Eigen::Matrix3Xd q =
       seed(SpeedProfile(length, start_speed, cruise_speed_mps,
                         config_.max_accel_mps2, /*brake_from_start=*/capped),
@@ -402,7 +438,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
   limits.max_speed_mps = config_.max_speed_mps * config_.feasibility_target;
   limits.max_accel_mps2 = config_.max_accel_mps2 * config_.feasibility_target;
   limits.unknown_is_occupied = conservative;
-  limits.collision_sample_dt_s = collision_sample_dt_s;
+  limits.collision_sample_dt_s = CollisionSampleDt(map);
   // Stretching the knot span by r scales velocities by 1/r and
   // accelerations by 1/r^2: the re-timing of step 4.
   auto retimed = [&](double v_ratio, double a_ratio) {

@@ -146,6 +146,29 @@ class AstarBsplinePlanner : public InitialPlanner {
   const InitialPlannerConfig& config() const { return config_; }
 
  private:
+  // The stages of PlanAtSpeed (steps 1-4 above).
+  // 1. plan->local_goal, local_goal_moved and reached_final_goal.
+  absl::Status PlaceLocalGoal(const map::OccupancyMap& map,
+                              const Eigen::Vector3d& start_p,
+                              const Eigen::Vector3d& goal_world,
+                              InitialPlan* plan) const;
+  // kOptimizerFailed when every trajectory from `start` within the limits
+  // runs into blocked cells within the first knot spans.
+  absl::Status CheckStartCanAvoid(const map::OccupancyMap& map,
+                                  const trajectory::BoundaryState& start) const;
+  // 2. A* to plan->local_goal, the path cut at horizon_m and pruned:
+  // plan->astar_path, guide_path (and the local goal when it moved).
+  absl::Status SearchGuide(const map::OccupancyMap& map,
+                           const Eigen::Vector3d& start_p, double horizon_m,
+                           InitialPlan* plan);
+  // 3-4. Time allocation along plan.guide_path at cruise_speed_mps, the
+  // optimization with its fallbacks and the re-timing: plan.trajectory.
+  absl::StatusOr<InitialPlan> OptimizeAlongGuide(
+      const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+      double cruise_speed_mps, InitialPlan plan);
+  // Sampling step of the collision checks, s.
+  double CollisionSampleDt(const map::OccupancyMap& map) const;
+
   InitialPlannerConfig config_;
   AstarSearch astar_;
   BsplineOptimizer optimizer_;
