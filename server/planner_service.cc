@@ -696,20 +696,12 @@ absl::Status PlannerService::DoUpdateMap(VehicleCall& call,
   }
   absl::StatusOr<session::VehicleSession*> session = call.Lock();
   if (!session.ok()) return session.status();
-  absl::StatusOr<session::MapUpdateResult> update;
-  const map::Index3 window_origin_before = (*session)->map().window().origin();
-  {
-    auto stage = call.Stage("update_map");
-    update = (*session)->UpdateMap(frame.frame(), request.stamp_s());
-  }
+  const absl::StatusOr<session::MapUpdateResult> update = UpdateMapAndLog(
+      call, **session, request.stamp_s(),
+      request.has_point_cloud() ? &request.point_cloud() : nullptr,
+      request.has_depth_image() ? &request.depth_image() : nullptr,
+      [&] { return (*session)->UpdateMap(frame.frame(), request.stamp_s()); });
   if (!update.ok()) return update.status();
-  if (options_.log_map_update) {
-    auto stage = call.Stage("log");
-    BLINDSPOT_RETURN_IF_ERROR(options_.log_map_update(
-        call.entry(), request.stamp_s(), window_origin_before,
-        request.has_point_cloud() ? &request.point_cloud() : nullptr,
-        request.has_depth_image() ? &request.depth_image() : nullptr));
-  }
   {
     auto stage = call.Stage("convert");
     *response->mutable_update() = ToProto(*update);
@@ -870,34 +862,14 @@ absl::Status PlannerService::DoStep(VehicleCall& call,
   if (!locked.ok()) return locked.status();
   session::VehicleSession& session = **locked;
   if (has_frame) {
-    // The map update is its own stage (so the deadline can be checked
-    // before planning); first the checks Step would make before it, so a
-    // step that cannot run does not leave its map update behind.
-    if (!session.has_active() || !session.goal()) {
-      return absl::FailedPreconditionError(
-          "no active trajectory: call PlanInitial first");
-    }
-    const std::optional<double>& last_stamp_s = session.last_stamp_s();
-    if (last_stamp_s && state->stamp_s < *last_stamp_s) {
-      return absl::FailedPreconditionError(
-          absl::StrCat("state.stamp_s (", state->stamp_s,
-                       ") is before the previous state's stamp (",
-                       *last_stamp_s, "): stamps must not go backwards"));
-    }
-    absl::StatusOr<session::MapUpdateResult> update;
-    const map::Index3 window_origin_before = session.map().window().origin();
-    {
-      auto stage = call.Stage("update_map");
-      update = session.UpdateMap(frame.frame(), state->stamp_s);
-    }
+    // The session's two halves of a step with a frame, apart so that the
+    // deadline is checked between the map update and the planning.
+    const absl::StatusOr<session::MapUpdateResult> update = UpdateMapAndLog(
+        call, session, state->stamp_s,
+        request.has_point_cloud() ? &request.point_cloud() : nullptr,
+        request.has_depth_image() ? &request.depth_image() : nullptr,
+        [&] { return session.UpdateMapForStep(frame.frame(), *state); });
     if (!update.ok()) return update.status();
-    if (options_.log_map_update) {
-      auto stage = call.Stage("log");
-      BLINDSPOT_RETURN_IF_ERROR(options_.log_map_update(
-          call.entry(), state->stamp_s, window_origin_before,
-          request.has_point_cloud() ? &request.point_cloud() : nullptr,
-          request.has_depth_image() ? &request.depth_image() : nullptr));
-    }
     *response->mutable_map_update() = ToProto(*update);
     BLINDSPOT_RETURN_IF_ERROR(call.CheckAlive(
         "the planning stage (the map update of this step is applied)"));
@@ -936,6 +908,25 @@ absl::Status PlannerService::DoStep(VehicleCall& call,
   }
   call.FillTiming(response->mutable_timing());
   return absl::OkStatus();
+}
+
+absl::StatusOr<session::MapUpdateResult> PlannerService::UpdateMapAndLog(
+    VehicleCall& call, const session::VehicleSession& session, double stamp_s,
+    const v1::PointCloud* point_cloud, const v1::DepthImage* depth_image,
+    const std::function<absl::StatusOr<session::MapUpdateResult>()>& update) {
+  const map::Index3 window_origin_before = session.map().window().origin();
+  absl::StatusOr<session::MapUpdateResult> result;
+  {
+    auto stage = call.Stage("update_map");
+    result = update();
+  }
+  if (!result.ok()) return result.status();
+  if (options_.log_map_update) {
+    auto stage = call.Stage("log");
+    BLINDSPOT_RETURN_IF_ERROR(options_.log_map_update(
+        call.entry(), stamp_s, window_origin_before, point_cloud, depth_image));
+  }
+  return result;
 }
 
 // -------------------------------------------------------------------- maps

@@ -235,6 +235,14 @@ class PlannerService final : public v1::PlannerService::CallbackService {
                                   v1::GetBestCandidateResponse* response);
   absl::Status DoStep(VehicleCall& call, const v1::StepRequest& request,
                       v1::StepResponse* response);
+  // The map update of UpdateMap and of a Step that carries a frame: `update`
+  // applies it to the locked `session` as the "update_map" stage, then
+  // options_.log_map_update records it ("log"). `point_cloud` or
+  // `depth_image` is the frame as received.
+  absl::StatusOr<session::MapUpdateResult> UpdateMapAndLog(
+      VehicleCall& call, const session::VehicleSession& session, double stamp_s,
+      const v1::PointCloud* point_cloud, const v1::DepthImage* depth_image,
+      const std::function<absl::StatusOr<session::MapUpdateResult>()>& update);
 
   // CreateVehicle on a worker: converts the config, then creates the
   // vehicle or compares with the existing one (on that vehicle's queue).

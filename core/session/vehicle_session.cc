@@ -894,18 +894,30 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
   active_->emergency_stop = true;
 }
 
-absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,
-                                                const VehicleState& state) {
+absl::Status VehicleSession::CheckStep(const VehicleState& state) const {
   if (absl::Status s = CheckState(state); !s.ok()) return s;
   if (!active_ || !goal_) {
     return absl::FailedPreconditionError(
         "no active trajectory: call PlanInitial first");
   }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<MapUpdateResult> VehicleSession::UpdateMapForStep(
+    const SensorFrame& frame, const VehicleState& state) {
+  if (absl::Status s = CheckStep(state); !s.ok()) return s;
+  return UpdateMap(frame, state.stamp_s);
+}
+
+absl::StatusOr<StepResult> VehicleSession::Step(const SensorFrame* frame,
+                                                const VehicleState& state) {
   StepResult result;
   if (frame) {
-    absl::StatusOr<MapUpdateResult> update = UpdateMap(*frame, state.stamp_s);
+    absl::StatusOr<MapUpdateResult> update = UpdateMapForStep(*frame, state);
     if (!update.ok()) return update.status();
     result.map_update = *update;
+  } else if (absl::Status s = CheckStep(state); !s.ok()) {
+    return s;
   }
   last_stamp_s_ = state.stamp_s;
   last_position_ = state.p;

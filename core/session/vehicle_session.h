@@ -349,8 +349,18 @@ class VehicleSession {
 
   // One cycle: optional map update, then the mode's cycle (ALGORITHM.md
   // section 7). FailedPrecondition before the first PlanInitial.
+  // Step(&frame, state) is UpdateMapForStep(frame, state) followed by
+  // Step(nullptr, state) (without the map update in the result).
   absl::StatusOr<StepResult> Step(const SensorFrame* frame,
                                   const VehicleState& state);
+
+  // The first half of a Step that carries a frame: the checks Step makes
+  // (the state, an active trajectory), then the map update at
+  // state.stamp_s. Nothing changes when a check fails. For callers that
+  // work between the two halves (a server checks its deadline there);
+  // Step(nullptr, state) completes the step.
+  absl::StatusOr<MapUpdateResult> UpdateMapForStep(const SensorFrame& frame,
+                                                   const VehicleState& state);
 
   bool has_active() const { return active_.has_value(); }
   const trajectory::PiecewiseTrajectory* active_trajectory() const {
@@ -387,6 +397,8 @@ class VehicleSession {
   VehicleSession(const SessionConfig& config, map::OccupancyMap map);
 
   absl::Status CheckState(const VehicleState& state) const;
+  // CheckState, and an active trajectory with its goal (FailedPrecondition).
+  absl::Status CheckStep(const VehicleState& state) const;
   double LocalTime(double stamp_s) const;
   void Record(double stamp_s, DecisionKind kind, std::string detail,
               std::vector<DecisionRecord>* step_log);
