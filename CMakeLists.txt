@@ -37,6 +37,7 @@ target_link_libraries(blindspot_octomap INTERFACE ${OCTOMAP_LIBRARIES})
 
 add_subdirectory(proto)
 add_subdirectory(core)
+add_subdirectory(convert)
 add_subdirectory(server)
 add_subdirectory(client)
 add_subdirectory(tools)

@@ -21,7 +21,7 @@
 #include "client/load/recorded_flight.h"
 #include "core/sim/scenario.h"
 #include "core/sim/world.h"
-#include "server/convert.h"
+#include "convert/convert.h"
 
 namespace {
 
@@ -69,7 +69,7 @@ struct Replay {
   const load::RecordedFlight* flight = nullptr;
   session::SessionConfig config;
   Eigen::Vector3d goal;
-  std::vector<server::OwnedSensorFrame> frames;
+  std::vector<convert::OwnedSensorFrame> frames;
   std::vector<session::VehicleState> states;
 };
 
@@ -78,22 +78,22 @@ std::unique_ptr<Replay> Prepare(const load::RecordedFlight& flight) {
   Replay& r = *out;
   r.flight = &flight;
   absl::StatusOr<session::SessionConfig> config =
-      server::ToSessionConfig(flight.config, session::SessionConfig{});
+      convert::ToSessionConfig(flight.config, session::SessionConfig{});
   absl::StatusOr<Eigen::Vector3d> goal =
-      server::FromProto(flight.goal_m, "goal_m");
+      convert::FromProto(flight.goal_m, "goal_m");
   if (!config.ok() || !goal.ok()) std::abort();
   r.config = *config;
   r.goal = *goal;
   r.frames.resize(flight.frames.size());
   for (size_t i = 0; i < r.frames.size(); ++i) {
-    if (!server::ToSensorFrame(flight.frames[i].image, server::FrameLimits{},
+    if (!convert::ToSensorFrame(flight.frames[i].image, convert::FrameLimits{},
                                &r.frames[i])
              .ok()) {
       std::abort();
     }
   }
   for (const load::RecordedState& s : flight.states) {
-    r.states.push_back(*server::FromProto(s.state, "state"));
+    r.states.push_back(*convert::FromProto(s.state, "state"));
   }
   return out;
 }

@@ -8,7 +8,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
-#include "server/convert.h"
+#include "convert/convert.h"
 
 namespace blindspot::sim {
 namespace {
@@ -98,7 +98,7 @@ absl::Status RemoteBackend::Create(const session::SessionConfig& config) {
   }
   api::CreateVehicleRequest request;
   request.set_vehicle_id(vehicle_id_);
-  *request.mutable_config() = server::ToProto(config);
+  *request.mutable_config() = convert::ToProto(config);
   absl::StatusOr<api::CreateVehicleResponse> response =
       client_.CreateVehicle(request, Call());
   const std::string what = absl::StrCat("CreateVehicle ", vehicle_id_);
@@ -111,7 +111,7 @@ absl::Status RemoteBackend::Create(const session::SessionConfig& config) {
   }
   created_ = true;
   map_config_ = config.map;
-  if (std::optional<std::string> field = server::FirstDifference(
+  if (std::optional<std::string> field = convert::FirstDifference(
           request.config(), response->vehicle().config())) {
     return absl::FailedPreconditionError(
         absl::StrCat(what,
@@ -129,7 +129,7 @@ absl::Status RemoteBackend::UpdateMap(const map::DepthImageView& image,
   api::UpdateMapRequest request;
   request.set_vehicle_id(vehicle_id_);
   request.set_stamp_s(stamp_s);
-  *request.mutable_depth_image() = server::ToProto(image, T_world_camera);
+  *request.mutable_depth_image() = convert::ToProto(image, T_world_camera);
   absl::StatusOr<api::UpdateMapResponse> response =
       client_.UpdateMap(request, Call());
   return Annotate(response.status(),
@@ -141,8 +141,8 @@ absl::StatusOr<PlanAttempt> RemoteBackend::PlanInitial(
   if (absl::Status s = CheckOpen(); !s.ok()) return s;
   api::PlanInitialRequest request;
   request.set_vehicle_id(vehicle_id_);
-  *request.mutable_state() = server::ToProto(state);
-  *request.mutable_goal_m() = server::ToProto(goal_world);
+  *request.mutable_state() = convert::ToProto(state);
+  *request.mutable_goal_m() = convert::ToProto(goal_world);
   absl::StatusOr<api::PlanInitialResponse> response =
       client_.PlanInitial(request, Call());
   const std::string what = absl::StrCat("PlanInitial at ", state.stamp_s, " s");
@@ -175,7 +175,7 @@ absl::StatusOr<BackendStep> RemoteBackend::Step(
   if (absl::Status s = CheckOpen(); !s.ok()) return s;
   api::StepRequest request;
   request.set_vehicle_id(vehicle_id_);
-  *request.mutable_state() = server::ToProto(state);
+  *request.mutable_state() = convert::ToProto(state);
   absl::StatusOr<api::StepResponse> response = client_.Step(request, Call());
   const std::string what = absl::StrCat("Step at ", state.stamp_s, " s");
   if (!response.ok()) return Annotate(response.status(), what);
@@ -183,13 +183,13 @@ absl::StatusOr<BackendStep> RemoteBackend::Step(
   BackendStep out;
   bool created = false;
   for (const api::Decision& d : response->decisions()) {
-    out.decisions.push_back(server::FromProto(d));
+    out.decisions.push_back(convert::FromProto(d));
     created |=
         out.decisions.back().kind == session::DecisionKind::kCandidatesCreated;
   }
   if (created && response->has_candidates()) {
     absl::StatusOr<occlusion::CandidateSet> set =
-        server::FromProto(response->candidates(), "candidates");
+        convert::FromProto(response->candidates(), "candidates");
     if (!set.ok()) {
       return absl::InternalError(
           absl::StrCat(what, ": the server sent a malformed candidate set: ",
@@ -213,7 +213,7 @@ absl::Status RemoteBackend::SetActive(const api::Trajectory& wire) {
     return absl::OkStatus();
   }
   absl::StatusOr<trajectory::PiecewiseTrajectory> trajectory =
-      server::FromProto(wire, "trajectory");
+      convert::FromProto(wire, "trajectory");
   if (!trajectory.ok()) {
     return absl::InternalError(
         absl::StrCat("the server sent a malformed trajectory: ",
@@ -242,7 +242,7 @@ absl::StatusOr<session::SessionCounters> RemoteBackend::Counters() {
   if (!vehicle.ok()) {
     return Annotate(vehicle.status(), absl::StrCat("GetVehicle ", vehicle_id_));
   }
-  return server::FromProto(vehicle->status().counters());
+  return convert::FromProto(vehicle->status().counters());
 }
 
 absl::StatusOr<std::vector<session::DecisionRecord>>
@@ -258,7 +258,7 @@ RemoteBackend::LastDecisions(int max_count) {
     return Annotate(vehicle.status(), absl::StrCat("GetVehicle ", vehicle_id_));
   }
   for (const api::Decision& d : vehicle->history()) {
-    out.push_back(server::FromProto(d));
+    out.push_back(convert::FromProto(d));
   }
   return out;
 }

@@ -23,8 +23,8 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
 #include "absl/strings/strip.h"
+#include "convert/convert.h"
 #include "google/protobuf/util/json_util.h"
-#include "server/convert.h"
 
 // The map is stored with OccupancyMap::ToOtBytes / FromOtBytes (bytes in
 // memory: checksummed, and no file I/O under the vehicle's lock). The .ot
@@ -40,6 +40,14 @@
 // would have been.
 
 namespace blindspot::server {
+
+// The wire conversions (convert/convert.h).
+using convert::FrameLimits;
+using convert::FromProto;
+using convert::OwnedSensorFrame;
+using convert::ToProto;
+using convert::ToSensorFrame;
+using convert::ToSessionConfig;
 namespace {
 
 namespace fs = std::filesystem;

@@ -11,10 +11,22 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
-#include "server/convert.h"
+#include "convert/convert.h"
 #include "server/status_convert.h"
 
 namespace blindspot::server {
+
+// The wire conversions (convert/convert.h).
+using convert::CheckSampleInterval;
+using convert::FirstDifference;
+using convert::FirstMapField;
+using convert::FrameLimits;
+using convert::FromProto;
+using convert::OwnedSensorFrame;
+using convert::StatusOf;
+using convert::ToProto;
+using convert::ToSensorFrame;
+using convert::ToSessionConfig;
 namespace {
 
 #define BLINDSPOT_RETURN_IF_ERROR(expr)       \

@@ -24,7 +24,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/clock.h"
-#include "server/convert.h"
+#include "convert/convert.h"
 #include "server/metrics.h"
 #include "server/metrics_http.h"
 #include "server/planner_service.h"
@@ -37,6 +37,9 @@
 #endif
 
 namespace blindspot::server {
+
+// The wire conversions (convert/convert.h).
+using convert::ToSessionConfig;
 namespace {
 
 constexpr char kServiceName[] = "blindspot.v1.PlannerService";

@@ -55,7 +55,7 @@ blindspot_add_test(flight_test
   LIBS blindspot_sim)
 
 # Service-side suites, one file per area (each owned by its module).
-include(${CMAKE_CURRENT_SOURCE_DIR}/server/convert_tests.cmake OPTIONAL)
+include(${CMAKE_CURRENT_SOURCE_DIR}/convert/convert_tests.cmake OPTIONAL)
 include(${CMAKE_CURRENT_SOURCE_DIR}/server/server_tests.cmake OPTIONAL)
 include(${CMAKE_CURRENT_SOURCE_DIR}/server/persistence_tests.cmake OPTIONAL)
 include(${CMAKE_CURRENT_SOURCE_DIR}/server/metrics_tests.cmake OPTIONAL)

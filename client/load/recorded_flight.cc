@@ -13,7 +13,7 @@
 #include "core/sim/flight.h"
 #include "core/sim/scenario.h"
 #include "core/sim/session_backend.h"
-#include "server/convert.h"
+#include "convert/convert.h"
 
 namespace blindspot::load {
 namespace {
@@ -71,7 +71,7 @@ class RecordingBackend : public sim::PlannerBackend {
       : depth_uint16_mm_(depth_uint16_mm), out_(out) {}
 
   absl::Status Create(const session::SessionConfig& config) override {
-    out_->config = server::ToProto(config);
+    out_->config = convert::ToProto(config);
     return inner_.Create(config);
   }
   absl::Status UpdateMap(const map::DepthImageView& image,
@@ -85,7 +85,7 @@ class RecordingBackend : public sim::PlannerBackend {
     }
     out_->map_cpu_ms.push_back(ThreadCpuMs() - cpu0);
     out_->frames.push_back(
-        {stamp_s, server::ToProto(wire.view, T_world_camera)});
+        {stamp_s, convert::ToProto(wire.view, T_world_camera)});
     out_->end_t_s = std::max(out_->end_t_s, stamp_s);
     return absl::OkStatus();
   }
@@ -97,7 +97,7 @@ class RecordingBackend : public sim::PlannerBackend {
     if (plan.ok()) {
       initial_status_ = plan->planner_status;
       if (plan->planner_status.ok()) {
-        out_->states.push_back({state.stamp_s, server::ToProto(state)});
+        out_->states.push_back({state.stamp_s, convert::ToProto(state)});
       }
     }
     return plan;
@@ -108,7 +108,7 @@ class RecordingBackend : public sim::PlannerBackend {
     absl::StatusOr<sim::BackendStep> step = inner_.Step(state);
     out_->step_cpu_ms.push_back(ThreadCpuMs() - cpu0);
     if (!step.ok()) return step;
-    out_->states.push_back({state.stamp_s, server::ToProto(state)});
+    out_->states.push_back({state.stamp_s, convert::ToProto(state)});
     out_->end_t_s = std::max(out_->end_t_s, state.stamp_s);
     return step;
   }
@@ -184,7 +184,7 @@ absl::StatusOr<RecordedFlight> RecordFlight(const sim::v1::Scenario& scenario,
 
   RecordedFlight out;
   out.seed = seed;
-  out.goal_m = server::ToProto(sim::ToEigen(scenario.goal()));
+  out.goal_m = convert::ToProto(sim::ToEigen(scenario.goal()));
   RecordingBackend backend(options.depth_uint16_mm, &out);
   absl::StatusOr<sim::TrialResult> trial =
       sim::FlyTrial(flown, world, flight_options, seed, backend);

@@ -19,7 +19,7 @@
 #include "core/session/vehicle_session.h"
 #include "core/sim/scenario.h"
 #include "core/sim/world.h"
-#include "server/convert.h"
+#include "convert/convert.h"
 
 namespace blindspot {
 namespace {
@@ -34,16 +34,16 @@ struct Replayed {
 Replayed Replay(const load::RecordedFlight& flight, const sim::World& world,
                 map::DepthIntegration integration) {
   absl::StatusOr<session::SessionConfig> config =
-      server::ToSessionConfig(flight.config, session::SessionConfig{});
+      convert::ToSessionConfig(flight.config, session::SessionConfig{});
   EXPECT_TRUE(config.ok()) << config.status();
   config->map.depth_integration = integration;
   auto session = session::VehicleSession::Create(*config);
   EXPECT_TRUE(session.ok()) << session.status();
   Replayed out;
   for (const load::RecordedFrame& f : flight.frames) {
-    server::OwnedSensorFrame frame;
+    convert::OwnedSensorFrame frame;
     EXPECT_TRUE(
-        server::ToSensorFrame(f.image, server::FrameLimits{}, &frame).ok());
+        convert::ToSensorFrame(f.image, convert::FrameLimits{}, &frame).ok());
     auto result = (*session)->UpdateMap(frame.frame(), f.t_s);
     EXPECT_TRUE(result.ok()) << result.status();
     if (result.ok()) out.frustum_cells += result->stats.frustum_cells;

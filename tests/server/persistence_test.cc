@@ -24,10 +24,16 @@
 #include "absl/time/clock.h"
 #include "google/protobuf/util/json_util.h"
 #include "google/protobuf/util/message_differencer.h"
-#include "server/convert.h"
+#include "convert/convert.h"
 #include "tests/session/wall_world.h"
 
 namespace blindspot::server {
+
+// The wire conversions (convert/convert.h).
+using convert::ToProto;
+using convert::ToSensorFrame;
+using convert::FrameLimits;
+using convert::OwnedSensorFrame;
 namespace {
 
 namespace fs = std::filesystem;

@@ -1,9 +1,9 @@
-// Tests of the wire <-> core conversions (server/convert.h). Expected values
+// Tests of the wire <-> core conversions (convert/convert.h). Expected values
 // come from the API's documentation (types.proto: paper defaults, packing,
 // byte order, google.rpc codes) or from the test's own inputs, never from
 // the code under test. Wire fields are read and written by path through
 // protobuf reflection, independently of the conversion code.
-#include "server/convert.h"
+#include "convert/convert.h"
 
 #include <gmock/gmock.h>
 #include <google/protobuf/descriptor.h>
@@ -26,7 +26,7 @@
 #include "core/trajectory/polynomial7.h"
 #include "core/trajectory/uniform_bspline.h"
 
-namespace blindspot::server {
+namespace blindspot::convert {
 namespace {
 
 using Eigen::Vector3d;
@@ -1896,5 +1896,69 @@ TEST(StatusTest, FreshAndPlannedSessions) {
   EXPECT_EQ(reached.last_stamp_s(), 11.0);
 }
 
+// Every value the wire enum defines (but UNSPECIFIED, where it is not a
+// value) converts to the core and back to itself, so a value added to the
+// proto without its pair in the table fails here; a number the enum does
+// not define is InvalidArgument naming the field, the number and the enum.
+template <typename Wire>
+void ExpectEveryWireValueRoundTrips(bool unspecified_is_a_value) {
+  const google::protobuf::EnumDescriptor* d =
+      google::protobuf::GetEnumDescriptor<Wire>();
+  SCOPED_TRACE(d->name());
+  for (int i = 0; i < d->value_count(); ++i) {
+    const Wire w = static_cast<Wire>(d->value(i)->number());
+    if (w == 0 && !unspecified_is_a_value) {
+      EXPECT_EQ(FromProto(w, "f").status().code(),
+                absl::StatusCode::kInvalidArgument);
+      continue;
+    }
+    auto core = FromProto(w, "f");
+    ASSERT_TRUE(core.ok()) << d->value(i)->name() << ": " << core.status();
+    EXPECT_EQ(ToProto(*core), w) << d->value(i)->name();
+  }
+  auto bad = FromProto(static_cast<Wire>(97), "x.y");
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(bad.status().message()),
+              ::testing::StartsWith("x.y 97 is not a " + d->name()));
+}
+
+TEST(EnumTest, EveryWireValueRoundTripsAndUnknownNumbersNameTheField) {
+  ExpectEveryWireValueRoundTrips<v1::OcclusionClass>(false);
+  ExpectEveryWireValueRoundTrips<v1::DetectionReason>(false);
+  ExpectEveryWireValueRoundTrips<v1::CandidateState>(false);
+  ExpectEveryWireValueRoundTrips<v1::DropReason>(true);  // NONE is 0
+  ExpectEveryWireValueRoundTrips<v1::DecisionKind>(false);
+  ExpectEveryWireValueRoundTrips<v1::SwitchKind>(false);
+  // PlannerMode: UNSPECIFIED is the framework (the default mode).
+  EXPECT_EQ(*FromProto(v1::PLANNER_MODE_UNSPECIFIED, "mode"),
+            session::PlannerMode::kFramework);
+  for (v1::PlannerMode m :
+       {v1::PLANNER_MODE_FRAMEWORK, v1::PLANNER_MODE_OPTIMISTIC,
+        v1::PLANNER_MODE_CONSERVATIVE}) {
+    EXPECT_EQ(ToProto(*FromProto(m, "mode")), m);
+  }
+}
+
+TEST(EnumTest, ConfigEnumsRoundTripAndABadNumberNamesItsPath) {
+  for (v1::InitialPlannerKind k :
+       {v1::INITIAL_PLANNER_GUIDED, v1::INITIAL_PLANNER_EGO}) {
+    v1::VehicleConfig w;
+    w.set_mode(v1::PLANNER_MODE_OPTIMISTIC);
+    w.set_initial_planner(k);
+    absl::StatusOr<session::SessionConfig> c =
+        ToSessionConfig(w, session::SessionConfig{});
+    ASSERT_TRUE(c.ok()) << c.status();
+    EXPECT_EQ(ToProto(*c).initial_planner(), k);
+  }
+  v1::VehicleConfig w;
+  w.set_mode(static_cast<v1::PlannerMode>(7));
+  absl::StatusOr<session::SessionConfig> c =
+      ToSessionConfig(w, session::SessionConfig{});
+  EXPECT_EQ(c.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(c.status().message()),
+              ::testing::StartsWith("config.mode 7 is not a PlannerMode (one "
+                                    "of PLANNER_MODE_FRAMEWORK"));
+}
+
 }  // namespace
-}  // namespace blindspot::server
+}  // namespace blindspot::convert

@@ -22,8 +22,8 @@
 //   session->UpdateMap(frame.frame(), request.stamp_s());
 //
 // Thread safety: pure functions.
-#ifndef BLINDSPOT_SERVER_CONVERT_H_
-#define BLINDSPOT_SERVER_CONVERT_H_
+#ifndef BLINDSPOT_CONVERT_CONVERT_H_
+#define BLINDSPOT_CONVERT_CONVERT_H_
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
@@ -42,7 +42,7 @@
 #include "core/session/vehicle_session.h"
 #include "core/trajectory/piecewise_trajectory.h"
 
-namespace blindspot::server {
+namespace blindspot::convert {
 
 // ------------------------------------------------------------------ config
 
@@ -216,6 +216,6 @@ absl::StatusOr<occlusion::DropReason> FromProto(v1::DropReason reason,
 // candidate set: O(size of both).
 v1::VehicleStatus StatusOf(const session::VehicleSession& session);
 
-}  // namespace blindspot::server
+}  // namespace blindspot::convert
 
-#endif  // BLINDSPOT_SERVER_CONVERT_H_
+#endif  // BLINDSPOT_CONVERT_CONVERT_H_

@@ -1,13 +1,15 @@
-#include "server/convert.h"
+#include "convert/convert.h"
 
 #include <google/protobuf/descriptor.h>
 #include <google/protobuf/message.h>
 
 #include <algorithm>
+#include <array>
 #include <climits>
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <string>
 #include <utility>
 #include <variant>
 
@@ -15,8 +17,127 @@
 #include "absl/strings/string_view.h"
 #include "core/map/pose_wire.h"
 
-namespace blindspot::server {
+namespace blindspot::convert {
 namespace {
+
+// ------------------------------------------------------------ enum tables
+
+// Each enum's wire <-> core mapping is listed once, as pairs; both
+// directions read it. A wire value without a pair (UNSPECIFIED where it is
+// not a value, or a number the enum does not define) is InvalidArgument
+// naming the field, the number and the values the wire defines.
+template <typename Core, typename Wire, size_t N>
+using EnumPairs = std::array<std::pair<Core, Wire>, N>;
+
+template <typename Core, typename Wire, size_t N>
+Wire WireOf(const EnumPairs<Core, Wire, N>& pairs, Core c, Wire fallback) {
+  for (const auto& [core, wire] : pairs) {
+    if (core == c) return wire;
+  }
+  return fallback;
+}
+
+template <typename Core, typename Wire, size_t N>
+absl::StatusOr<Core> CoreOf(const EnumPairs<Core, Wire, N>& pairs, Wire w,
+                            absl::string_view field) {
+  for (const auto& [core, wire] : pairs) {
+    if (wire == w) return core;
+  }
+  const google::protobuf::EnumDescriptor* d =
+      google::protobuf::GetEnumDescriptor<Wire>();
+  std::string values;
+  for (const auto& [core, wire] : pairs) {
+    const google::protobuf::EnumValueDescriptor* v =
+        d->FindValueByNumber(static_cast<int>(wire));
+    absl::StrAppend(&values, values.empty() ? "" : ", ",
+                    v != nullptr ? v->name() : std::to_string(wire));
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat(field, " ", static_cast<int>(w), " is not a ", d->name(),
+                   " (one of ", values, ")"));
+}
+
+constexpr EnumPairs<session::PlannerMode, v1::PlannerMode, 3> kPlannerModes{{
+    {session::PlannerMode::kFramework, v1::PLANNER_MODE_FRAMEWORK},
+    {session::PlannerMode::kOptimistic, v1::PLANNER_MODE_OPTIMISTIC},
+    {session::PlannerMode::kConservative, v1::PLANNER_MODE_CONSERVATIVE},
+}};
+constexpr EnumPairs<session::InitialPlannerKind, v1::InitialPlannerKind, 2>
+    kInitialPlanners{{
+        {session::InitialPlannerKind::kGuided, v1::INITIAL_PLANNER_GUIDED},
+        {session::InitialPlannerKind::kEgo, v1::INITIAL_PLANNER_EGO},
+    }};
+constexpr EnumPairs<map::DepthIntegration, v1::DepthIntegration, 2>
+    kDepthIntegrations{{
+        {map::DepthIntegration::kRaycast, v1::DEPTH_INTEGRATION_RAYCAST},
+        {map::DepthIntegration::kProjective, v1::DEPTH_INTEGRATION_PROJECTIVE},
+    }};
+constexpr EnumPairs<occlusion::OcclusionClass, v1::OcclusionClass, 3>
+    kOcclusionClasses{{
+        {occlusion::OcclusionClass::kFree, v1::OCCLUSION_CLASS_FREE},
+        {occlusion::OcclusionClass::kPartial, v1::OCCLUSION_CLASS_PARTIAL},
+        {occlusion::OcclusionClass::kFull, v1::OCCLUSION_CLASS_FULL},
+    }};
+constexpr EnumPairs<occlusion::DetectionReason, v1::DetectionReason, 9>
+    kDetectionReasons{{
+        {occlusion::DetectionReason::kNoUnknownAhead,
+         v1::DETECTION_REASON_NO_UNKNOWN_AHEAD},
+        {occlusion::DetectionReason::kGoalLineClear,
+         v1::DETECTION_REASON_GOAL_LINE_CLEAR},
+        {occlusion::DetectionReason::kPartialDetected,
+         v1::DETECTION_REASON_PARTIAL_DETECTED},
+        {occlusion::DetectionReason::kMildCurvature,
+         v1::DETECTION_REASON_MILD_CURVATURE},
+        {occlusion::DetectionReason::kTangentNeverDiverges,
+         v1::DETECTION_REASON_TANGENT_NEVER_DIVERGES},
+        {occlusion::DetectionReason::kFullDetected,
+         v1::DETECTION_REASON_FULL_DETECTED},
+        {occlusion::DetectionReason::kDirectionMismatch,
+         v1::DETECTION_REASON_DIRECTION_MISMATCH},
+        {occlusion::DetectionReason::kObstacleSmall,
+         v1::DETECTION_REASON_OBSTACLE_SMALL},
+        {occlusion::DetectionReason::kNoBoundary,
+         v1::DETECTION_REASON_NO_BOUNDARY},
+    }};
+constexpr EnumPairs<occlusion::CandidateState, v1::CandidateState, 4>
+    kCandidateStates{{
+        {occlusion::CandidateState::kLive, v1::CANDIDATE_STATE_LIVE},
+        {occlusion::CandidateState::kPrimary, v1::CANDIDATE_STATE_PRIMARY},
+        {occlusion::CandidateState::kSecondary, v1::CANDIDATE_STATE_SECONDARY},
+        {occlusion::CandidateState::kDropped, v1::CANDIDATE_STATE_DROPPED},
+    }};
+// DropReason has no UNSPECIFIED: NONE is 0 on both sides.
+constexpr EnumPairs<occlusion::DropReason, v1::DropReason, 5> kDropReasons{{
+    {occlusion::DropReason::kNone, v1::DROP_REASON_NONE},
+    {occlusion::DropReason::kOutOfBounds, v1::DROP_REASON_OUT_OF_BOUNDS},
+    {occlusion::DropReason::kAboveAltitude, v1::DROP_REASON_ABOVE_ALTITUDE},
+    {occlusion::DropReason::kCollision, v1::DROP_REASON_COLLISION},
+    {occlusion::DropReason::kNoBrakingRoom, v1::DROP_REASON_NO_BRAKING_ROOM},
+}};
+constexpr EnumPairs<session::DecisionKind, v1::DecisionKind, 10> kDecisionKinds{
+    {
+        {session::DecisionKind::kPlanInitial, v1::DECISION_KIND_PLAN_INITIAL},
+        {session::DecisionKind::kReplanCollision,
+         v1::DECISION_KIND_REPLAN_COLLISION},
+        {session::DecisionKind::kReplanPeriodic,
+         v1::DECISION_KIND_REPLAN_PERIODIC},
+        {session::DecisionKind::kReplanFallback,
+         v1::DECISION_KIND_REPLAN_FALLBACK},
+        {session::DecisionKind::kReplanFailed, v1::DECISION_KIND_REPLAN_FAILED},
+        {session::DecisionKind::kEmergencyStop,
+         v1::DECISION_KIND_EMERGENCY_STOP},
+        {session::DecisionKind::kCandidatesCreated,
+         v1::DECISION_KIND_CANDIDATES_CREATED},
+        {session::DecisionKind::kSwitch, v1::DECISION_KIND_SWITCH},
+        {session::DecisionKind::kDiscard, v1::DECISION_KIND_DISCARD},
+        {session::DecisionKind::kGoalReached, v1::DECISION_KIND_GOAL_REACHED},
+    }};
+constexpr EnumPairs<occlusion::SwitchKind, v1::SwitchKind, 4> kSwitchKinds{{
+    {occlusion::SwitchKind::kKeep, v1::SWITCH_KIND_KEEP},
+    {occlusion::SwitchKind::kSwitch, v1::SWITCH_KIND_SWITCH},
+    {occlusion::SwitchKind::kDiscard, v1::SWITCH_KIND_DISCARD},
+    {occlusion::SwitchKind::kNoCandidate, v1::SWITCH_KIND_NO_CANDIDATE},
+}};
 
 using Eigen::Vector3d;
 using trajectory::PiecewiseTrajectory;
@@ -395,36 +516,18 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
   session::SessionConfig c = defaults;
   ConfigApplier a;
 
-  switch (config.mode()) {
-    case v1::PLANNER_MODE_UNSPECIFIED:
-      break;
-    case v1::PLANNER_MODE_FRAMEWORK:
-      c.mode = session::PlannerMode::kFramework;
-      break;
-    case v1::PLANNER_MODE_OPTIMISTIC:
-      c.mode = session::PlannerMode::kOptimistic;
-      break;
-    case v1::PLANNER_MODE_CONSERVATIVE:
-      c.mode = session::PlannerMode::kConservative;
-      break;
-    default:
-      return absl::InvalidArgumentError(
-          absl::StrCat("config.mode ", static_cast<int>(config.mode()),
-                       " is not a PlannerMode"));
+  // UNSPECIFIED keeps the base's value.
+  if (config.mode() != v1::PLANNER_MODE_UNSPECIFIED) {
+    absl::StatusOr<session::PlannerMode> mode =
+        CoreOf(kPlannerModes, config.mode(), "config.mode");
+    if (!mode.ok()) return mode.status();
+    c.mode = *mode;
   }
-  switch (config.initial_planner()) {
-    case v1::INITIAL_PLANNER_UNSPECIFIED:
-      break;
-    case v1::INITIAL_PLANNER_EGO:
-      c.initial_planner = session::InitialPlannerKind::kEgo;
-      break;
-    case v1::INITIAL_PLANNER_GUIDED:
-      c.initial_planner = session::InitialPlannerKind::kGuided;
-      break;
-    default:
-      return absl::InvalidArgumentError(absl::StrCat(
-          "config.initial_planner ", static_cast<int>(config.initial_planner()),
-          " is not an InitialPlannerKind"));
+  if (config.initial_planner() != v1::INITIAL_PLANNER_UNSPECIFIED) {
+    absl::StatusOr<session::InitialPlannerKind> kind = CoreOf(
+        kInitialPlanners, config.initial_planner(), "config.initial_planner");
+    if (!kind.ok()) return kind.status();
+    c.initial_planner = *kind;
   }
   // Not on the wire: the mode decides it, as VehicleSession::Create does
   // (and the conservative mode plans with the guided planner).
@@ -453,20 +556,15 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
     BLINDSPOT_APPLY(a, m, "map", depth_noise_std_m, &mc.depth_noise_std_m);
     BLINDSPOT_APPLY(a, m, "map", depth_noise_quadratic_per_m,
                     &mc.depth_noise_quadratic_per_m);
-    switch (m.depth_integration()) {
-      case v1::DEPTH_INTEGRATION_UNSPECIFIED:
-        break;
-      case v1::DEPTH_INTEGRATION_RAYCAST:
-        mc.depth_integration = map::DepthIntegration::kRaycast;
-        break;
-      case v1::DEPTH_INTEGRATION_PROJECTIVE:
-        mc.depth_integration = map::DepthIntegration::kProjective;
-        break;
-      default:
-        a.Fail(absl::InvalidArgumentError(
-            absl::StrCat("config.map.depth_integration ",
-                         static_cast<int>(m.depth_integration()),
-                         " is not a DepthIntegration")));
+    if (m.depth_integration() != v1::DEPTH_INTEGRATION_UNSPECIFIED) {
+      absl::StatusOr<map::DepthIntegration> d =
+          CoreOf(kDepthIntegrations, m.depth_integration(),
+                 "config.map.depth_integration");
+      if (d.ok()) {
+        mc.depth_integration = *d;
+      } else {
+        a.Fail(d.status());
+      }
     }
     if (a.status().ok() && m.has_window_size_m()) {
       absl::StatusOr<Vector3d> size =
@@ -644,10 +742,8 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
 v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   v1::VehicleConfig out;
   out.set_mode(ToProto(c.mode));
-  out.set_initial_planner(c.initial_planner ==
-                                  session::InitialPlannerKind::kGuided
-                              ? v1::INITIAL_PLANNER_GUIDED
-                              : v1::INITIAL_PLANNER_EGO);
+  out.set_initial_planner(WireOf(kInitialPlanners, c.initial_planner,
+                                 v1::INITIAL_PLANNER_UNSPECIFIED));
 
   v1::MapConfig* m = out.mutable_map();
   m->set_resolution_m(c.map.resolution_m);
@@ -662,10 +758,8 @@ v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   m->set_free_ray_stop_after_seen_cells(c.map.free_ray_stop_after_seen_cells);
   m->set_deferred_write_back_cells_per_insert(
       c.map.deferred_write_back_cells_per_insert);
-  m->set_depth_integration(c.map.depth_integration ==
-                                   map::DepthIntegration::kRaycast
-                               ? v1::DEPTH_INTEGRATION_RAYCAST
-                               : v1::DEPTH_INTEGRATION_PROJECTIVE);
+  m->set_depth_integration(WireOf(kDepthIntegrations, c.map.depth_integration,
+                                  v1::DEPTH_INTEGRATION_UNSPECIFIED));
   m->set_depth_noise_std_m(c.map.depth_noise_std_m);
   m->set_depth_noise_quadratic_per_m(c.map.depth_noise_quadratic_per_m);
   v1::Box* box = m->mutable_bounds_m();
@@ -1544,277 +1638,62 @@ session::SessionCounters FromProto(const v1::SessionCounters& c) {
 // ------------------------------------------------------------------- enums
 
 v1::PlannerMode ToProto(session::PlannerMode mode) {
-  switch (mode) {
-    case session::PlannerMode::kFramework:
-      return v1::PLANNER_MODE_FRAMEWORK;
-    case session::PlannerMode::kOptimistic:
-      return v1::PLANNER_MODE_OPTIMISTIC;
-    case session::PlannerMode::kConservative:
-      return v1::PLANNER_MODE_CONSERVATIVE;
-  }
-  return v1::PLANNER_MODE_UNSPECIFIED;
+  return WireOf(kPlannerModes, mode, v1::PLANNER_MODE_UNSPECIFIED);
 }
-
 absl::StatusOr<session::PlannerMode> FromProto(v1::PlannerMode mode,
                                                const std::string& field) {
-  switch (mode) {
-    case v1::PLANNER_MODE_UNSPECIFIED:
-    case v1::PLANNER_MODE_FRAMEWORK:
-      return session::PlannerMode::kFramework;
-    case v1::PLANNER_MODE_OPTIMISTIC:
-      return session::PlannerMode::kOptimistic;
-    case v1::PLANNER_MODE_CONSERVATIVE:
-      return session::PlannerMode::kConservative;
-    default:
-      break;
+  if (mode == v1::PLANNER_MODE_UNSPECIFIED) {
+    return session::PlannerMode::kFramework;
   }
-  return absl::InvalidArgumentError(absl::StrCat(
-      field, " ", static_cast<int>(mode), " is not a PlannerMode"));
+  return CoreOf(kPlannerModes, mode, field);
 }
 
 v1::OcclusionClass ToProto(occlusion::OcclusionClass c) {
-  switch (c) {
-    case occlusion::OcclusionClass::kFree:
-      return v1::OCCLUSION_CLASS_FREE;
-    case occlusion::OcclusionClass::kPartial:
-      return v1::OCCLUSION_CLASS_PARTIAL;
-    case occlusion::OcclusionClass::kFull:
-      return v1::OCCLUSION_CLASS_FULL;
-  }
-  return v1::OCCLUSION_CLASS_UNSPECIFIED;
+  return WireOf(kOcclusionClasses, c, v1::OCCLUSION_CLASS_UNSPECIFIED);
 }
-
 absl::StatusOr<occlusion::OcclusionClass> FromProto(v1::OcclusionClass c,
                                                     const std::string& field) {
-  switch (c) {
-    case v1::OCCLUSION_CLASS_FREE:
-      return occlusion::OcclusionClass::kFree;
-    case v1::OCCLUSION_CLASS_PARTIAL:
-      return occlusion::OcclusionClass::kPartial;
-    case v1::OCCLUSION_CLASS_FULL:
-      return occlusion::OcclusionClass::kFull;
-    default:
-      break;
-  }
-  return absl::InvalidArgumentError(absl::StrCat(
-      field, " must be FREE, PARTIAL or FULL, got ", static_cast<int>(c)));
+  return CoreOf(kOcclusionClasses, c, field);
 }
 
 v1::DetectionReason ToProto(occlusion::DetectionReason r) {
-  using R = occlusion::DetectionReason;
-  switch (r) {
-    case R::kNoUnknownAhead:
-      return v1::DETECTION_REASON_NO_UNKNOWN_AHEAD;
-    case R::kGoalLineClear:
-      return v1::DETECTION_REASON_GOAL_LINE_CLEAR;
-    case R::kPartialDetected:
-      return v1::DETECTION_REASON_PARTIAL_DETECTED;
-    case R::kMildCurvature:
-      return v1::DETECTION_REASON_MILD_CURVATURE;
-    case R::kTangentNeverDiverges:
-      return v1::DETECTION_REASON_TANGENT_NEVER_DIVERGES;
-    case R::kFullDetected:
-      return v1::DETECTION_REASON_FULL_DETECTED;
-    case R::kDirectionMismatch:
-      return v1::DETECTION_REASON_DIRECTION_MISMATCH;
-    case R::kObstacleSmall:
-      return v1::DETECTION_REASON_OBSTACLE_SMALL;
-    case R::kNoBoundary:
-      return v1::DETECTION_REASON_NO_BOUNDARY;
-  }
-  return v1::DETECTION_REASON_UNSPECIFIED;
+  return WireOf(kDetectionReasons, r, v1::DETECTION_REASON_UNSPECIFIED);
 }
-
 absl::StatusOr<occlusion::DetectionReason> FromProto(v1::DetectionReason r,
                                                      const std::string& field) {
-  using R = occlusion::DetectionReason;
-  switch (r) {
-    case v1::DETECTION_REASON_NO_UNKNOWN_AHEAD:
-      return R::kNoUnknownAhead;
-    case v1::DETECTION_REASON_GOAL_LINE_CLEAR:
-      return R::kGoalLineClear;
-    case v1::DETECTION_REASON_PARTIAL_DETECTED:
-      return R::kPartialDetected;
-    case v1::DETECTION_REASON_MILD_CURVATURE:
-      return R::kMildCurvature;
-    case v1::DETECTION_REASON_TANGENT_NEVER_DIVERGES:
-      return R::kTangentNeverDiverges;
-    case v1::DETECTION_REASON_FULL_DETECTED:
-      return R::kFullDetected;
-    case v1::DETECTION_REASON_DIRECTION_MISMATCH:
-      return R::kDirectionMismatch;
-    case v1::DETECTION_REASON_OBSTACLE_SMALL:
-      return R::kObstacleSmall;
-    case v1::DETECTION_REASON_NO_BOUNDARY:
-      return R::kNoBoundary;
-    default:
-      break;
-  }
-  return absl::InvalidArgumentError(absl::StrCat(
-      field, " must be a DetectionReason other than UNSPECIFIED, got ",
-      static_cast<int>(r)));
+  return CoreOf(kDetectionReasons, r, field);
 }
 
 v1::CandidateState ToProto(occlusion::CandidateState s) {
-  switch (s) {
-    case occlusion::CandidateState::kLive:
-      return v1::CANDIDATE_STATE_LIVE;
-    case occlusion::CandidateState::kPrimary:
-      return v1::CANDIDATE_STATE_PRIMARY;
-    case occlusion::CandidateState::kSecondary:
-      return v1::CANDIDATE_STATE_SECONDARY;
-    case occlusion::CandidateState::kDropped:
-      return v1::CANDIDATE_STATE_DROPPED;
-  }
-  return v1::CANDIDATE_STATE_UNSPECIFIED;
+  return WireOf(kCandidateStates, s, v1::CANDIDATE_STATE_UNSPECIFIED);
 }
-
 absl::StatusOr<occlusion::CandidateState> FromProto(v1::CandidateState s,
                                                     const std::string& field) {
-  switch (s) {
-    case v1::CANDIDATE_STATE_LIVE:
-      return occlusion::CandidateState::kLive;
-    case v1::CANDIDATE_STATE_PRIMARY:
-      return occlusion::CandidateState::kPrimary;
-    case v1::CANDIDATE_STATE_SECONDARY:
-      return occlusion::CandidateState::kSecondary;
-    case v1::CANDIDATE_STATE_DROPPED:
-      return occlusion::CandidateState::kDropped;
-    default:
-      break;
-  }
-  return absl::InvalidArgumentError(
-      absl::StrCat(field, " must be LIVE, PRIMARY, SECONDARY or DROPPED, got ",
-                   static_cast<int>(s)));
+  return CoreOf(kCandidateStates, s, field);
 }
 
-// DropReason has no UNSPECIFIED: NONE is 0 on both sides.
 v1::DropReason ToProto(occlusion::DropReason r) {
-  switch (r) {
-    case occlusion::DropReason::kNone:
-      return v1::DROP_REASON_NONE;
-    case occlusion::DropReason::kOutOfBounds:
-      return v1::DROP_REASON_OUT_OF_BOUNDS;
-    case occlusion::DropReason::kAboveAltitude:
-      return v1::DROP_REASON_ABOVE_ALTITUDE;
-    case occlusion::DropReason::kCollision:
-      return v1::DROP_REASON_COLLISION;
-    case occlusion::DropReason::kNoBrakingRoom:
-      return v1::DROP_REASON_NO_BRAKING_ROOM;
-  }
-  return v1::DROP_REASON_NONE;
+  return WireOf(kDropReasons, r, v1::DROP_REASON_NONE);
 }
-
 absl::StatusOr<occlusion::DropReason> FromProto(v1::DropReason r,
                                                 const std::string& field) {
-  switch (r) {
-    case v1::DROP_REASON_NONE:
-      return occlusion::DropReason::kNone;
-    case v1::DROP_REASON_OUT_OF_BOUNDS:
-      return occlusion::DropReason::kOutOfBounds;
-    case v1::DROP_REASON_ABOVE_ALTITUDE:
-      return occlusion::DropReason::kAboveAltitude;
-    case v1::DROP_REASON_COLLISION:
-      return occlusion::DropReason::kCollision;
-    case v1::DROP_REASON_NO_BRAKING_ROOM:
-      return occlusion::DropReason::kNoBrakingRoom;
-    default:
-      break;
-  }
-  return absl::InvalidArgumentError(
-      absl::StrCat(field, " ", static_cast<int>(r), " is not a DropReason"));
+  return CoreOf(kDropReasons, r, field);
 }
 
 v1::DecisionKind ToProto(session::DecisionKind kind) {
-  using K = session::DecisionKind;
-  switch (kind) {
-    case K::kPlanInitial:
-      return v1::DECISION_KIND_PLAN_INITIAL;
-    case K::kReplanCollision:
-      return v1::DECISION_KIND_REPLAN_COLLISION;
-    case K::kReplanPeriodic:
-      return v1::DECISION_KIND_REPLAN_PERIODIC;
-    case K::kReplanFallback:
-      return v1::DECISION_KIND_REPLAN_FALLBACK;
-    case K::kReplanFailed:
-      return v1::DECISION_KIND_REPLAN_FAILED;
-    case K::kEmergencyStop:
-      return v1::DECISION_KIND_EMERGENCY_STOP;
-    case K::kCandidatesCreated:
-      return v1::DECISION_KIND_CANDIDATES_CREATED;
-    case K::kSwitch:
-      return v1::DECISION_KIND_SWITCH;
-    case K::kDiscard:
-      return v1::DECISION_KIND_DISCARD;
-    case K::kGoalReached:
-      return v1::DECISION_KIND_GOAL_REACHED;
-  }
-  return v1::DECISION_KIND_UNSPECIFIED;
+  return WireOf(kDecisionKinds, kind, v1::DECISION_KIND_UNSPECIFIED);
 }
-
 absl::StatusOr<session::DecisionKind> FromProto(v1::DecisionKind kind,
                                                 const std::string& field) {
-  using K = session::DecisionKind;
-  switch (kind) {
-    case v1::DECISION_KIND_PLAN_INITIAL:
-      return K::kPlanInitial;
-    case v1::DECISION_KIND_REPLAN_COLLISION:
-      return K::kReplanCollision;
-    case v1::DECISION_KIND_REPLAN_PERIODIC:
-      return K::kReplanPeriodic;
-    case v1::DECISION_KIND_REPLAN_FALLBACK:
-      return K::kReplanFallback;
-    case v1::DECISION_KIND_REPLAN_FAILED:
-      return K::kReplanFailed;
-    case v1::DECISION_KIND_EMERGENCY_STOP:
-      return K::kEmergencyStop;
-    case v1::DECISION_KIND_CANDIDATES_CREATED:
-      return K::kCandidatesCreated;
-    case v1::DECISION_KIND_SWITCH:
-      return K::kSwitch;
-    case v1::DECISION_KIND_DISCARD:
-      return K::kDiscard;
-    case v1::DECISION_KIND_GOAL_REACHED:
-      return K::kGoalReached;
-    default:
-      break;
-  }
-  return absl::InvalidArgumentError(absl::StrCat(
-      field, " must be a DecisionKind other than UNSPECIFIED, got ",
-      static_cast<int>(kind)));
+  return CoreOf(kDecisionKinds, kind, field);
 }
 
 v1::SwitchKind ToProto(occlusion::SwitchKind kind) {
-  switch (kind) {
-    case occlusion::SwitchKind::kKeep:
-      return v1::SWITCH_KIND_KEEP;
-    case occlusion::SwitchKind::kSwitch:
-      return v1::SWITCH_KIND_SWITCH;
-    case occlusion::SwitchKind::kDiscard:
-      return v1::SWITCH_KIND_DISCARD;
-    case occlusion::SwitchKind::kNoCandidate:
-      return v1::SWITCH_KIND_NO_CANDIDATE;
-  }
-  return v1::SWITCH_KIND_UNSPECIFIED;
+  return WireOf(kSwitchKinds, kind, v1::SWITCH_KIND_UNSPECIFIED);
 }
-
 absl::StatusOr<occlusion::SwitchKind> FromProto(v1::SwitchKind kind,
                                                 const std::string& field) {
-  switch (kind) {
-    case v1::SWITCH_KIND_KEEP:
-      return occlusion::SwitchKind::kKeep;
-    case v1::SWITCH_KIND_SWITCH:
-      return occlusion::SwitchKind::kSwitch;
-    case v1::SWITCH_KIND_DISCARD:
-      return occlusion::SwitchKind::kDiscard;
-    case v1::SWITCH_KIND_NO_CANDIDATE:
-      return occlusion::SwitchKind::kNoCandidate;
-    default:
-      break;
-  }
-  return absl::InvalidArgumentError(absl::StrCat(
-      field, " must be KEEP, SWITCH, DISCARD or NO_CANDIDATE, got ",
-      static_cast<int>(kind)));
+  return CoreOf(kSwitchKinds, kind, field);
 }
 
 // ------------------------------------------------------------------ status
@@ -1832,4 +1711,4 @@ v1::VehicleStatus StatusOf(const session::VehicleSession& session) {
   return out;
 }
 
-}  // namespace blindspot::server
+}  // namespace blindspot::convert
