@@ -26,7 +26,7 @@ find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(octomap CONFIG REQUIRED)
 find_package(absl CONFIG REQUIRED)
 find_package(Protobuf REQUIRED)
-# "Could NOT find c-ares" at configure time is harmless (BUILD-NOTES.md).
+# "Could NOT find c-ares" at configure time is harmless (docs/BUILD-NOTES.md).
 find_package(gRPC CONFIG REQUIRED)
 find_path(LBFGSPP_INCLUDE_DIR LBFGS.h REQUIRED)
 

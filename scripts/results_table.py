@@ -409,7 +409,7 @@ each scenario file), so compare orderings and ratios, not metres. Its
 baselines are EGO-Planner (our `EGO-Planner` column: the `ego` initial
 planner alone) and CPA-Planner (perception-aware; not reproduced); our
 `conservative` mode
-is the third baseline of ALGORITHM.md section 7. The paper reports 10/10
+is the third baseline of docs/METHOD.md section 7. The paper reports 10/10
 successes for its method on every route.
 
 Table 1 (partial occlusion), ATL in m / ART in ms:

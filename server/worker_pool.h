@@ -1,5 +1,5 @@
 // WorkerPool: the fixed set of threads that runs the service's planning
-// work, so that gRPC's callback threads only dispatch (BUILD-NOTES.md: the
+// work, so that gRPC's callback threads only dispatch (docs/BUILD-NOTES.md: the
 // callback handlers run on a small pool that must not block). A free worker
 // takes the oldest planning task (Priority::kPlanning: the calls whose
 // answer flies a vehicle, Step and the planning RPCs) before the oldest

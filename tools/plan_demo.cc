@@ -1,5 +1,5 @@
 // blindspot-plan: plans a trajectory through a scenario world with the
-// initial planner (ALGORITHM.md section 1) and prints it.
+// initial planner (docs/METHOD.md section 1) and prints it.
 //
 // The map is seeded from the scenario's ground truth (every cell in bounds
 // known: free, or occupied inside a box), so this shows the planner alone,

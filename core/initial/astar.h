@@ -1,5 +1,5 @@
 // AstarSearch: grid A* on the occupancy map's dense local window
-// (ALGORITHM.md section 1): 26-connected, octile distance heuristic,
+// (docs/METHOD.md section 1): 26-connected, octile distance heuristic,
 // inflated occupied cells blocked, unknown cells free by default
 // (optimistic, as EGO-Planner) or blocked (the conservative baseline).
 //
@@ -40,7 +40,7 @@ struct AstarConfig {
   // the result. Measured on BM_PlanInitial (docs/BENCHMARKS.md): 16.7k
   // expansions at 1.001, 512 at 2.0, same trajectory duration.
   double heuristic_weight = 2.0;
-  // Treat unknown cells as occupied (the conservative baseline, ALGORITHM.md
+  // Treat unknown cells as occupied (the conservative baseline, docs/METHOD.md
   // section 7).
   bool unknown_is_occupied = false;
   // Level-first search, metres: A* first searches only the altitudes

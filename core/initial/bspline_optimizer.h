@@ -1,6 +1,6 @@
 // BsplineOptimizer: refines a uniform cubic B-spline's control points by
 // minimizing J = lambda_s J_s + lambda_d J_d + lambda_c J_c with L-BFGS
-// (LBFGS++), ALGORITHM.md section 1:
+// (LBFGS++), docs/METHOD.md section 1:
 //   J_s  smoothness: sum |Q_{i+3} - 3 Q_{i+2} + 3 Q_{i+1} - Q_i|^2 (m^2),
 //        the squared jerk control points up to the constant dt^-6;
 //   J_d  feasibility: sum over velocity control points V_i and acceleration

@@ -255,7 +255,7 @@ absl::Status AstarBsplinePlanner::PlaceLocalGoal(const map::OccupancyMap& map,
                                                  InitialPlan* plan) const {
   // The A* target is the goal itself when it lies in the window, else the
   // last point of the straight line to it inside the window; the local goal
-  // is then the point planning_horizon_m along the A* path (ALGORITHM.md
+  // is then the point planning_horizon_m along the A* path (docs/METHOD.md
   // section 1: "the point of ... the previous global path at the horizon
   // distance", with A* on the window as the global path), so the horizon
   // follows corridors instead of cutting through their walls.

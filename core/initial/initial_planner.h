@@ -1,4 +1,4 @@
-// The initial planner (paper section 3.1, ALGORITHM.md section 1): A* on the
+// The initial planner (paper section 3.1, docs/METHOD.md section 1): A* on the
 // local window from the vehicle to the local goal, then a uniform cubic
 // B-spline refined for smoothness, feasibility and collision, re-timed when
 // the limits are exceeded. The occlusion framework needs only the
@@ -27,8 +27,8 @@
 //     knot spans of the start) is only re-timed, and its re-timings' limit
 //     ratios follow from the start state and the local goal alone: when
 //     they stay exceeded after max_time_reallocations the plan fails with
-//     kInfeasible before any collision check (ALGORITHM.md section 1, "re-time
-//     if the limits are exceeded"; the slow seeds, a fallback for
+//     kInfeasible before any collision check (docs/METHOD.md section 1,
+//     "re-time if the limits are exceeded"; the slow seeds, a fallback for
 //     collisions, are then not tried).
 //
 // Usage:
@@ -56,7 +56,7 @@ namespace blindspot::initial {
 struct InitialPlannerConfig {
   // Per-axis velocity limit, m/s (paper: 5 partial routes, 4 full).
   double max_speed_mps = 5.0;
-  // Per-axis acceleration limit, m/s^2 (ALGORITHM.md section 0: 4).
+  // Per-axis acceleration limit, m/s^2 (docs/METHOD.md section 0: 4).
   double max_accel_mps2 = 4.0;
   // Path length to the local goal when the goal is farther, metres
   // (EGO: 7.5).

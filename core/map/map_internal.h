@@ -156,7 +156,7 @@ inline CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
   return tree.isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
 }
 
-// 3D DDA (Amanatides & Woo 1987; ALGORITHM.md section 2: segment tests are
+// 3D DDA (Amanatides & Woo 1987; docs/METHOD.md section 2: segment tests are
 // voxel traversals) from point a in cell ca to point b in cell cb. Steps one
 // axis at a time, so consecutive cells share a face (no gaps). The number of
 // steps per axis is fixed in advance to |cb - ca|, so the walk always ends

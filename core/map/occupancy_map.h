@@ -71,7 +71,7 @@ const char* DepthIntegrationName(DepthIntegration integration);
 std::optional<DepthIntegration> ParseDepthIntegration(std::string_view text);
 
 struct OccupancyMapConfig {
-  // Voxel edge, metres (ALGORITHM.md section 0: 0.1 m).
+  // Voxel edge, metres (docs/METHOD.md section 0: 0.1 m).
   double resolution_m = 0.1;
   // Edge lengths of the dense local window, metres (x, y, z). Rounded up to
   // whole cells.

@@ -1,7 +1,7 @@
-// Candidate generation (ALGORITHM.md section 3, paper eqs. 4-10) and
+// Candidate generation (docs/METHOD.md section 3, paper eqs. 4-10) and
 // evaluation (section 4, eqs. 11, 13, 14).
 //
-// Choices where ALGORITHM.md is silent:
+// Choices where docs/METHOD.md is silent:
 //  - Candidate order: index k = j * (N_psi + 1) + i (vertical index j outer,
 //    horizontal index i inner), so candidates[k].i / .j give the angles.
 //  - With one sample in a direction (N = 0) its angle is 0 (straight ahead
@@ -78,7 +78,7 @@ double SampleTime(int64_t k, int64_t n, double duration, double dt) {
 }
 
 // Angle of sample `index` of `count` over [-half_angle, +half_angle], both
-// edges included (ALGORITHM.md section 3: N = count - 1, dsigma = 2 theta /
+// edges included (docs/METHOD.md section 3: N = count - 1, dsigma = 2 theta /
 // N); a single sample is at 0.
 double SampleAngle(int index, int count, double half_angle_rad) {
   if (count <= 1) return 0.0;
@@ -163,7 +163,7 @@ double ExplorationScore(const std::optional<Eigen::Vector3d>& v_exp,
   return 0.5 * (1.0 + cosine);
 }
 
-// Samples one candidate against the map with the set's rules (ALGORITHM.md
+// Samples one candidate against the map with the set's rules (docs/METHOD.md
 // section 4) and fills its state, t_u, f_t, f_s, J, d_ij and (FULL) f_e. The
 // total is left to the caller (f_g needs every candidate). Precondition: not
 // dropped.

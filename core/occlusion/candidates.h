@@ -1,5 +1,5 @@
 // Candidate trajectories into the unknown space (paper sections 3.3.1-3.3.2,
-// ALGORITHM.md section 3) and their evaluation (section 4).
+// docs/METHOD.md section 3) and their evaluation (section 4).
 //
 // Generation: from the state (p_e, v_e, a_e) of the active trajectory at
 // t_e, terminal points p_ij on a sphere of radius r (eq. 5) over the
@@ -59,7 +59,7 @@ enum class DropReason {
   kNoBrakingRoom,  // FULL rules: occupied sample without room to brake
 };
 
-// The score terms of one candidate (ALGORITHM.md section 4), all in [0, 1].
+// The score terms of one candidate (docs/METHOD.md section 4), all in [0, 1].
 struct CandidateScore {
   double t_u_s = 0.0;            // safety time (first unknown, end, or t_c,ij)
   double f_t = 0.0;              // safety t_u / T_d
@@ -114,7 +114,7 @@ struct CandidateSet {
   int num_in_state(CandidateState s) const;
 };
 
-// Generates the candidate set for a PARTIAL or FULL detection (ALGORITHM.md
+// Generates the candidate set for a PARTIAL or FULL detection (docs/METHOD.md
 // section 3). `heading_rad` is the sensor's yaw (the vehicle's reported
 // yaw, or the yaw of v_e when absent). InvalidArgument when `detection` is
 // FREE or lacks t_e / p_unk; FailedPrecondition when v_avg is zero (the
@@ -126,7 +126,7 @@ absl::StatusOr<CandidateSet> GenerateCandidates(
     std::optional<double> heading_rad, const OcclusionConfig& config);
 
 // (Re-)evaluates every candidate not dropped against the current map, with
-// the set's rules (ALGORITHM.md section 4), then applies the fallback to
+// the set's rules (docs/METHOD.md section 4), then applies the fallback to
 // the FULL rules when every PARTIAL candidate scores zero (computing v_exp
 // from p_cur, the set's goal and p_unk). Records map.revision().
 void EvaluateCandidates(const map::OccupancyMap& map,

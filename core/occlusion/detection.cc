@@ -1,9 +1,9 @@
 // Sensor occlusion detection: Algorithm 1 of the paper as restated in
-// /work/shared/ALGORITHM.md section 2 (lines 71-106 of that file), with the
+// /work/shared/docs/METHOD.md section 2 (lines 71-106 of that file), with the
 // braking-safe critical time of the full case from section 3 (eq. 12,
 // lines 110-120).
 //
-// Choices where ALGORITHM.md is silent (also listed in docs/):
+// Choices where docs/METHOD.md is silent (also listed in docs/):
 //  - Sample grids. FirstUnknownTime samples t_from + k dt (k = 0, 1, ...,
 //    each time computed as t_from + k * dt, never accumulated) and always
 //    Duration() itself last. t_from < 0 is taken as 0; t_from > Duration()
@@ -16,7 +16,7 @@
 //  - Both walks start at k = 0, i.e. t_i = t_unk. There d_i = 0 and the arc
 //    length is 0, so that sample never fires for phi_min > 0, a_max > 0.
 //  - Partial branch: only the first t_i with d_i > phi_min is tested
-//    against K_t (ALGORITHM.md lines 86-89). The mean curvature there is
+//    against K_t (docs/METHOD.md lines 86-89). The mean curvature there is
 //    recorded in mean_curvature_per_m whether it passes or not.
 //  - Tangent line L_ta at a rest point: when |v(t_unk)| < 1e-9 m/s the
 //    tangent direction is undefined; the direction of the chord from the
@@ -93,7 +93,7 @@ std::int64_t NumStepsBefore(double from, double to, double dt_s) {
   return steps > 0.0 ? static_cast<std::int64_t>(std::ceil(steps)) : 0;
 }
 
-// The backward walk of ALGORITHM.md lines 84 and 111: t_unk, t_unk - dt,
+// The backward walk of docs/METHOD.md lines 84 and 111: t_unk, t_unk - dt,
 // ..., while above t_cur, then t_cur. Sample k in [0, size()).
 class BackwardWalk {
  public:
@@ -166,7 +166,7 @@ double DistanceToTangent(const Eigen::Vector3d& p, const Eigen::Vector3d& p_unk,
   return (d - d.dot(u) * u).norm();
 }
 
-// Algorithm 1 lines 7-12 (ALGORITHM.md lines 83-90), filling `r`.
+// Algorithm 1 lines 7-12 (docs/METHOD.md lines 83-90), filling `r`.
 void ClassifyPartial(const Trajectory& traj, double t_cur,
                      const OcclusionConfig& config, OcclusionResult* r) {
   const double dt_s = config.arc_sampling_dt_s;
@@ -249,7 +249,7 @@ std::optional<double> FirstUnknownTime(const OccupancyMap& map,
                                        const Trajectory& traj, double t_from,
                                        double dt_s) {
   CheckStep(dt_s, "FirstUnknownTime");
-  // ALGORITHM.md line 73: walk along T from t_cur; the first sample time
+  // docs/METHOD.md line 73: walk along T from t_cur; the first sample time
   // whose cell is unknown.
   const double duration = traj.Duration();
   t_from = std::max(t_from, 0.0);
@@ -266,7 +266,7 @@ std::optional<ExplorationGeometry> ComputeExplorationGeometry(
     const OccupancyMap& map, const Eigen::Vector3d& p_cur,
     const Eigen::Vector3d& p_goal, const Eigen::Vector3d& p_unk,
     const OcclusionConfig& config) {
-  // Algorithm 1 line 15 (ALGORITHM.md line 92): the first occupied cell
+  // Algorithm 1 line 15 (docs/METHOD.md line 92): the first occupied cell
   // along L_cg from p_cur.
   const map::SegmentTraversal cg =
       map.TraverseSegment(p_cur, p_goal, OccupancyMap::kRaw);
@@ -280,7 +280,7 @@ std::optional<double> BrakingSafeCriticalTime(const Trajectory& traj,
                                               const OcclusionConfig& config) {
   const double dt_s = config.arc_sampling_dt_s;
   CheckStep(dt_s, "BrakingSafeCriticalTime");
-  // ALGORITHM.md lines 110-120, eq. 12: walking t_i from t_unk down to
+  // docs/METHOD.md lines 110-120, eq. 12: walking t_i from t_unk down to
   // t_cur, the first t_i with
   //   arclength(T, t_i, t_unk) > |v(t_i)|^2 / (2 a_max).
   // On the grid the arc length grows by one chord per step (the same sum
@@ -321,7 +321,7 @@ OcclusionResult ClassifyOcclusion(const OccupancyMap& map,
   // The walks run on the trajectory's own time axis.
   const double t_now = std::clamp(t_cur, 0.0, traj.Duration());
 
-  // ALGORITHM.md lines 73-75: the first unknown sample ahead; none ->
+  // docs/METHOD.md lines 73-75: the first unknown sample ahead; none ->
   // FREE and nothing else runs.
   r.t_unk = FirstUnknownTime(map, traj, t_cur, dt_s);
   if (!r.t_unk) {
@@ -330,7 +330,7 @@ OcclusionResult ClassifyOcclusion(const OccupancyMap& map,
   }
   r.p_unk = traj.Position(*r.t_unk);
 
-  // Lines 2-4 (ALGORITHM.md lines 79-80): no occupied cell on L_cg -> FREE.
+  // Lines 2-4 (docs/METHOD.md lines 79-80): no occupied cell on L_cg -> FREE.
   const map::SegmentTraversal cg =
       map.TraverseSegment(p_cur, p_goal, OccupancyMap::kRaw);
   if (!cg.first_occupied) {
@@ -338,7 +338,7 @@ OcclusionResult ClassifyOcclusion(const OccupancyMap& map,
     return r;
   }
 
-  // Lines 5-6 (ALGORITHM.md lines 81-82): an occupied cell on L_cu ->
+  // Lines 5-6 (docs/METHOD.md lines 81-82): an occupied cell on L_cu ->
   // partial branch.
   const map::SegmentTraversal cu =
       map.TraverseSegment(p_cur, *r.p_unk, OccupancyMap::kRaw);
@@ -347,7 +347,7 @@ OcclusionResult ClassifyOcclusion(const OccupancyMap& map,
     return r;
   }
 
-  // Lines 15-21 (ALGORITHM.md lines 91-99): full branch.
+  // Lines 15-21 (docs/METHOD.md lines 91-99): full branch.
   r.exploration = GeometryFromOccupied(
       map, p_cur, map.CenterOf(cg.first_occupied->cell), *r.p_unk, config);
   if (!r.exploration) {
@@ -364,7 +364,7 @@ OcclusionResult ClassifyOcclusion(const OccupancyMap& map,
   }
   r.occlusion_class = OcclusionClass::kFull;
   r.reason = DetectionReason::kFullDetected;
-  // ALGORITHM.md lines 111-120: t_c from eq. 12, or t_cur when the vehicle
+  // docs/METHOD.md lines 111-120: t_c from eq. 12, or t_cur when the vehicle
   // cannot stop before p_unk.
   const std::optional<double> t_c =
       BrakingSafeCriticalTime(traj, t_now, *r.t_unk, config);

@@ -1,5 +1,5 @@
 // Sensor occlusion detection, paper section 3.2, Algorithm 1 as
-// reconstructed in ALGORITHM.md section 2 (with the braking-safe t_c of the
+// reconstructed in docs/METHOD.md section 2 (with the braking-safe t_c of the
 // full case, eq. 12, from section 3).
 //
 // All times are local times of the trajectory passed in (0 = its start).
@@ -52,7 +52,7 @@ struct ExplorationGeometry {
   double size_ratio = 0.0;       // |v_exp| / |p_occ - p_cur|, eq. 3
 };
 
-// Everything detection found, returned as a value (ALGORITHM.md section 6).
+// Everything detection found, returned as a value (docs/METHOD.md section 6).
 struct OcclusionResult {
   OcclusionClass occlusion_class = OcclusionClass::kFree;
   DetectionReason reason = DetectionReason::kNoUnknownAhead;
@@ -83,7 +83,7 @@ std::optional<double> FirstUnknownTime(const map::OccupancyMap& map,
 // Algorithm 1 lines 15-17 and eqs. 2-3: p_occ, p_bou, v_exp and the two test
 // values, or nullopt when L_cg has no occupied cell or no occupied cell lies
 // within sensor_range_m of p_unk. Also used by the evaluation's fallback to
-// the full rules (ALGORITHM.md section 4).
+// the full rules (docs/METHOD.md section 4).
 std::optional<ExplorationGeometry> ComputeExplorationGeometry(
     const map::OccupancyMap& map, const Eigen::Vector3d& p_cur,
     const Eigen::Vector3d& p_goal, const Eigen::Vector3d& p_unk,

@@ -1,4 +1,4 @@
-// Parameters of the occlusion-aware framework, ALGORITHM.md section 0, with
+// Parameters of the occlusion-aware framework, docs/METHOD.md section 0, with
 // the paper's defaults (choices the paper leaves open are marked *). Every
 // threshold and weight of core/occlusion is a field here, never a literal.
 #ifndef BLINDSPOT_CORE_OCCLUSION_OCCLUSION_CONFIG_H_

@@ -1,4 +1,4 @@
-// Execution and switching, paper section 3.3.4, ALGORITHM.md section 5.
+// Execution and switching, paper section 3.3.4, docs/METHOD.md section 5.
 //
 // While the vehicle has not reached p_e (t_cur < t_e) the part of the active
 // trajectory ahead of it is checked for collision (inflated occupancy)

@@ -842,7 +842,7 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
                                    std::vector<DecisionRecord>* log) {
   // Brake along the current direction: a minimum-snap stop over
   // T = 2 |v| / a_max covering |v| T / 2, i.e. an average deceleration of
-  // a_max / 2 with a peak near a_max (ALGORITHM.md section 7).
+  // a_max / 2 with a peak near a_max (docs/METHOD.md section 7).
   const BoundaryState start = PlanFrom(state);
   const double speed = start.v.norm();
   const double a_max = config_.planner.max_accel_mps2;

@@ -8,7 +8,7 @@
 // vehicle's clock; nothing here reads a wall clock, so the same calls with
 // the same stamps give bit-identical results.
 //
-// Modes (ALGORITHM.md section 7), chosen in SessionConfig::mode:
+// Modes (docs/METHOD.md section 7), chosen in SessionConfig::mode:
 //  - kOptimistic: the initial planner alone with EGO-Planner's replanning
 //    cycle: replan from the active trajectory's state at the current time
 //    when it collides with a known occupied cell, or after flying
@@ -347,7 +347,7 @@ class VehicleSession {
   // other modes or without an active trajectory.
   absl::StatusOr<CandidateDecision> GetBestCandidate(const VehicleState& state);
 
-  // One cycle: optional map update, then the mode's cycle (ALGORITHM.md
+  // One cycle: optional map update, then the mode's cycle (docs/METHOD.md
   // section 7). FailedPrecondition before the first PlanInitial.
   // Step(&frame, state) is UpdateMapForStep(frame, state) followed by
   // Step(nullptr, state) (without the map update in the result).

@@ -22,7 +22,7 @@ std::string Fmt(const Eigen::Vector3d& v) {
 }  // namespace
 
 void ApplyScenarioDefaults(v1::Scenario* s) {
-  // Defaults of docs/SCENARIOS.md and ALGORITHM.md section 0.
+  // Defaults of docs/SCENARIOS.md and docs/METHOD.md section 0.
   v1::Limits* l = s->mutable_limits();
   if (!l->has_max_speed()) l->set_max_speed(5.0);
   if (!l->has_max_accel()) l->set_max_accel(4.0);

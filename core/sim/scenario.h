@@ -1,6 +1,6 @@
 // Scenario files (docs/SCENARIOS.md): JSON parsed as
 // blindspot.sim.v1.Scenario, with every field that was left out set to its
-// documented default (ALGORITHM.md section 0), and checked.
+// documented default (docs/METHOD.md section 0), and checked.
 //
 // Usage:
 //   absl::StatusOr<sim::v1::Scenario> s = LoadScenarioFile("route_1.json");

@@ -12,7 +12,7 @@
 namespace blindspot::trajectory {
 namespace {
 
-// The velocity below which curvature is reported as zero (ALGORITHM.md
+// The velocity below which curvature is reported as zero (docs/METHOD.md
 // section 2: at rest the direction is undefined; a hover is not a turn).
 constexpr double kRestSpeedMps = 1e-9;
 
@@ -51,7 +51,7 @@ std::int64_t NumStepsBefore(double t0, double t1, double dt_s) {
 double ArcLength(const Trajectory& traj, double t0, double t1, double dt_s) {
   CheckStep(dt_s, "ArcLength");
   std::tie(t0, t1) = Interval(traj, t0, t1);
-  // ALGORITHM.md section 3, eq. 12: the sum of distances between
+  // docs/METHOD.md section 3, eq. 12: the sum of distances between
   // consecutive dt_s samples, the last step ending exactly at t1.
   const std::int64_t n = NumStepsBefore(t0, t1, dt_s);
   double length = 0.0;
@@ -66,7 +66,7 @@ double ArcLength(const Trajectory& traj, double t0, double t1, double dt_s) {
 }
 
 double Curvature(const Trajectory& traj, double t) {
-  // ALGORITHM.md section 2: kappa = |v x a| / |v|^3.
+  // docs/METHOD.md section 2: kappa = |v x a| / |v|^3.
   const Eigen::Vector3d v = traj.Velocity(t);
   const double speed = v.norm();
   if (speed < kRestSpeedMps) return 0.0;
@@ -78,7 +78,7 @@ double MeanCurvature(const Trajectory& traj, double t0, double t1,
                      double dt_s) {
   CheckStep(dt_s, "MeanCurvature");
   std::tie(t0, t1) = Interval(traj, t0, t1);
-  // ALGORITHM.md section 2: the average of kappa over the dt_s samples
+  // docs/METHOD.md section 2: the average of kappa over the dt_s samples
   // t0, t0 + dt_s, ..., t1.
   const std::int64_t n = NumStepsBefore(t0, t1, dt_s);
   double sum = 0.0;

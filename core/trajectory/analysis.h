@@ -1,5 +1,5 @@
 // Measures of a trajectory used by occlusion detection, candidate evaluation
-// and the reports (ALGORITHM.md sections 2-4). All times are the
+// and the reports (docs/METHOD.md sections 2-4). All times are the
 // trajectory's local times; t0 > t1 is swapped; both are clamped to
 // [0, Duration()].
 #ifndef BLINDSPOT_CORE_TRAJECTORY_ANALYSIS_H_
@@ -11,11 +11,11 @@ namespace blindspot::trajectory {
 
 // Arc length over [t0, t1], metres: the sum of distances between
 // consecutive samples t0, t0 + dt_s, ..., ending exactly at t1
-// (ALGORITHM.md section 3, eq. 12). Precondition: dt_s > 0.
+// (docs/METHOD.md section 3, eq. 12). Precondition: dt_s > 0.
 double ArcLength(const Trajectory& traj, double t0, double t1, double dt_s);
 
 // Curvature of the space curve at t, 1/m: |v x a| / |v|^3
-// (ALGORITHM.md section 2). Zero where |v| < 1e-9 (at rest the direction is
+// (docs/METHOD.md section 2). Zero where |v| < 1e-9 (at rest the direction is
 // undefined; a hover is not a turn).
 double Curvature(const Trajectory& traj, double t);
 

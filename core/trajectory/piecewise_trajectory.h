@@ -1,7 +1,7 @@
 // PiecewiseTrajectory: a concatenation of UniformBspline and Polynomial7
 // segments, each starting where the previous one ends, on one local time
 // axis [0, Duration()]. This is what the vehicle flies: the executed prefix
-// of the initial trajectory, a candidate, and the connector (ALGORITHM.md
+// of the initial trajectory, a candidate, and the connector (docs/METHOD.md
 // section 5). Append() checks continuity of position, velocity and
 // acceleration at the join.
 //

@@ -32,7 +32,7 @@ constexpr double FallingFactorial(int n, int k) {
 }
 
 // The boundary-condition matrix in normalized time tau = t / T, for the
-// unknown normalized coefficients c'_0..c'_7 (ALGORITHM.md section 3,
+// unknown normalized coefficients c'_0..c'_7 (docs/METHOD.md section 3,
 // eqs. 8-9). Rows: P, P', P'', P'''' at tau = 0, then the same at tau = 1.
 //
 // Why P''''(0) = P''''(1) = 0: the segment minimizes J = int_0^T (P'''')^2
@@ -147,7 +147,7 @@ absl::StatusOr<Polynomial7> Polynomial7::MinimumSnap(const BoundaryState& start,
     if (absl::Status s = CheckFinite(v, name); !s.ok()) return s;
   }
 
-  // Right-hand sides in normalized time (ALGORITHM.md section 3, eqs. 8-9):
+  // Right-hand sides in normalized time (docs/METHOD.md section 3, eqs. 8-9):
   // d/dtau = T d/dt, so P'(tau) = v T and P''(tau) = a T^2.
   const double t = duration_s;
   const double t2 = t * t;

@@ -1,5 +1,5 @@
 // Polynomial7: the closed-form minimum-snap 7th-order polynomial segment of
-// ALGORITHM.md section 3 (paper eqs. 8-9). Per axis,
+// docs/METHOD.md section 3 (paper eqs. 8-9). Per axis,
 // P(t) = sum_{k=0..7} c_k t^k on [0, T], minimizing integral |P''''|^2 dt
 // subject to P, P', P'' fixed at both ends. The two remaining degrees of
 // freedom are closed by the problem's natural boundary conditions

@@ -2,7 +2,7 @@
 # policy as deploy/haproxy/haproxy.cfg, for sites that run Envoy.
 #
 # NOT TESTED: there is no Envoy package on the build machines
-# (BUILD-NOTES.md). Written against the Envoy v3 API reference
+# (docs/BUILD-NOTES.md). Written against the Envoy v3 API reference
 # (HttpConnectionManager, RouteAction.hash_policy, Cluster RING_HASH,
 # HealthCheck.grpc_health_check); validate it on your Envoy with
 #   envoy --mode validate -c deploy/envoy/envoy.yaml

@@ -1,4 +1,4 @@
-// Tests of candidate generation (ALGORITHM.md section 3, eqs. 4-10) and
+// Tests of candidate generation (docs/METHOD.md section 3, eqs. 4-10) and
 // evaluation (section 4, eqs. 11, 13, 14). Expected values are recomputed
 // here from the equations (or by hand on tiny built maps), never taken from
 // the code under test.

@@ -1,4 +1,4 @@
-// Tests of sensor occlusion detection (Algorithm 1, ALGORITHM.md section 2,
+// Tests of sensor occlusion detection (Algorithm 1, docs/METHOD.md section 2,
 // and the braking-safe t_c of eq. 12, section 3) on built maps. Expected
 // values come from the scene geometry (circle arcs, straight lines, cell
 // centres), never from the code under test.

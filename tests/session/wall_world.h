@@ -1,7 +1,7 @@
 // The large-wall world shared by the session tests and the framework
 // benchmarks: a wall 6 m wide across the line from (0, 0, 1) to the goal
 // (8, 0, 1), the space in front of it known free, everything behind and
-// beside it unknown (ALGORITHM.md section 2's full branch).
+// beside it unknown (docs/METHOD.md section 2's full branch).
 #ifndef BLINDSPOT_TESTS_SESSION_WALL_WORLD_H_
 #define BLINDSPOT_TESTS_SESSION_WALL_WORLD_H_
 
