@@ -19,9 +19,9 @@
 #include <memory>
 
 #include "client/load/recorded_flight.h"
+#include "convert/convert.h"
 #include "core/sim/scenario.h"
 #include "core/sim/world.h"
-#include "convert/convert.h"
 
 namespace {
 
@@ -87,7 +87,7 @@ std::unique_ptr<Replay> Prepare(const load::RecordedFlight& flight) {
   r.frames.resize(flight.frames.size());
   for (size_t i = 0; i < r.frames.size(); ++i) {
     if (!convert::ToSensorFrame(flight.frames[i].image, convert::FrameLimits{},
-                               &r.frames[i])
+                                &r.frames[i])
              .ok()) {
       std::abort();
     }

@@ -9,11 +9,11 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "convert/convert.h"
 #include "core/sim/depth_camera.h"
 #include "core/sim/flight.h"
 #include "core/sim/scenario.h"
 #include "core/sim/session_backend.h"
-#include "convert/convert.h"
 
 namespace blindspot::load {
 namespace {

@@ -390,16 +390,21 @@ absl::StatusOr<initial::InitialPlan> VehicleSession::PlanToGoal(
     return plan;
   }
   const double hfov_rad = config_.occlusion.sensor_hfov_deg * M_PI / 180.0;
-  const std::optional<occlusion::BlindEntry> entry = occlusion::FindBlindEntry(
-      map_, plan->trajectory, start.p, *yaw_rad, hfov_rad,
-      config_.planner.max_accel_mps2, config_.map.inflation_radius_m,
-      config_.occlusion.evaluation_dt_s, config_.planner.max_speed_mps,
-      config_.blind_motion);
+  auto blind_entry = [&](const initial::InitialPlan& p) {
+    return occlusion::FindBlindEntry(
+        map_, p.trajectory, start.p, *yaw_rad, hfov_rad,
+        config_.planner.max_accel_mps2, config_.map.inflation_radius_m,
+        config_.occlusion.evaluation_dt_s, config_.planner.max_speed_mps,
+        config_.blind_motion);
+  };
+  const std::optional<occlusion::BlindEntry> entry = blind_entry(*plan);
   if (!entry || entry->safe) return plan;
   // The optimizer smooths the capped speed profile (its peak rises above
   // the cruise speed), so the capped plan is checked again and its cruise
   // lowered until it is braking-safe or at min_speed_mps.
   constexpr int kMaxCappings = 4;
+  const double floor_mps = std::min(config_.blind_motion.min_speed_mps,
+                                    config_.planner.max_speed_mps);
   double cruise_mps = entry->speed_cap_mps;
   absl::StatusOr<initial::InitialPlan> capped;
   std::optional<occlusion::BlindEntry> capped_entry;
@@ -407,17 +412,11 @@ absl::StatusOr<initial::InitialPlan> VehicleSession::PlanToGoal(
     absl::StatusOr<initial::InitialPlan> p =
         guided_planner_->PlanAtSpeed(map_, start, goal, cruise_mps);
     if (!p.ok()) {
-      if (!capped.ok() || i == 0) capped = p.status();
+      if (i == 0) capped = p.status();  // later: keep the last capped plan
       break;
     }
     capped = std::move(p);
-    capped_entry = occlusion::FindBlindEntry(
-        map_, capped->trajectory, start.p, *yaw_rad, hfov_rad,
-        config_.planner.max_accel_mps2, config_.map.inflation_radius_m,
-        config_.occlusion.evaluation_dt_s, config_.planner.max_speed_mps,
-        config_.blind_motion);
-    const double floor_mps = std::min(config_.blind_motion.min_speed_mps,
-                                      config_.planner.max_speed_mps);
+    capped_entry = blind_entry(*capped);
     if (!capped_entry || capped_entry->safe || cruise_mps <= floor_mps) break;
     // The cruise the entry's condition asks for, scaled by how far the
     // plan's speed at t_see overshoots it.

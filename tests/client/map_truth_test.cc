@@ -16,10 +16,10 @@
 #include <string>
 
 #include "client/load/recorded_flight.h"
+#include "convert/convert.h"
 #include "core/session/vehicle_session.h"
 #include "core/sim/scenario.h"
 #include "core/sim/world.h"
-#include "convert/convert.h"
 
 namespace blindspot {
 namespace {

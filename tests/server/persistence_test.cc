@@ -22,18 +22,18 @@
 
 #include "absl/strings/match.h"
 #include "absl/time/clock.h"
+#include "convert/convert.h"
 #include "google/protobuf/util/json_util.h"
 #include "google/protobuf/util/message_differencer.h"
-#include "convert/convert.h"
 #include "tests/session/wall_world.h"
 
 namespace blindspot::server {
 
 // The wire conversions (convert/convert.h).
-using convert::ToProto;
-using convert::ToSensorFrame;
 using convert::FrameLimits;
 using convert::OwnedSensorFrame;
+using convert::ToProto;
+using convert::ToSensorFrame;
 namespace {
 
 namespace fs = std::filesystem;
@@ -80,6 +80,23 @@ class PersistenceTest : public ::testing::Test {
         (*store)->LoadAll(session::SessionConfig{}, warnings);
     EXPECT_TRUE(loaded.ok()) << loaded.status();
     return loaded.ok() ? *std::move(loaded) : std::vector<StoredVehicle>{};
+  }
+
+  // Saves `session` as `id` in a fresh store, reopens it and loads it
+  // back: the one vehicle's session (null, with a failure, otherwise).
+  std::unique_ptr<VehicleSession> SaveAndReloadOne(const std::string& id,
+                                                   VehicleSession& session) {
+    std::unique_ptr<VehicleStore> store = OpenStore();
+    EXPECT_NE(store, nullptr);
+    if (store == nullptr) return nullptr;
+    const absl::Status saved = store->Save(id, session);
+    EXPECT_TRUE(saved.ok()) << saved;
+    std::vector<std::string> warnings;
+    std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
+    EXPECT_THAT(warnings, ::testing::IsEmpty());
+    EXPECT_EQ(loaded.size(), 1u);
+    if (loaded.size() != 1u) return nullptr;
+    return std::move(loaded[0].session);
   }
 
   std::string root_;
@@ -533,14 +550,10 @@ TEST_F(PersistenceTest, APlanCappedForBlindMotionComesBackCapped) {
   ASSERT_TRUE(snap.active->blind_release_local_s.has_value());
   const double release_s = *snap.active->blind_release_local_s;
 
-  std::unique_ptr<VehicleStore> store = OpenStore();
-  ASSERT_NE(store, nullptr);
-  ASSERT_TRUE(store->Save("blind-1", original).ok());
-  std::vector<std::string> warnings;
-  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
-  EXPECT_THAT(warnings, ::testing::IsEmpty());
-  ASSERT_EQ(loaded.size(), 1u);
-  VehicleSession& restored = *loaded[0].session;
+  std::unique_ptr<VehicleSession> reloaded =
+      SaveAndReloadOne("blind-1", original);
+  ASSERT_NE(reloaded, nullptr);
+  VehicleSession& restored = *reloaded;
   ExpectSameSession(original, restored);
   // Both replan at the release, the same way.
   VehicleState st = OnActive(original, release_s + 0.01);
@@ -579,14 +592,10 @@ TEST_F(PersistenceTest, AnEmergencyStopComesBackAsOne) {
   ASSERT_EQ(original.counters().emergency_stops, 1);
   ASSERT_TRUE(original.Snapshot().active->emergency_stop);
 
-  std::unique_ptr<VehicleStore> store = OpenStore();
-  ASSERT_NE(store, nullptr);
-  ASSERT_TRUE(store->Save("stop-1", original).ok());
-  std::vector<std::string> warnings;
-  std::vector<StoredVehicle> loaded = Reload(&store, &warnings);
-  EXPECT_THAT(warnings, ::testing::IsEmpty());
-  ASSERT_EQ(loaded.size(), 1u);
-  VehicleSession& restored = *loaded[0].session;
+  std::unique_ptr<VehicleSession> reloaded =
+      SaveAndReloadOne("stop-1", original);
+  ASSERT_NE(reloaded, nullptr);
+  VehicleSession& restored = *reloaded;
   ExpectSameSession(original, restored);
   for (int k = 1; k <= 4; ++k) {
     SCOPED_TRACE(k);
