@@ -22,7 +22,8 @@ blindspot_add_test(trajectory_test
   LIBS blindspot_trajectory)
 
 blindspot_add_test(initial_test
-  SOURCES initial/astar_test.cc initial/initial_planner_test.cc
+  SOURCES initial/astar_test.cc initial/guide_speed_profile_test.cc
+          initial/initial_planner_test.cc
   LIBS blindspot_initial)
 
 blindspot_add_test(detection_test

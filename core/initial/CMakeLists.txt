@@ -2,6 +2,7 @@ add_library(blindspot_initial
   astar.cc
   bspline_optimizer.cc
   ego_planner.cc
+  guide_speed_profile.cc
   initial_planner.cc
   plan_error.cc
 )

@@ -5,6 +5,7 @@
 #include <tuple>
 
 #include "absl/strings/str_cat.h"
+#include "core/initial/guide_speed_profile.h"
 #include "core/initial/plan_error.h"
 
 namespace blindspot::initial {
@@ -413,7 +414,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
           : Vector3d::Zero();
   const double start_speed = std::max(0.0, start.v.dot(first_dir));
   // Control points sampled every dt from a speed profile along the guide.
-  auto seed = [&](const SpeedProfile& profile, double dt) {
+  auto seed = [&](const auto& profile, double dt) {
     const int k_max =
         std::max(kDegree, static_cast<int>(std::ceil(profile.Duration() / dt)));
     const int n = k_max + kDegree;
@@ -503,17 +504,32 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
       // from the start speed at max_accel_mps2 first. Their control points
       // are denser along the collision-free guide, so the curve (in the
       // hull of 4 consecutive points) cuts its corners less; unoptimized.
+      // First slow within kDegree control-point spacings of each corner
+      // only (control points on a straight leg keep the curve on it at any
+      // spacing; speed changes at the optimizer's target acceleration,
+      // inside the limits re-timing enforces), then, if that still
+      // collides (a start off the guide's first leg, a guide with no
+      // corner), slow everywhere.
+      auto clear = [&](const Eigen::Matrix3Xd& cp) {
+        return BsplineOptimizer::FirstCollision(
+                   map, cp, dt, conservative, limits.collision_sample_dt_s) < 0;
+      };
       for (double f = config_.fallback_speed_factor;
            !opt.collision_free && f >= config_.min_fallback_speed_fraction;
            f *= config_.fallback_speed_factor) {
+        const double v_slow = f * cruise_speed_mps;
         Eigen::Matrix3Xd slow =
-            seed(SpeedProfile(length, start_speed, f * cruise_speed_mps,
-                              config_.max_accel_mps2,
-                              /*brake_from_start=*/true),
+            seed(GuideSpeedProfile(
+                     plan.guide_path, start_speed, cruise_speed_mps, v_slow,
+                     kDegree * v_slow * dt, limits.max_accel_mps2),
                  dt);
-        if (BsplineOptimizer::FirstCollision(map, slow, dt, conservative,
-                                             limits.collision_sample_dt_s) <
-            0) {
+        if (!clear(slow)) {
+          slow = seed(
+              SpeedProfile(length, start_speed, v_slow, config_.max_accel_mps2,
+                           /*brake_from_start=*/true),
+              dt);
+        }
+        if (clear(slow)) {
           opt.control_points = std::move(slow);
           opt.collision_free = true;
           ++plan.unoptimized_fallbacks;
