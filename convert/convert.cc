@@ -107,10 +107,11 @@ constexpr EnumPairs<occlusion::CandidateState, v1::CandidateState, 4>
         {occlusion::CandidateState::kDropped, v1::CANDIDATE_STATE_DROPPED},
     }};
 // DropReason has no UNSPECIFIED: NONE is 0 on both sides.
-constexpr EnumPairs<occlusion::DropReason, v1::DropReason, 5> kDropReasons{{
+constexpr EnumPairs<occlusion::DropReason, v1::DropReason, 6> kDropReasons{{
     {occlusion::DropReason::kNone, v1::DROP_REASON_NONE},
     {occlusion::DropReason::kOutOfBounds, v1::DROP_REASON_OUT_OF_BOUNDS},
     {occlusion::DropReason::kAboveAltitude, v1::DROP_REASON_ABOVE_ALTITUDE},
+    {occlusion::DropReason::kBeyondLimits, v1::DROP_REASON_BEYOND_LIMITS},
     {occlusion::DropReason::kCollision, v1::DROP_REASON_COLLISION},
     {occlusion::DropReason::kNoBrakingRoom, v1::DROP_REASON_NO_BRAKING_ROOM},
 }};
@@ -239,6 +240,7 @@ constexpr std::pair<absl::string_view, absl::string_view> kCoreToWirePath[] = {
     {"occlusion.sensor_hfov_deg", "sensor.hfov_deg"},
     {"occlusion.sensor_vfov_deg", "sensor.vfov_deg"},
     {"planner.max_speed_mps", "limits.max_speed_mps"},
+    {"occlusion.max_speed_mps", "limits.max_speed_mps"},
     {"planner.max_accel_mps2", "limits.max_accel_mps2"},
     {"occlusion.max_accel_mps2", "limits.max_accel_mps2"},
     {"occlusion.max_altitude_m", "limits.max_altitude_m"},
@@ -608,6 +610,7 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
   if (config.has_limits()) {
     const v1::LimitsConfig& l = config.limits();
     BLINDSPOT_APPLY(a, l, "limits", max_speed_mps, &c.planner.max_speed_mps);
+    BLINDSPOT_APPLY(a, l, "limits", max_speed_mps, &c.occlusion.max_speed_mps);
     BLINDSPOT_APPLY(a, l, "limits", max_accel_mps2, &c.planner.max_accel_mps2);
     BLINDSPOT_APPLY(a, l, "limits", max_accel_mps2,
                     &c.occlusion.max_accel_mps2);

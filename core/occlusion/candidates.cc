@@ -119,6 +119,17 @@ DropReason GenerationDropReason(const map::OccupancyMap& map,
     return DropReason::kOutOfBounds;
   }
   if (hi.z() > config.max_altitude_m) return DropReason::kAboveAltitude;
+  // The initial planner's per-axis limits on the same samples: a candidate
+  // the vehicle cannot fly is not a way out (docs/ALGORITHM-NOTES.md,
+  // "Candidates within the limits").
+  for (int64_t k = 0; k <= n; ++k) {
+    const double t = SampleTime(k, n, c.duration_s, dt);
+    if (c.polynomial.Velocity(t).cwiseAbs().maxCoeff() > config.max_speed_mps ||
+        c.polynomial.Acceleration(t).cwiseAbs().maxCoeff() >
+            config.max_accel_mps2) {
+      return DropReason::kBeyondLimits;
+    }
+  }
   return DropReason::kNone;
 }
 

@@ -7,7 +7,8 @@
 // from eqs. 6-7 with the partial or full lambdas, zero terminal
 // acceleration, duration from eq. 10, and one closed-form minimum-snap
 // Polynomial7 each (eqs. 8-9). Candidates outside the map bounds or above
-// the altitude limit are dropped at generation.
+// the altitude limit or beyond the vehicle's speed and acceleration limits
+// are dropped at generation.
 //
 // Evaluation: every live candidate is sampled every evaluation_dt_s from
 // its start against the map (inflated occupancy), giving its safety time
@@ -55,6 +56,8 @@ enum class DropReason {
   kNone = 0,
   kOutOfBounds,    // terminal point or a sample outside the map bounds
   kAboveAltitude,  // a sample above max_altitude_m
+  kBeyondLimits,   // a sample faster than max_speed_mps or accelerating
+                   // more than max_accel_mps2 in an axis
   kCollision,      // PARTIAL rules: an occupied sample
   kNoBrakingRoom,  // FULL rules: occupied sample without room to brake
 };

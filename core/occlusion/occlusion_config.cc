@@ -24,6 +24,7 @@ absl::Status ValidateOcclusionConfig(const OcclusionConfig& c) {
            {c.duration_scale, "duration_scale"},
            {c.evaluation_dt_s, "evaluation_dt_s"},
            {c.max_accel_mps2, "max_accel_mps2"},
+           {c.max_speed_mps, "max_speed_mps"},
            {c.max_altitude_m, "max_altitude_m"}}) {
     if (!(f.first > 0.0) || !std::isfinite(f.first)) {
       return absl::InvalidArgumentError(

@@ -52,6 +52,11 @@ struct OcclusionConfig {
   // --- Vehicle limits shared with the initial planner
   // --------------------------------------
   double max_accel_mps2 = 4.0;  // a_max (eq. 12, secondary braking test) *
+  // Candidates whose velocity exceeds max_speed_mps or whose acceleration
+  // exceeds max_accel_mps2 in an axis (the initial planner's per-axis
+  // limits) are dropped at generation (docs/ALGORITHM-NOTES.md,
+  // "Candidates within the limits").
+  double max_speed_mps = 5.0;
   double max_altitude_m = 3.0;  // candidates above are dropped at generation
 };
 

@@ -144,6 +144,12 @@ absl::Status ValidateSessionConfig(const SessionConfig& c) {
                      ") must equal occlusion.max_accel_mps2 (",
                      c.occlusion.max_accel_mps2, "): both are a_max"));
   }
+  if (c.planner.max_speed_mps != c.occlusion.max_speed_mps) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "planner.max_speed_mps (", c.planner.max_speed_mps,
+        ") must equal occlusion.max_speed_mps (", c.occlusion.max_speed_mps,
+        "): both are the speed limit per axis"));
+  }
   using Field = std::pair<double, const char*>;
   for (const Field& f : {Field{c.replan_distance_m, "replan_distance_m"},
                          Field{c.emergency_horizon_s, "emergency_horizon_s"},

@@ -117,8 +117,9 @@ struct SessionConfig {
   // control point spacing of `planner` below.
   EgoFsmConfig ego;
   // map.max_range_m must equal occlusion.sensor_range_m, and
-  // planner.max_accel_mps2 must equal occlusion.max_accel_mps2 (one
-  // quantity each; ValidateSessionConfig checks).
+  // planner.max_accel_mps2 must equal occlusion.max_accel_mps2, and
+  // planner.max_speed_mps occlusion.max_speed_mps (one quantity each;
+  // ValidateSessionConfig checks).
   map::OccupancyMapConfig map;
   // planner.astar.unknown_is_occupied is set by the mode (conservative).
   initial::InitialPlannerConfig planner;

@@ -95,6 +95,7 @@ session::SessionConfig SessionConfigFor(const v1::Scenario& s,
   c.occlusion.sensor_hfov_deg = s.sensor().hfov_deg();
   c.occlusion.sensor_vfov_deg = s.sensor().vfov_deg();
   c.occlusion.max_accel_mps2 = s.limits().max_accel();
+  c.occlusion.max_speed_mps = s.limits().max_speed();
   c.occlusion.max_altitude_m = s.limits().max_altitude();
   c.goal_tolerance_m = s.goal_tolerance_m();
   // Blind motion (docs/ALGORITHM-NOTES.md) with the vehicle's own yaw rate

@@ -149,6 +149,7 @@ const std::vector<Field>& Fields() {
       FIELD("sensor.hfov_deg", occlusion.sensor_hfov_deg, 80.0),
       FIELD("sensor.vfov_deg", occlusion.sensor_vfov_deg, 50.0),
       FIELD("limits.max_speed_mps", planner.max_speed_mps, 3.0),
+      FIELD("limits.max_speed_mps", occlusion.max_speed_mps, 3.0),
       FIELD("limits.max_accel_mps2", planner.max_accel_mps2, 3.5),
       FIELD("limits.max_accel_mps2", occlusion.max_accel_mps2, 3.5),
       FIELD("limits.max_altitude_m", occlusion.max_altitude_m, 2.5),
@@ -440,6 +441,15 @@ TEST(ConfigTest, MaxAccelSetsPlannerAndOcclusion) {
   ASSERT_TRUE(c.ok()) << c.status();
   EXPECT_EQ(c->planner.max_accel_mps2, 2.5);
   EXPECT_EQ(c->occlusion.max_accel_mps2, 2.5);
+}
+
+TEST(ConfigTest, MaxSpeedSetsPlannerAndOcclusion) {
+  v1::VehicleConfig w;
+  w.mutable_limits()->set_max_speed_mps(3.5);
+  absl::StatusOr<SessionConfig> c = ToSessionConfig(w, SessionConfig{});
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->planner.max_speed_mps, 3.5);
+  EXPECT_EQ(c->occlusion.max_speed_mps, 3.5);
 }
 
 TEST(ConfigTest, OutOfRangeValueIsInvalidArgumentNamingTheWirePath) {
@@ -1827,6 +1837,7 @@ TEST(EnumTest, EveryEnumeratorMaps) {
       {{DropReason::kNone, v1::DROP_REASON_NONE},
        {DropReason::kOutOfBounds, v1::DROP_REASON_OUT_OF_BOUNDS},
        {DropReason::kAboveAltitude, v1::DROP_REASON_ABOVE_ALTITUDE},
+       {DropReason::kBeyondLimits, v1::DROP_REASON_BEYOND_LIMITS},
        {DropReason::kCollision, v1::DROP_REASON_COLLISION},
        {DropReason::kNoBrakingRoom, v1::DROP_REASON_NO_BRAKING_ROOM}},
       true);

@@ -366,6 +366,67 @@ TEST_F(GenerationTest, CandidatesAboveAltitudeLimitAreDropped) {
   }
 }
 
+// The peak per-axis |v| and |a| over a candidate's evaluation samples (every
+// evaluation_dt_s from 0, and T_d).
+std::pair<double, double> PeakSpeedAndAccel(const Candidate& c, double dt) {
+  double v = 0.0, a = 0.0;
+  auto at = [&](double t) {
+    v = std::max(v, c.polynomial.Velocity(t).cwiseAbs().maxCoeff());
+    a = std::max(a, c.polynomial.Acceleration(t).cwiseAbs().maxCoeff());
+  };
+  for (int k = 0; k * dt < c.duration_s; ++k) at(k * dt);
+  at(c.duration_s);
+  return {v, a};
+}
+
+TEST_F(GenerationTest, CandidatesBeyondTheSpeedOrAccelerationLimitAreDropped) {
+  // Limits no candidate reaches, then each limit at the median of the
+  // candidates' peaks: exactly those above it are dropped, for that reason.
+  config_.max_speed_mps = 1e3;
+  config_.max_accel_mps2 = 1e3;
+  absl::StatusOr<CandidateSet> free = GenerateCandidates(
+      map_, active_, Detection(OcclusionClass::kPartial, 1.0, p_unk_), p_goal_,
+      0.0, config_);
+  ASSERT_TRUE(free.ok()) << free.status();
+  std::vector<double> speeds, accels;
+  for (const Candidate& c : free->candidates) {
+    ASSERT_EQ(c.state, CandidateState::kLive);
+    const auto [v, a] = PeakSpeedAndAccel(c, config_.evaluation_dt_s);
+    speeds.push_back(v);
+    accels.push_back(a);
+  }
+  auto median = [](std::vector<double> x) {
+    std::sort(x.begin(), x.end());
+    return x[x.size() / 2];
+  };
+  for (const bool speed : {true, false}) {
+    OcclusionConfig config = config_;
+    (speed ? config.max_speed_mps : config.max_accel_mps2) =
+        median(speed ? speeds : accels);
+    absl::StatusOr<CandidateSet> set = GenerateCandidates(
+        map_, active_, Detection(OcclusionClass::kPartial, 1.0, p_unk_),
+        p_goal_, 0.0, config);
+    ASSERT_TRUE(set.ok()) << set.status();
+    ASSERT_EQ(set->candidates.size(), free->candidates.size());
+    int dropped = 0;
+    for (size_t k = 0; k < set->candidates.size(); ++k) {
+      const Candidate& c = set->candidates[k];
+      ASSERT_EQ(c.duration_s, free->candidates[k].duration_s);
+      const bool beyond = speed ? speeds[k] > config.max_speed_mps
+                                : accels[k] > config.max_accel_mps2;
+      EXPECT_EQ(c.state,
+                beyond ? CandidateState::kDropped : CandidateState::kLive)
+          << k;
+      EXPECT_EQ(c.drop_reason,
+                beyond ? DropReason::kBeyondLimits : DropReason::kNone)
+          << k;
+      dropped += beyond;
+    }
+    EXPECT_GT(dropped, 0) << "test premise: the peaks differ";
+    EXPECT_LT(dropped, static_cast<int>(set->candidates.size()));
+  }
+}
+
 TEST_F(GenerationTest, SampleAboveAltitudeDropsEvenWithLowTerminalPoint) {
   // Climbing at 1 m/s at t_e: the level candidates (terminal z = 1) still
   // overshoot upward on the way.

@@ -82,6 +82,14 @@ TEST(VehicleSessionTest, BadConfigNamesTheField) {
   EXPECT_NE(s.status().message().find("planner.max_speed_mps"),
             std::string::npos);
   c = SessionConfig{};
+  c.occlusion.max_speed_mps = 4.0;  // planner.max_speed_mps is 5
+  s = VehicleSession::Create(c);
+  ASSERT_FALSE(s.ok());
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.status().message().find("must equal occlusion.max_speed_mps"),
+            std::string::npos)
+      << s.status();
+  c = SessionConfig{};
   c.emergency_min_stop_factor = 0.0;
   s = VehicleSession::Create(c);
   ASSERT_FALSE(s.ok());

@@ -239,7 +239,9 @@ def test_switched_trajectory_matches_sampler(client, corridor):
     switch yields B-spline + polynomial (candidate) + B-spline (connector)
     segments, which the sampler evaluates as the server does."""
     vid = "py-switch"
-    client.create_vehicle(vid)
+    # Candidates beyond the limits are dropped at generation; from near rest
+    # the default 4 m/s^2 leaves none that avoids the block, twice that does.
+    client.create_vehicle(vid, {"limits": {"maxAccelMps2": 8.0}})
     client.update_map_cloud(vid, corridor, sensor_origin=START, stamp_s=0.0)
     initial = client.plan(vid, START, GOAL, stamp_s=0.0,
                           sample_interval_s=0.0).trajectory
