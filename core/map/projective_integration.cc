@@ -164,12 +164,26 @@ class DepthMinTable {
   int levels_ = 1;
 };
 
+// floor(x) for |x| < 2^31 (pixel coordinates), inline: std::floor is a
+// libm call on baseline x86-64 (no SSE4.1 round), 7% of a frame's
+// instructions in the footprint test.
+inline int FloorToInt(float x) {
+  const int t = static_cast<int>(x);
+  return t - static_cast<int>(x < static_cast<float>(t));
+}
+
+// The row kernels below are built twice, for AVX2 and for the baseline
+// (GCC's target_clones: the loader picks by CPU). Neither enables FMA, so
+// both give the same floats.
+#define BLINDSPOT_ROW_KERNEL \
+  [[gnu::noinline, gnu::target_clones("avx2", "default")]]
+
 // One row of AddProjectiveEndpoints: the world points p = o + z (b + xn
 // c0) of the pixels and their cells (floor(p / res)), kNoCell in x where
 // the pixel gives no hit (no return, or beyond `reach2` squared); counts
 // the no-return pixels and those beyond `range2` squared.
 constexpr int kNoCell = std::numeric_limits<int>::min();
-[[gnu::noinline]] void RowPoints(
+BLINDSPOT_ROW_KERNEL void RowPoints(
     const float* __restrict xn, const float* __restrict depth, size_t width,
     const Eigen::Vector3f& o, const Eigen::Vector3f& b,
     const Eigen::Vector3f& c0, float yn2, float range2, float reach2,
@@ -233,7 +247,7 @@ struct RowScratch {
 };
 // (Restrict pointers as parameters: GCC 12 does not vectorize the loops
 // through restrict locals loaded from a struct.)
-[[gnu::noinline]] void RowCentresRaw(
+BLINDSPOT_ROW_KERNEL void RowCentresRaw(
     float x0, float y0, float z0, float dx, float dy, float dz, int n,
     const CentreParams& k, const float* __restrict depth,
     float* __restrict z_out, float* __restrict xz_out, float* __restrict yz_out,
@@ -534,10 +548,10 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     const float hu = fxf * (axf + std::abs(rs.xz[i]) * azf) * inv_near;
     const float hv = fyf * (ayf + std::abs(rs.yz[i]) * azf) * inv_near;
     const float us = rs.us[i], vs = rs.vs[i];
-    const int u0 = std::max(0, static_cast<int>(std::floor(us - hu)));
-    const int u1 = std::min(u_max, static_cast<int>(std::floor(us + hu)));
-    const int v0 = std::max(0, static_cast<int>(std::floor(vs - hv)));
-    const int v1 = std::min(v_max, static_cast<int>(std::floor(vs + hv)));
+    const int u0 = std::max(0, FloorToInt(us - hu));
+    const int u1 = std::min(u_max, FloorToInt(us + hu));
+    const int v0 = std::max(0, FloorToInt(vs - hv));
+    const int v1 = std::min(v_max, FloorToInt(vs + hv));
     if (u0 > u1 || v0 > v1) return false;  // outside the image
     return rs.near[i] < min_table.MinOver(u0, u1, v0, v1);
   };
@@ -574,8 +588,8 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
       t_lo = std::max(t_lo, (-qb - root) / (2.0 * qa));
       t_hi = std::min(t_hi, (-qb + root) / (2.0 * qa));
       if (t_lo > t_hi) continue;
-      const int x_lo = static_cast<int>(std::ceil(t_lo));
-      const int x_hi = static_cast<int>(std::floor(t_hi));
+      const int x_lo = -ToIndex(-t_lo);  // ceil
+      const int x_hi = ToIndex(t_hi);    // floor
       if (x_lo > x_hi) continue;
       frustum_cells += x_hi - x_lo + 1;
       const bool row_in_window =
