@@ -12,7 +12,7 @@ growth per vehicle in MB (10^6 bytes) and writes a JSON summary.
 Run by hand (it is a benchmark, not a test):
 
   /usr/bin/python3 tools/memory_per_vehicle.py --vehicles=50 \
-      --report=/tmp/memory.json
+      [--depth_integration=raycast|projective] --report=/tmp/memory.json
 
 Bounded: the load run lasts one flight (about 7 s of schedule plus setup);
 the server is stopped at the end (SIGTERM, then SIGKILL after 15 s).
@@ -62,6 +62,10 @@ def main():
     p.add_argument("--scenario", default="",
                    help="scenario file (default: the generator's, "
                    "partial/route_1)")
+    p.add_argument("--depth_integration", default="",
+                   choices=["", "raycast", "projective"],
+                   help="the vehicles' map.depth_integration (default: the "
+                   "generator's)")
     p.add_argument("--report", default="", help="write the summary here")
     args = p.parse_args()
     if args.vehicles < 1:
@@ -85,6 +89,8 @@ def main():
                     "--stagger=false"]
             if args.scenario:
                 base.append(f"--scenario={args.scenario}")
+            if args.depth_integration:
+                base.append(f"--depth_integration={args.depth_integration}")
             subprocess.run(base + ["--vehicles=1", "--duration_s=0.5",
                                    f"--report={probe}"],
                            check=True, stdout=subprocess.DEVNULL,
@@ -114,6 +120,7 @@ def main():
             "peak_rss_bytes": peak,
             "rss_growth_per_vehicle_mb": per_vehicle / 1e6,
             "server_vehicles": report.get("server_vehicles"),
+            "depth_integration": args.depth_integration or "default",
         }
         print(json.dumps(summary, indent=2))
         if args.report:
