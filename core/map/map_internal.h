@@ -1,9 +1,11 @@
 // Internal to core/map: the grid helpers and OccupancyMapImpl, the mutating
-// algorithms on the window and the octree (fusion, inflation, write-back,
-// scrolling, ray casting), shared by occupancy_map.cc (the facade and the
-// ray-cast inserts) and projective_integration.cc (the projective depth
-// path). Not part of the library's interface: include occupancy_map.h.
-// The algorithms are documented in occupancy_map.cc.
+// algorithms on the window and the octree. The per-cell updates every path
+// shares (fusion, inflation counters, write-back, the far-endpoint probe)
+// are inline here; the rest is defined by concern in ray_casting.cc (ray
+// casting), projective_integration.cc (projective depth integration) and
+// window_sync.cc (loading, write-back, scrolling, SetRegion, resampling),
+// with occupancy_map.cc as the facade. Not part of the library's
+// interface: include occupancy_map.h.
 #ifndef BLINDSPOT_CORE_MAP_MAP_INTERNAL_H_
 #define BLINDSPOT_CORE_MAP_MAP_INTERNAL_H_
 
@@ -442,29 +444,10 @@ class OccupancyMapImpl {
     w_.octree_inner_stale_ = true;
   }
   // Writes up to `max_cells` pending cells to the octree, oldest first.
-  void FlushPending(size_t max_cells) {
-    size_t written = 0;
-    while (written < max_cells && w_.pending_next_ < w_.pending_order_.size()) {
-      const uint64_t key = w_.pending_order_[w_.pending_next_++];
-      auto it = w_.pending_.find(key);
-      if (it == w_.pending_.end()) continue;  // reloaded or resolved since
-      ApplyToOctree(UnpackKey(key), it->second);
-      w_.pending_.erase(it);
-      ++written;
-    }
-    if (w_.pending_next_ == w_.pending_order_.size()) {
-      w_.pending_order_.clear();
-      w_.pending_next_ = 0;
-    }
-  }
+  void FlushPending(size_t max_cells);
   void FlushAllPending() { FlushPending(std::numeric_limits<size_t>::max()); }
   // The share of the pending cells one insert writes back.
-  void FlushPendingAfterInsert() {
-    if (w_.pending_.empty()) return;
-    FlushPending(std::max<size_t>(
-        static_cast<size_t>(config_.deferred_write_back_cells_per_insert),
-        (w_.pending_.size() + 3) / 4));
-  }
+  void FlushPendingAfterInsert();
   // Before a direct octree update of `key`: its pending value goes first.
   void ResolvePending(const octomap::OcTreeKey& key) {
     if (w_.pending_.empty()) return;
@@ -509,10 +492,7 @@ class OccupancyMapImpl {
     }
   }
 
-  void LoadAll() {
-    LoadBox(w_.origin_, w_.origin_ + w_.size_);
-    RecomputeInflation();
-  }
+  void LoadAll();
 
   // Load() for every cell of window box [lo, hi): all cells become unknown,
   // then the octree's leaves inside the box are copied in. One walk of the
@@ -529,93 +509,11 @@ class OccupancyMapImpl {
     int64_t slot;
   };
   void LoadBox(const Index3& lo, const Index3& hi,
-               std::vector<LoadedCell>* occupied = nullptr) {
-    if ((lo.array() >= hi.array()).any()) return;
-    LocalWindow::Cell* const cells = w_.cells_.data();
-    ForEachInBox(lo, hi, [&](const Index3&, int64_t slot) {
-      cells[slot] = LocalWindow::Cell{};
-      NoteFreeClamp(slot, cells[slot].state, cells[slot].log_odds);
-    });
-    Index3 klo, khi;  // the part of the box with octree keys, inclusive
-    for (int i = 0; i < 3; ++i) {
-      klo[i] = std::max(lo[i], kMinIndex);
-      khi[i] = std::min(hi[i] - 1, kMaxIndex);
-      if (klo[i] > khi[i]) return;
-    }
-    for (auto it = tree_.begin_leafs_bbx(KeyOf(klo), KeyOf(khi)),
-              end = tree_.end_leafs_bbx();
-         it != end; ++it) {
-      // A leaf at depth d covers 2^(16 - d) cells per axis; its key is
-      // that block's centre key.
-      const int cells_per_axis = 1 << (kTreeDepth - it.getDepth());
-      const octomap::OcTreeKey key = it.getKey();
-      Index3 leaf_lo, leaf_hi;
-      for (int i = 0; i < 3; ++i) {
-        const int base = (int{key[i]} & ~(cells_per_axis - 1)) -
-                         static_cast<int>(kOctreeKeyOffset);
-        leaf_lo[i] = std::max(base, klo[i]);
-        leaf_hi[i] = std::min(base + cells_per_axis - 1, khi[i]);
-      }
-      const float log_odds = it->getLogOdds();
-      const uint8_t state = static_cast<uint8_t>(StateOf(log_odds));
-      const bool note =
-          occupied != nullptr && state == uint8_t(CellState::kOccupied);
-      ForEachInBox(leaf_lo, leaf_hi + Index3::Ones(),
-                   [&](const Index3& g, int64_t slot) {
-                     cells[slot].log_odds = log_odds;
-                     cells[slot].state = state;
-                     NoteFreeClamp(slot, state, log_odds);
-                     if (note) occupied->push_back({g, slot});
-                   });
-    }
-    // Cells pending since an earlier scroll are newer than the octree: they
-    // come back into the window (dirty: the octree still lacks them).
-    for (auto it = w_.pending_.begin(); it != w_.pending_.end();) {
-      const octomap::OcTreeKey key = UnpackKey(it->first);
-      const Index3 g(int{key[0]} - kOctreeKeyOffset,
-                     int{key[1]} - kOctreeKeyOffset,
-                     int{key[2]} - kOctreeKeyOffset);
-      if ((g.array() < klo.array()).any() || (g.array() > khi.array()).any()) {
-        ++it;
-        continue;
-      }
-      const int64_t slot = w_.Slot(g);
-      LocalWindow::Cell& c = cells[slot];
-      if (std::isnan(it->second)) {
-        c.state = uint8_t(CellState::kUnknown);
-        c.log_odds = 0.0f;
-      } else {
-        c.log_odds = it->second;
-        c.state = static_cast<uint8_t>(StateOf(it->second));
-        if (occupied != nullptr && c.state == uint8_t(CellState::kOccupied)) {
-          occupied->push_back({g, slot});
-        }
-      }
-      c.dirty = 1;
-      NoteFreeClamp(slot, c.state, c.log_odds);
-      w_.pending_.erase(it++);
-    }
-  }
+               std::vector<LoadedCell>* occupied = nullptr);
 
-  void Sync() {
-    FlushAllPending();
-    ForEachWindowCell(
-        [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
-    if (w_.octree_inner_stale_) {
-      tree_.updateInnerOccupancy();
-      tree_.prune();
-      w_.octree_inner_stale_ = false;
-    }
-  }
+  void Sync();
 
-  void RecomputeInflation() {
-    for (LocalWindow::Cell& c : w_.cells_) c.inflation_count = 0;
-    ForEachWindowCell([&](const Index3& g, int64_t slot) {
-      if (w_.cells_[slot].state == uint8_t(CellState::kOccupied)) {
-        AdjustInflation(g, slot, 1);
-      }
-    });
-  }
+  void RecomputeInflation();
 
   // Calls fn(g, slot) for every cell of the box [lo, hi) (global indices,
   // inside the window), x fastest.
@@ -644,27 +542,7 @@ class OccupancyMapImpl {
     Index3 lo, hi;
   };
   static int DifferenceBoxes(const Index3& a, const Index3& b, const Index3& n,
-                             Box out[3]) {
-    int count = 0;
-    Index3 lo = a, hi = a + n;  // axes < i: overlap; axes > i: all of a
-    for (int i = 0; i < 3; ++i) {
-      const int a_lo = a[i], a_hi = a[i] + n[i];
-      const int b_lo = b[i], b_hi = b[i] + n[i];
-      Box box{lo, hi};
-      if (a_lo < b_lo) {
-        box.lo[i] = a_lo;
-        box.hi[i] = b_lo;
-        out[count++] = box;
-      } else if (a_hi > b_hi) {
-        box.lo[i] = b_hi;
-        box.hi[i] = a_hi;
-        out[count++] = box;
-      }
-      lo[i] = std::max(a_lo, b_lo);
-      hi[i] = std::min(a_hi, b_hi);
-    }
-    return count;
-  }
+                             Box out[3]);
   static bool InBox(const Index3& g, const Box& box) {
     return (g.array() >= box.lo.array()).all() &&
            (g.array() < box.hi.array()).all();
@@ -683,86 +561,7 @@ class OccupancyMapImpl {
   //  4. occupied staying cells within the radius of an entering cell: +1
   //     on the entering cells around them only.
   // A move by a window size or more on any axis reloads everything.
-  void MoveOrigin(const Index3& new_origin) {
-    const Index3 old_origin = w_.origin_;
-    const Index3& n = w_.size_;
-    const Index3 shift = new_origin - old_origin;
-    if ((shift.array().abs() >= n.array()).any()) {
-      FlushAllPending();
-      ForEachWindowCell(
-          [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
-      w_.origin_ = new_origin;
-      LoadAll();
-      return;
-    }
-    constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
-    LocalWindow::Cell* const cells = w_.cells_.data();
-    Box leaving[3], entering[3];
-    const int num_leaving = DifferenceBoxes(old_origin, new_origin, n, leaving);
-    const int num_entering =
-        DifferenceBoxes(new_origin, old_origin, n, entering);
-    for (int b = 0; b < num_leaving; ++b) {
-      ForEachInBox(leaving[b].lo, leaving[b].hi,
-                   [&](const Index3& g, int64_t slot) {
-                     if (cells[slot].state == kOcc) {
-                       AdjustInflation(g, slot, -1);
-                     }
-                     DeferWriteBack(g, slot);
-                   });
-    }
-    w_.origin_ = new_origin;
-    std::vector<LoadedCell> loaded;
-    for (int b = 0; b < num_entering; ++b) {
-      LoadBox(entering[b].lo, entering[b].hi, &loaded);
-    }
-    // The entering cells that are occupied now, each once (the boxes are
-    // disjoint; a cell may be listed by its leaf and by a pending value).
-    std::sort(loaded.begin(), loaded.end(),
-              [](const LoadedCell& a, const LoadedCell& b) {
-                return a.slot < b.slot;
-              });
-    for (size_t i = 0; i < loaded.size(); ++i) {
-      if (i > 0 && loaded[i].slot == loaded[i - 1].slot) continue;
-      if (cells[loaded[i].slot].state == kOcc) {
-        AdjustInflation(loaded[i].g, loaded[i].slot, 1);
-      }
-    }
-    // Step 4: staying cells (old ∩ new window) within r of an entering box.
-    const int r = w_.inflation_cells_;
-    Index3 stay_lo, stay_hi;
-    for (int i = 0; i < 3; ++i) {
-      stay_lo[i] = std::max(old_origin[i], new_origin[i]);
-      stay_hi[i] = std::min(old_origin[i], new_origin[i]) + n[i];
-    }
-    Box band[3];
-    for (int b = 0; b < num_entering; ++b) {
-      for (int i = 0; i < 3; ++i) {
-        band[b].lo[i] = std::max(stay_lo[i], entering[b].lo[i] - r);
-        band[b].hi[i] = std::min(stay_hi[i], entering[b].hi[i] + r);
-      }
-    }
-    auto is_entering = [&](const Index3& q) {
-      for (int b = 0; b < num_entering; ++b) {
-        if (InBox(q, entering[b])) return true;
-      }
-      return false;
-    };
-    for (int b = 0; b < num_entering; ++b) {
-      if ((band[b].lo.array() >= band[b].hi.array()).any()) continue;
-      ForEachInBox(band[b].lo, band[b].hi, [&](const Index3& g, int64_t slot) {
-        if (cells[slot].state != kOcc) return;
-        for (int e = 0; e < b; ++e) {
-          if (InBox(g, band[e])) return;  // visited in an earlier band
-        }
-        for (const Index3& offset : w_.inflation_offsets_) {
-          const Index3 q = g + offset;
-          if (!w_.Contains(q) || !is_entering(q)) continue;
-          LocalWindow::Cell& c = cells[w_.Slot(q)];
-          c.inflation_count = static_cast<uint16_t>(c.inflation_count + 1);
-        }
-      });
-    }
-  }
+  void MoveOrigin(const Index3& new_origin);
 
   // --- Queries
   // -----------------------------------------------------------------
@@ -836,38 +635,7 @@ class OccupancyMapImpl {
   // ray-cast scan and leaves them clear (Scan::marked). Only a ray-cast scan
   // collects targets.
   void BeginScan(const Eigen::Vector3d& origin, size_t num_points, Scan* scan,
-                 bool projective = false) {
-    if (!projective || w_.marks_dirty_) {
-      std::fill(w_.seen_bits_.begin(), w_.seen_bits_.end(), 0);
-      std::fill(w_.endpoint_bits_.begin(), w_.endpoint_bits_.end(), 0);
-    }
-    w_.marks_dirty_ = !projective;
-    scan->origin = origin;
-    scan->origin_cell = IndexOf(origin);
-    scan->max_range_m = config_.max_range_m;
-    scan->last_cell = Index3::Constant(std::numeric_limits<int>::min());
-    for (int i = 0; i < 3; ++i) {
-      const int n = w_.size_[i];
-      scan->window_wrap[i] = LocalWindow::Wrap(w_.origin_[i], n);
-      scan->fast_lo[i] = std::max(w_.origin_[i], bound_lo_[i]);
-      const int hi = std::min(w_.origin_[i] + n - 1, bound_hi_[i]);
-      scan->fast_extent[i] =
-          hi >= scan->fast_lo[i]
-              ? static_cast<unsigned>(hi - scan->fast_lo[i] + 1)
-              : 0u;
-    }
-    // About a third of a depth image's pixels become rays.
-    if (!projective) scan->targets.reserve(num_points / 2);
-    // Endpoint cells outside the window: open-addressing set, entries
-    // (generation << 48) | packed key, so it is never cleared between scans.
-    // Starts small (it is probed once per far endpoint, and a table that
-    // stays in cache matters more than its load) and doubles when half full.
-    if (w_.far_table_.empty()) w_.far_table_.assign(kFarTableInitialSize, 0);
-    if (++w_.far_generation_ == 0) {
-      std::fill(w_.far_table_.begin(), w_.far_table_.end(), 0);
-      w_.far_generation_ = 1;
-    }
-  }
+                 bool projective = false);
 
   // Inserts a key into this scan's far-endpoint set; false if present.
   bool InsertFar(const Index3& cell, Scan* scan) {
@@ -893,22 +661,11 @@ class OccupancyMapImpl {
       }
     }
   }
-  void GrowFarTable() {
-    std::vector<uint64_t> old(w_.far_table_.size() * 2, 0);
-    old.swap(w_.far_table_);
-    for (const uint64_t e : old) {
-      if ((e >> 48) == w_.far_generation_) FarProbe(e);
-    }
-  }
+  void GrowFarTable();
 
   // Step 1 for one point (see the file comment). OctoMap's discretize: the
   // point is replaced by its cell's centre, which decides range and bounds.
-  void AddEndpoint(const Eigen::Vector3d& p, Scan* scan) {
-    const Index3 cell = IndexOf(p);
-    if (cell == scan->last_cell) return;  // neighbouring pixels, same voxel
-    scan->last_cell = cell;
-    AddEndpointCell(p, cell, scan);
-  }
+  void AddEndpoint(const Eigen::Vector3d& p, Scan* scan);
   // AddEndpoint after the cheap same-as-previous test; `cell` is
   // IndexOf(p). With `dedup_cut_far` false, an endpoint cell outside the
   // window whose centre is beyond max range is not looked up in the
@@ -917,53 +674,7 @@ class OccupancyMapImpl {
   // them), and the caller has already skipped the repeats it can see
   // cheaply (a depth image: the pixels to the left and above).
   void AddEndpointCell(const Eigen::Vector3d& p, const Index3& cell, Scan* scan,
-                       bool dedup_cut_far = true) {
-    const Eigen::Vector3d& o = scan->origin;
-    int64_t window_mark = -1;  // marks index when in the window
-    if (!KeyInRange(cell)) {
-      // Beyond the octree (kilometres away): only its direction matters.
-      const Eigen::Vector3d diff = p - o;
-      const Eigen::Vector3d cut = o + diff * (scan->max_range_m / diff.norm());
-      scan->targets.push_back(Target{IndexOf(cut), false, cut});
-      return;
-    }
-    const Index3 local = cell - w_.origin_;
-    const bool in_window =
-        static_cast<unsigned>(local.x()) < unsigned(w_.size_.x()) &&
-        static_cast<unsigned>(local.y()) < unsigned(w_.size_.y()) &&
-        static_cast<unsigned>(local.z()) < unsigned(w_.size_.z());
-    if (in_window) {
-      // Most endpoints repeat one of this scan: the bit test comes first.
-      window_mark = MarkIndex(local);
-      if (!TestAndSetBit(w_.endpoint_bits_.data(), window_mark)) return;
-    }
-    const Eigen::Vector3d centre = CenterOf(cell);
-    const Eigen::Vector3d diff = centre - o;
-    const double d2 = diff.squaredNorm();
-    const bool beyond_range = d2 > scan->max_range_m * scan->max_range_m;
-    if (!in_window && (dedup_cut_far || !beyond_range) &&
-        !InsertFar(cell, scan)) {
-      return;
-    }
-    if (beyond_range) {
-      // Cut at max range: free space up to there, no hit.
-      const Eigen::Vector3d cut =
-          o + diff * (scan->max_range_m / std::sqrt(d2));
-      PushMissTarget(IndexOf(cut), cut, scan);
-      return;
-    }
-    if (!InBounds(cell)) {
-      ++scan->stats.outside_bounds;
-      PushMissTarget(cell, centre, scan);
-      return;
-    }
-    if (window_mark >= 0) {
-      SetBit(w_.seen_bits_.data(), window_mark);
-    } else {
-      scan->out_hits.insert(KeyOf(cell));
-    }
-    scan->targets.push_back(Target{cell, true, centre});
-  }
+                       bool dedup_cut_far = true);
 
   // A ray that only frees cells (no hit). A ray that leaves the map
   // bounds is cut where it does: its end moves into the first cell beyond
@@ -971,18 +682,7 @@ class OccupancyMapImpl {
   // walks are those of the full ray inside the bounds (cells outside the
   // bounds are never changed), and CastRayFast can take it.
   void PushMissTarget(const Index3& cell, const Eigen::Vector3d& end,
-                      Scan* scan) {
-    if (!InBounds(cell) && InBounds(scan->origin_cell)) {
-      if (std::optional<Eigen::Vector3d> cut = CutAtBounds(scan->origin, end)) {
-        const Index3 cut_cell = IndexOf(*cut);
-        if (!InBounds(cut_cell)) {
-          scan->targets.push_back(Target{cut_cell, false, *cut});
-          return;
-        }
-      }
-    }
-    scan->targets.push_back(Target{cell, false, end});
-  }
+                      Scan* scan);
   // The point of segment o -> e halfway between where it leaves the cell
   // grid's bounds box and its next cell-boundary crossing after that (so
   // well inside the first cell beyond the bounds). nullopt when o -> e does
@@ -1016,62 +716,13 @@ class OccupancyMapImpl {
   }
 
   // Per-point statistics (before deduplication).
-  void CountPoint(const Eigen::Vector3d& p, Scan* scan) const {
-    if ((p - scan->origin).squaredNorm() >
-        scan->max_range_m * scan->max_range_m) {
-      ++scan->stats.no_return;
-    }
-  }
+  void CountPoint(const Eigen::Vector3d& p, Scan* scan) const;
 
   // Gives the cells from the origin cell up to (excluding) the target cell a
   // miss. The hot loop: GridRay's walk written out with scalar state and
   // selects, slot and in-window tests updated incrementally; the compact
   // mark array is the only memory most steps touch.
-  void CastRay(const Target& t, Scan* scan) {
-    const Index3& oc = scan->origin_cell;
-    // Cells after the origin cell to visit (the target cell is excluded):
-    // the walk takes |target - origin| steps per axis.
-    const int n_cells = (t.cell - oc).cwiseAbs().sum() - 1;
-    if (n_cells < 0) return;
-    const int stop_after = config_.free_ray_stop_after_seen_cells;
-    if (stop_after > 0 && CastRayFastBack(t, stop_after, scan)) return;
-    const GridRay ray(scan->origin, t.end, oc, t.cell, res_);
-    if (CastRayFast(ray, t.cell, n_cells, scan)) return;
-
-    const int* lo = scan->fast_lo;
-    const unsigned* extent = scan->fast_extent;
-    int gx = oc.x(), gy = oc.y(), gz = oc.z();
-    const int sx = ray.step(0), sy = ray.step(1), sz = ray.step(2);
-    int64_t tx = ray.t_max(0), ty = ray.t_max(1), tz = ray.t_max(2);
-    const int64_t dx = ray.t_delta(0), dy = ray.t_delta(1), dz = ray.t_delta(2);
-    int left_x = ray.left(0), left_y = ray.left(1), left_z = ray.left(2);
-    uint64_t* const seen = w_.seen_bits_.data();
-
-    for (int k = 0; k <= n_cells; ++k) {
-      if (k > 0) {
-        // GridRay::Next written out with scalar state.
-        const int dim = GridRay::MinAxis(tx, ty, tz);
-        const bool bx = dim == 0, by = dim == 1, bz = dim == 2;
-        gx += bx ? sx : 0;
-        gy += by ? sy : 0;
-        gz += bz ? sz : 0;
-        left_x -= bx;
-        left_y -= by;
-        left_z -= bz;
-        tx = bx ? (left_x == 0 ? GridRay::kNever : tx + dx) : tx;
-        ty = by ? (left_y == 0 ? GridRay::kNever : ty + dy) : ty;
-        tz = bz ? (left_z == 0 ? GridRay::kNever : tz + dz) : tz;
-      }
-      if (static_cast<unsigned>(gx - lo[0]) < extent[0] &&
-          static_cast<unsigned>(gy - lo[1]) < extent[1] &&
-          static_cast<unsigned>(gz - lo[2]) < extent[2]) {
-        // Its miss is fused by FuseFreedCells.
-        SetBit(seen, MarkIndex(Index3(gx, gy, gz) - w_.origin_));
-      } else {
-        MissOutsideFastBox(gx, gy, gz, scan);
-      }
-    }
-  }
+  void CastRay(const Target& t, Scan* scan);
 
   // CastRayFast walked the other way, from the target back to the origin
   // cell, stopping after `stop_after` consecutive cells that this scan has
@@ -1080,35 +731,7 @@ class OccupancyMapImpl {
   // ray's walk is over cells an earlier ray already freed. Same conditions
   // as CastRayFast (for the reversed ray); false (nothing touched) when they
   // do not hold.
-  bool CastRayFastBack(const Target& t, int stop_after, Scan* scan) {
-    const Index3& oc = scan->origin_cell;
-    int outside_axis;
-    if (!InFastBox(oc, t.cell, *scan, &outside_axis)) return false;
-    const GridRay ray(t.end, scan->origin, t.cell, oc, res_);
-    const int num_steps = ray.num_steps();
-    if (num_steps <= 0) return true;
-    int64_t t_fin[3];
-    if (!PureArgminWalk(ray, t_fin)) return false;
-    // A target beyond the box: the first step must leave it along that axis.
-    if (outside_axis >= 0) {
-      for (int i = 0; i < 3; ++i) {
-        if (i != outside_axis && ray.left(i) > 0 &&
-            ray.t_max(i) <= ray.t_max(outside_axis)) {
-          return false;
-        }
-      }
-    }
-    FastWalk walk(ray, MarkIndex(t.cell - w_.origin_), w_.size_);
-    uint64_t* const seen_bits = w_.seen_bits_.data();
-    int seen = 0;
-    for (int left = num_steps; left > 0; --left) {
-      walk.Step();
-      // A new cell (its miss is fused by FuseFreedCells) resets the count.
-      seen = TestAndSetBit(seen_bits, walk.index) ? 0 : seen + 1;
-      if (seen >= stop_after) break;
-    }
-    return true;
-  }
+  bool CastRayFastBack(const Target& t, int stop_after, Scan* scan);
 
   // The fast walks' shared conditions. InFastBox: the origin cell `oc` is
   // in the fast box (window ∩ bounds) and `end` is too, or lies one cell
@@ -1116,48 +739,14 @@ class OccupancyMapImpl {
   // PushMissTarget); the caller then checks that this axis takes the step
   // that leaves the box.
   static bool InFastBox(const Index3& oc, const Index3& end, const Scan& scan,
-                        int* outside_axis) {
-    *outside_axis = -1;
-    for (int i = 0; i < 3; ++i) {
-      if (static_cast<unsigned>(oc[i] - scan.fast_lo[i]) >=
-          scan.fast_extent[i]) {
-        return false;
-      }
-      const int64_t rel = int64_t{end[i]} - scan.fast_lo[i];
-      if (static_cast<uint64_t>(rel) < scan.fast_extent[i]) continue;
-      if (*outside_axis >= 0 ||
-          (rel != -1 && rel != int64_t{scan.fast_extent[i]})) {
-        return false;
-      }
-      *outside_axis = i;
-    }
-    return true;
-  }
+                        int* outside_axis);
   // Condition (2) of CastRayFast for `ray`: no axis can take more crossings
   // than it has steps, so the walk is the argmin over the three crossing
   // parameters alone, and the sums stay in int64. t_fin[i]: axis i's last
   // crossing (int64 min for an axis without steps).
   static constexpr int64_t kFastDdaMaxT = int64_t{1} << 52;
   static constexpr int kFastDdaMaxSteps = 1 << 9;
-  static bool PureArgminWalk(const GridRay& ray, int64_t t_fin[3]) {
-    int64_t t_last = std::numeric_limits<int64_t>::min();
-    for (int i = 0; i < 3; ++i) {
-      t_fin[i] = std::numeric_limits<int64_t>::min();
-      if (ray.left(i) == 0) continue;
-      // Keeps the sums below in int64 (normal rays: t <= 2^40).
-      if (ray.t_delta(i) <= 0 || ray.t_delta(i) > kFastDdaMaxT ||
-          ray.t_max(i) > kFastDdaMaxT || ray.left(i) > kFastDdaMaxSteps) {
-        return false;
-      }
-      t_fin[i] = ray.t_max(i) + (ray.left(i) - 1) * ray.t_delta(i);
-      t_last = std::max(t_last, t_fin[i]);
-    }
-    for (int i = 0; i < 3; ++i) {
-      if (ray.left(i) == 0) continue;  // t_max is kNever
-      if (ray.t_max(i) + ray.left(i) * ray.t_delta(i) <= t_last) return false;
-    }
-    return true;
-  }
+  static bool PureArgminWalk(const GridRay& ray, int64_t t_fin[3]);
   // The fast walks' state: the marks index of the current cell and the
   // crossing parameters, stepped by GridRay::MinAxis with its tie-breaking
   // written as branches (kept in registers by the callers' loops).
@@ -1219,67 +808,14 @@ class OccupancyMapImpl {
   // cells it crosses; FuseFreedCells decodes them. Returns false (having
   // touched nothing) when it does not apply.
   bool CastRayFast(const GridRay& ray, const Index3& target, int n_cells,
-                   Scan* scan) {
-    const Index3& oc = scan->origin_cell;
-    // The target may lie one cell beyond the fast box in one axis when that
-    // axis takes the walk's last step: every visited cell is then inside.
-    int outside_axis;
-    if (!InFastBox(oc, target, *scan, &outside_axis)) return false;
-    int64_t t_fin[3];
-    if (!PureArgminWalk(ray, t_fin)) return false;
-    if (outside_axis >= 0) {
-      for (int i = 0; i < 3; ++i) {
-        if (i != outside_axis && t_fin[i] >= t_fin[outside_axis]) return false;
-      }
-    }
-    // The loop keeps only the marks index and the crossing state live (so
-    // it stays in registers); FuseFreedCells fuses the cells it marks.
-    FastWalk walk(ray, MarkIndex(oc - w_.origin_), w_.size_);
-    uint64_t* const seen_bits = w_.seen_bits_.data();
-    for (int left = n_cells;; --left) {
-      SetBit(seen_bits, walk.index);
-      if (left == 0) break;
-      walk.Step();
-    }
-    return true;
-  }
+                   Scan* scan);
   // Step 2's misses of the window cells: every cell the walks marked in
   // seen_bits_ except the hits (whose marks FinishScan clears first), in
   // marks order row by row, so the cells are read almost in storage order
   // (the ring buffer's wrap splits a row at most once per axis) instead of
   // in the walks' scattered order. Each cell gets one miss, as before; the
   // misses of different cells commute.
-  void FuseFreedCells(Scan* scan) {
-    const int nx = w_.size_.x(), ny = w_.size_.y(), nz = w_.size_.z();
-    const uint64_t* const bits = w_.seen_bits_.data();
-    for (int lz = 0; lz < nz; ++lz) {
-      const int64_t slot_z =
-          int64_t{nx} * ny * LocalWindow::Wrap(lz + scan->window_wrap[2], nz);
-      for (int ly = 0; ly < ny; ++ly) {
-        const int64_t row = MarkIndex(Index3(0, ly, lz));
-        const int64_t slot_row =
-            slot_z +
-            int64_t{nx} * LocalWindow::Wrap(ly + scan->window_wrap[1], ny);
-        // Bits [row, row + nx) of the marks, a word at a time.
-        for (int64_t i = row; i < row + nx;) {
-          const int shift = static_cast<int>(i & 63);
-          uint64_t word = bits[i >> 6] >> shift;
-          const int64_t span = std::min<int64_t>(64 - shift, row + nx - i);
-          if (span < 64) word &= (uint64_t{1} << span) - 1;
-          while (word != 0) {
-            const int lx = static_cast<int>(i - row) + __builtin_ctzll(word);
-            word &= word - 1;
-            int wx = lx + scan->window_wrap[0];
-            if (wx >= nx) wx -= nx;
-            ++scan->stats.free_updates;
-            FuseWindowCell(w_.origin_ + Index3(lx, ly, lz), slot_row + wx,
-                           miss_);
-          }
-          i += span;
-        }
-      }
-    }
-  }
+  void FuseFreedCells(Scan* scan);
 
   // The rare part of CastRay's checked walk, kept out of its loop.
   [[gnu::noinline]] void MissOutsideFastBox(int gx, int gy, int gz,
@@ -1314,97 +850,14 @@ class OccupancyMapImpl {
                               const Eigen::Isometry3d& T_world_camera,
                               Scan* scan);
 
-  void FinishScan(Scan* scan) {
-    scan->stats.rays = static_cast<int>(scan->targets.size());
-    for (const Target& t : scan->targets) CastRay(t, scan);
-    // Hits, then the misses: no ray freed a hit cell (AddEndpointCell
-    // marked it first), so the two sets are disjoint and their order does
-    // not matter. A window hit's mark goes with its hit, so the marks left
-    // are the cells FuseFreedCells frees.
-    for (const Target& t : scan->targets) {
-      if (!t.hit) continue;
-      ++scan->stats.occupied_updates;
-      if (w_.Contains(t.cell)) {
-        ClearBit(w_.seen_bits_.data(), MarkIndex(t.cell - w_.origin_));
-        FuseWindowCell(t.cell, w_.Slot(t.cell), hit_);
-      } else {
-        ResolvePending(KeyOf(t.cell));
-        tree_.updateNode(KeyOf(t.cell), hit_, /*lazy_eval=*/true);
-        w_.octree_inner_stale_ = true;
-      }
-    }
-    FuseFreedCells(scan);
-    for (const octomap::OcTreeKey& key : scan->out_misses) {
-      if (scan->out_hits.count(key)) continue;
-      ++scan->stats.free_updates;
-      ResolvePending(key);
-      tree_.updateNode(key, miss_, /*lazy_eval=*/true);
-      w_.octree_inner_stale_ = true;
-    }
-  }
+  void FinishScan(Scan* scan);
 
   // --- SetRegion
   // -----------------------------------------------------------------
-  void SetRegion(const Eigen::AlignedBox3d& box, CellState state) {
-    if (box.isEmpty()) return;
-    Index3 lo, hi;
-    for (int i = 0; i < 3; ++i) {
-      lo[i] = std::max(bound_lo_[i], FirstCentreAtOrAbove(box.min()[i]));
-      hi[i] = std::min(bound_hi_[i], LastCentreAtOrBelow(box.max()[i]));
-      if (lo[i] > hi[i]) return;
-    }
-    const float value = state == CellState::kOccupied ? clamp_max_ : clamp_min_;
-    for (int z = lo.z(); z <= hi.z(); ++z) {
-      for (int y = lo.y(); y <= hi.y(); ++y) {
-        for (int x = lo.x(); x <= hi.x(); ++x) {
-          const Index3 g(x, y, z);
-          if (w_.Contains(g)) {
-            SetWindowCell(g, w_.Slot(g), state, value);
-          } else if (state == CellState::kUnknown) {
-            DropPending(KeyOf(g));
-            DeleteCell(&tree_, KeyOf(g));
-            w_.octree_inner_stale_ = true;
-          } else {
-            DropPending(KeyOf(g));
-            tree_.setNodeValue(KeyOf(g), value, /*lazy_eval=*/true);
-            w_.octree_inner_stale_ = true;
-          }
-        }
-      }
-    }
-  }
+  void SetRegion(const Eigen::AlignedBox3d& box, CellState state);
 
   // --- Resampling a loaded tree onto this grid -------------------------------
-  void ResampleFrom(const octomap::OcTree& source) {
-    const double tol = kCellRoundingTolerance * res_;
-    for (auto it = source.begin_leafs(); it != source.end_leafs(); ++it) {
-      const float value = it->getLogOdds();
-      const double half = 0.5 * it.getSize();
-      const octomap::point3d c = it.getCoordinate();
-      Index3 lo, hi;
-      for (int i = 0; i < 3; ++i) {
-        // Cells [j * res, (j + 1) * res) overlapping the leaf with positive
-        // volume.
-        lo[i] = std::max(kMinIndex, ToIndex((c(i) - half + tol) * inv_res_));
-        hi[i] = std::min(
-            kMaxIndex,
-            ToIndex(-std::floor(-((c(i) + half - tol) * inv_res_))) - 1);
-        hi[i] = std::max(hi[i], lo[i]);
-      }
-      for (int z = lo.z(); z <= hi.z(); ++z) {
-        for (int y = lo.y(); y <= hi.y(); ++y) {
-          for (int x = lo.x(); x <= hi.x(); ++x) {
-            const octomap::OcTreeKey key = KeyOf(Index3(x, y, z));
-            const octomap::OcTreeNode* node = tree_.search(key);
-            if (node != nullptr && node->getLogOdds() >= value) continue;
-            tree_.setNodeValue(key, value, /*lazy_eval=*/true);
-          }
-        }
-      }
-    }
-    tree_.updateInnerOccupancy();
-    tree_.prune();
-  }
+  void ResampleFrom(const octomap::OcTree& source);
 
  private:
   const OccupancyMapConfig& config_;
