@@ -77,10 +77,12 @@ struct InitialPlannerConfig {
   double collision_check_cell_fraction = 0.5;
   // When the optimized spline still collides and the seed does too, the
   // planner tries unoptimized seeds along the same guide at successively
-  // slower speed profiles: max_speed_mps times fallback_speed_factor,
-  // its square, ... down to min_fallback_speed_fraction (braking from the
-  // start speed at max_accel_mps2 first). Denser control points follow the
-  // collision-free guide more closely.
+  // slower speeds: the cruise times fallback_speed_factor, its square, ...
+  // down to min_fallback_speed_fraction, each first only near the guide's
+  // corners (GuideSpeedProfile, full cruise on the legs), then along the
+  // whole guide (braking from the start speed at max_accel_mps2 first).
+  // Denser control points follow the collision-free guide more closely
+  // (docs/ALGORITHM-NOTES.md, "Slow-seed fallback").
   double fallback_speed_factor = 0.5;
   double min_fallback_speed_fraction = 0.1;
   AstarConfig astar;
