@@ -523,13 +523,15 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
                      plan.guide_path, start_speed, cruise_speed_mps, v_slow,
                      kDegree * v_slow * dt, limits.max_accel_mps2),
                  dt);
-        if (!clear(slow)) {
+        bool slow_clear = clear(slow);
+        if (!slow_clear) {
           slow = seed(
               SpeedProfile(length, start_speed, v_slow, config_.max_accel_mps2,
                            /*brake_from_start=*/true),
               dt);
+          slow_clear = clear(slow);
         }
-        if (clear(slow)) {
+        if (slow_clear) {
           opt.control_points = std::move(slow);
           opt.collision_free = true;
           ++plan.unoptimized_fallbacks;

@@ -164,14 +164,6 @@ class DepthMinTable {
   int levels_ = 1;
 };
 
-// floor(x) for |x| < 2^31 (pixel coordinates), inline: std::floor is a
-// libm call on baseline x86-64 (no SSE4.1 round), 7% of a frame's
-// instructions in the footprint test.
-inline int FloorToInt(float x) {
-  const int t = static_cast<int>(x);
-  return t - static_cast<int>(x < static_cast<float>(t));
-}
-
 // The row kernels below are built twice, for AVX2 and for the baseline
 // (GCC's target_clones: the loader picks by CPU). Neither enables FMA, so
 // both give the same floats.
@@ -548,10 +540,10 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     const float hu = fxf * (axf + std::abs(rs.xz[i]) * azf) * inv_near;
     const float hv = fyf * (ayf + std::abs(rs.yz[i]) * azf) * inv_near;
     const float us = rs.us[i], vs = rs.vs[i];
-    const int u0 = std::max(0, FloorToInt(us - hu));
-    const int u1 = std::min(u_max, FloorToInt(us + hu));
-    const int v0 = std::max(0, FloorToInt(vs - hv));
-    const int v1 = std::min(v_max, FloorToInt(vs + hv));
+    const int u0 = std::max(0, ToIndex(us - hu));
+    const int u1 = std::min(u_max, ToIndex(us + hu));
+    const int v0 = std::max(0, ToIndex(vs - hv));
+    const int v1 = std::min(v_max, ToIndex(vs + hv));
     if (u0 > u1 || v0 > v1) return false;  // outside the image
     return rs.near[i] < min_table.MinOver(u0, u1, v0, v1);
   };

@@ -132,23 +132,29 @@ absl::Status ValidateSessionConfig(const SessionConfig& c) {
       !s.ok()) {
     return s;
   }
-  if (c.map.max_range_m != c.occlusion.sensor_range_m) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "map.max_range_m (", c.map.max_range_m,
-        ") must equal occlusion.sensor_range_m (", c.occlusion.sensor_range_m,
-        "): both are the sensor range d_s"));
-  }
-  if (c.planner.max_accel_mps2 != c.occlusion.max_accel_mps2) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("planner.max_accel_mps2 (", c.planner.max_accel_mps2,
-                     ") must equal occlusion.max_accel_mps2 (",
-                     c.occlusion.max_accel_mps2, "): both are a_max"));
-  }
-  if (c.planner.max_speed_mps != c.occlusion.max_speed_mps) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "planner.max_speed_mps (", c.planner.max_speed_mps,
-        ") must equal occlusion.max_speed_mps (", c.occlusion.max_speed_mps,
-        "): both are the speed limit per axis"));
+  // One quantity held by two parts of the config: the copies must agree.
+  struct SameQuantity {
+    double a;
+    const char* a_name;
+    double b;
+    const char* b_name;
+    const char* what;
+  };
+  for (const SameQuantity& q :
+       {SameQuantity{c.map.max_range_m, "map.max_range_m",
+                     c.occlusion.sensor_range_m, "occlusion.sensor_range_m",
+                     "the sensor range d_s"},
+        SameQuantity{c.planner.max_accel_mps2, "planner.max_accel_mps2",
+                     c.occlusion.max_accel_mps2, "occlusion.max_accel_mps2",
+                     "a_max"},
+        SameQuantity{c.planner.max_speed_mps, "planner.max_speed_mps",
+                     c.occlusion.max_speed_mps, "occlusion.max_speed_mps",
+                     "the speed limit per axis"}}) {
+    if (q.a != q.b) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(q.a_name, " (", q.a, ") must equal ", q.b_name, " (",
+                       q.b, "): both are ", q.what));
+    }
   }
   using Field = std::pair<double, const char*>;
   for (const Field& f : {Field{c.replan_distance_m, "replan_distance_m"},
