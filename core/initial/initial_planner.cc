@@ -455,23 +455,27 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
   // state's, so the re-timings' limit ratios follow from the start state
   // and the local goal alone: when they stay exceeded after
   // max_time_reallocations, fail before any collision check.
+  // Re-timing alone (no optimization between rounds): the curve keeps its
+  // shape but for the start state's control points, which SetStartState
+  // refits to the new knot span. Returns whether the limits then hold;
+  // *v_ratio, *a_ratio are the last round's.
+  auto retime_only = [&](Eigen::Matrix3Xd* cp, double* span, double* v_ratio,
+                         double* a_ratio) {
+    for (int r = 0; r <= config_.max_time_reallocations; ++r) {
+      std::tie(*v_ratio, *a_ratio) = LimitRatios(
+          *cp, *span, config_.max_speed_mps, config_.max_accel_mps2);
+      if (within_limits(*v_ratio, *a_ratio)) return true;
+      if (r == config_.max_time_reallocations) break;
+      *span = retimed(*v_ratio, *a_ratio);
+      SetStartState(start, *span, cp);
+    }
+    return false;
+  };
   if (q.cols() <= 2 * kDegree) {
     Eigen::Matrix3Xd fixed = q;
-    const double dt_seed = dt;
+    double dt_fixed = dt;
     double v_ratio = 0.0, a_ratio = 0.0;
-    bool feasible = false;
-    for (int r = 0; r <= config_.max_time_reallocations; ++r) {
-      std::tie(v_ratio, a_ratio) =
-          LimitRatios(fixed, dt, config_.max_speed_mps, config_.max_accel_mps2);
-      if (within_limits(v_ratio, a_ratio)) {
-        feasible = true;
-        break;
-      }
-      if (r == config_.max_time_reallocations) break;
-      dt = retimed(v_ratio, a_ratio);
-      SetStartState(start, dt, &fixed);
-    }
-    dt = dt_seed;
+    const bool feasible = retime_only(&fixed, &dt_fixed, &v_ratio, &a_ratio);
     if (!feasible) {
       return MakePlanError(
           PlanError::kInfeasible,
@@ -550,6 +554,24 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
         LimitRatios(q, dt, config_.max_speed_mps, config_.max_accel_mps2);
     if (within_limits(v_ratio, a_ratio)) break;
     if (r >= config_.max_time_reallocations) {
+      // Each round re-optimizes at the new knot span, and the optimizer can
+      // give back what the re-timing took (its feasibility penalty is soft
+      // and weaker at a longer span): last, re-time the collision-free
+      // spline of the last round alone, which keeps its shape, and accept
+      // it when it is within the limits and still clear (the start state's
+      // control points move with the span).
+      Eigen::Matrix3Xd stretched = q;
+      double dt_stretched = dt;
+      double v_last = 0.0, a_last = 0.0;
+      if (retime_only(&stretched, &dt_stretched, &v_last, &a_last) &&
+          BsplineOptimizer::FirstCollision(map, stretched, dt_stretched,
+                                           conservative,
+                                           limits.collision_sample_dt_s) < 0) {
+        q = std::move(stretched);
+        dt = dt_stretched;
+        ++plan.time_reallocations;
+        break;
+      }
       return MakePlanError(PlanError::kInfeasible,
                            absl::StrCat("limits still exceeded after ", r,
                                         " re-timings: velocity at ", v_ratio,

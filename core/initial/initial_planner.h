@@ -22,7 +22,9 @@
 //  4. Optimization (bspline_optimizer.h), then re-timing: when a velocity or
 //     acceleration control point exceeds the per-axis limits (the spline
 //     lies in their convex hull, so the sampled curve then respects them
-//     too) the knot span grows by the excess ratio and step 4 repeats.
+//     too) the knot span grows by the excess ratio and step 4 repeats;
+//     after max_time_reallocations rounds the last clear spline is
+//     re-timed alone (shape kept) and kept if then within the limits.
 //     A spline with no free control point (the local goal within kDegree
 //     knot spans of the start) is only re-timed, and its re-timings' limit
 //     ratios follow from the start state and the local goal alone: when

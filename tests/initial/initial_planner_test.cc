@@ -77,6 +77,30 @@ TEST(InitialPlannerTest, CorridorCornerFromAMovingStart) {
   ExpectFlyable(m, *plan, start, config);
 }
 
+// Every re-timing round re-optimizes, and at a low speed the optimizer's
+// soft feasibility penalty gives back part of each stretch (the velocity
+// stayed ~2% over the limit after every round: the initial plan of the
+// shipped partial routes 6 and 7 failed at 2 m/s). The last round then
+// re-times the clear spline alone: every plan here is within the limits.
+TEST(InitialPlannerTest, SlowCorridorCornersStayWithinTheLimits) {
+  const AlignedBox3d bounds(Vector3d(-1.5, -1.5, 0), Vector3d(6.5, 6.5, 3));
+  map::OccupancyMap m =
+      MakeKnownWorld(bounds, CornerCorridorWalls(), Vector3d(2.5, 2.5, 1.5));
+  for (const double v_max : {1.0, 1.5, 2.0, 2.5, 3.0}) {
+    SCOPED_TRACE(v_max);
+    InitialPlannerConfig config;
+    config.max_speed_mps = v_max;
+    config.planning_horizon_m = 12.0;
+    AstarBsplinePlanner planner(config);
+    const BoundaryState start{Vector3d(0, 0, 1), Vector3d::Zero(),
+                              Vector3d::Zero()};
+    absl::StatusOr<InitialPlan> plan =
+        planner.Plan(m, start, Vector3d(5, 5, 1));
+    ASSERT_TRUE(plan.ok()) << plan.status();
+    ExpectFlyable(m, *plan, start, config);
+  }
+}
+
 TEST(InitialPlannerTest, RoomWithPillarIsFlyable) {
   const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
   const AlignedBox3d pillar(Vector3d(-0.4, -0.4, 0), Vector3d(0.4, 0.4, 3));
