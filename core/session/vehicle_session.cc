@@ -851,9 +851,12 @@ void VehicleSession::EgoCycle(const VehicleState& state,
 
 void VehicleSession::EmergencyStop(const VehicleState& state,
                                    std::vector<DecisionRecord>* log) {
-  // Brake along the current direction: a minimum-snap stop over
-  // T = 2 |v| / a_max covering |v| T / 2, i.e. an average deceleration of
-  // a_max / 2 with a peak near a_max (docs/METHOD.md section 7).
+  // Brake along the current direction at a constant deceleration |v| / T
+  // over T, covering |v| T / 2: by default T = 2 |v| / a_max, half of
+  // a_max (docs/METHOD.md section 7). A minimum-snap stop of the same T and
+  // distance peaks at ~2.2 |v| / T, and its shortest (T = |v| / a_max)
+  // asked more than the vehicle can give (docs/ALGORITHM-NOTES.md,
+  // "Emergency stop").
   const BoundaryState start = PlanFrom(state);
   const double speed = start.v.norm();
   const double a_max = config_.planner.max_accel_mps2;
@@ -871,15 +874,17 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
         2.0 - (2.0 - config_.emergency_min_stop_factor) * i / (kTries - 1);
     const double T = std::max(factor * speed / a_max, min_duration);
     const Vector3d end = start.p + start.v * (0.5 * T);
-    absl::StatusOr<trajectory::Polynomial7> poly =
-        trajectory::Polynomial7::MinimumSnap(
-            start, BoundaryState{end, Vector3d::Zero(), Vector3d::Zero()}, T);
-    if (!poly.ok()) continue;  // unreachable for finite states
-    brake = *poly;
+    // p(t) = p0 + v0 t - v0 t^2 / (2 T): v(T) = 0, p(T) = end.
+    trajectory::Polynomial7::Coefficients c =
+        trajectory::Polynomial7::Coefficients::Zero();
+    c.col(0) = start.p;
+    c.col(1) = start.v;
+    c.col(2) = -start.v / (2.0 * T);
+    brake = trajectory::Polynomial7(c, T);
     duration = T;
     stop = end;
     PiecewiseTrajectory probe;
-    probe.Append(*poly).IgnoreError();
+    probe.Append(*brake).IgnoreError();
     const bool in_bounds = map_.InBounds(map_.IndexOf(end));
     if (in_bounds && !occlusion::FirstCollisionAhead(
                          map_, probe, 0.0, config_.occlusion.evaluation_dt_s)) {
@@ -887,11 +892,14 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
     }
   }
   if (!brake) return;
-  // An emergency stop already braking toward a nearer stop point is kept:
-  // planning the stop again from its own state restarts the deceleration
-  // ramp and brakes less (docs/ALGORITHM-NOTES.md, "Emergency stop").
+  // An emergency stop already braking toward a stop point no farther
+  // (within kSameStopM: planned again from its own state, a constant-
+  // deceleration stop of the same factor ends where it does) is kept
+  // (docs/ALGORITHM-NOTES.md, "Emergency stop").
+  constexpr double kSameStopM = 1e-3;
   if (active_ && active_->emergency_stop &&
-      (active_->local_goal - start.p).norm() <= (stop - start.p).norm()) {
+      (active_->local_goal - start.p).norm() <=
+          (stop - start.p).norm() + kSameStopM) {
     return;
   }
   PiecewiseTrajectory traj;

@@ -664,6 +664,23 @@ TEST(VehicleSessionTest, AnEmergencyStopInProgressIsKept) {
   auto first = s.Step(nullptr, On(*s.active_trajectory(), 0.01, 0.01));
   ASSERT_TRUE(first.ok()) << first.status();
   ASSERT_EQ(s.counters().emergency_stops, 1);
+  // The stop is within the vehicle's limit: a constant deceleration of at
+  // most a_max against the velocity, ending at rest |v| T / 2 ahead.
+  {
+    const auto& stop = *s.active_trajectory();
+    const double T = stop.Duration();
+    const Vector3d v0 = stop.Velocity(0.0);
+    ASSERT_GT(v0.norm(), 3.0);
+    const double a_max = c.planner.max_accel_mps2;
+    for (double t = 0.0; t <= T; t += 0.01) {
+      const Vector3d a = stop.Acceleration(t);
+      EXPECT_LE(a.norm(), a_max * (1.0 + 1e-9)) << "t=" << t;
+      EXPECT_NEAR(a.dot(v0.normalized()), -v0.norm() / T, 1e-9) << "t=" << t;
+    }
+    EXPECT_LT(stop.Velocity(T).norm(), 1e-9);
+    EXPECT_LT((stop.Position(T) - stop.Position(0.0) - 0.5 * T * v0).norm(),
+              1e-9);
+  }
   const uint64_t stop_id = s.active_id();
   const double stop_start_s = s.active_start_stamp_s();
   for (double t = 0.05; t < 0.3; t += 0.033) {
