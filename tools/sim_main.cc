@@ -95,7 +95,7 @@ ABSL_FLAG(std::string, full_weights, "",
           "(eq. 14; empty: the defaults 1.0,0.5,0.5)");
 ABSL_FLAG(std::string, depth_integration, "",
           "how the map fuses depth images: raycast or projective (empty: the "
-          "map's default, raycast)");
+          "map's default, projective)");
 ABSL_FLAG(int, decisions, 12,
           "with --verbose: how many of the last decisions to print (at most "
           "the session's 1000)");

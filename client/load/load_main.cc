@@ -66,7 +66,7 @@ ABSL_FLAG(std::string, initial_planner, "guided",
           "ego");
 ABSL_FLAG(std::string, depth_integration, "",
           "the vehicles' map depth integration: raycast or projective "
-          "(empty: the map's default, raycast)");
+          "(empty: the map's default, projective)");
 ABSL_FLAG(bool, closed_loop, kDefaults.closed_loop,
           "send a vehicle's next call only after its previous one completed "
           "(latency from the actual send); default open loop (latency from "

@@ -114,11 +114,13 @@ struct OccupancyMapConfig {
   // window. Queries read the cells still pending. The map's content is the
   // same either way. 0 writes them during the scroll.
   int deferred_write_back_cells_per_insert = 4096;
-  // How depth images are fused (point clouds are always ray cast). The
-  // paper uses OctoMap's ray casting (kRaycast). kRaycast stays the default
-  // until every shipped result is re-flown on kProjective (issue 16:
-  // docs/ALGORITHM-NOTES.md, "Projective depth integration").
-  DepthIntegration depth_integration = DepthIntegration::kRaycast;
+  // How depth images are fused (point clouds are always ray cast):
+  // kProjective, each frustum cell projected once (~2.3x faster than the
+  // ray walk on the default camera, docs/BENCHMARKS.md), or kRaycast,
+  // OctoMap's ray casting as the paper uses it, kept as the reference of
+  // the tests and benchmarks (docs/ALGORITHM-NOTES.md, "Projective depth
+  // integration").
+  DepthIntegration depth_integration = DepthIntegration::kProjective;
   // The depth camera's noise model, sigma(d) = depth_noise_std_m +
   // depth_noise_quadratic_per_m * d^2 (d the depth, metres; RealSense D4xx
   // error grows with the square of range). Used only by kProjective: a cell

@@ -328,17 +328,21 @@ TEST(ConfigTest, BlindMotionEnabledRoundTripsAndUnsetKeepsTheBase) {
 
 TEST(ConfigTest, DepthIntegrationRoundTripsAndABadValueNamesTheField) {
   v1::VehicleConfig w = ToProto(SessionConfig{});
-  EXPECT_EQ(w.map().depth_integration(), v1::DEPTH_INTEGRATION_RAYCAST);
-  w.mutable_map()->set_depth_integration(v1::DEPTH_INTEGRATION_PROJECTIVE);
+  EXPECT_EQ(w.map().depth_integration(), v1::DEPTH_INTEGRATION_PROJECTIVE);
+  w.mutable_map()->set_depth_integration(v1::DEPTH_INTEGRATION_RAYCAST);
   absl::StatusOr<SessionConfig> c = ToSessionConfig(w, SessionConfig{});
   ASSERT_TRUE(c.ok()) << c.status();
-  EXPECT_EQ(c->map.depth_integration, map::DepthIntegration::kProjective);
+  EXPECT_EQ(c->map.depth_integration, map::DepthIntegration::kRaycast);
   EXPECT_EQ(ToProto(*c).map().depth_integration(),
-            v1::DEPTH_INTEGRATION_PROJECTIVE);
+            v1::DEPTH_INTEGRATION_RAYCAST);
+  // Unset: the base's value (here RAYCAST) stays.
   w.mutable_map()->set_depth_integration(v1::DEPTH_INTEGRATION_UNSPECIFIED);
-  c = ToSessionConfig(w, SessionConfig{});
+  c = ToSessionConfig(w, *c);
   ASSERT_TRUE(c.ok()) << c.status();
   EXPECT_EQ(c->map.depth_integration, map::DepthIntegration::kRaycast);
+  c = ToSessionConfig(w, SessionConfig{});
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->map.depth_integration, map::DepthIntegration::kProjective);
   w.mutable_map()->set_depth_integration(static_cast<v1::DepthIntegration>(9));
   c = ToSessionConfig(w, SessionConfig{});
   EXPECT_EQ(c.status().code(), absl::StatusCode::kInvalidArgument);

@@ -907,7 +907,9 @@ TEST_F(PersistenceTest, AVersionOneStateRestoresWithRayCasting) {
     ASSERT_TRUE(google::protobuf::util::JsonStringToMessage(
                     ReadFile(config_path), &config)
                     .ok());
-    ASSERT_EQ(config.map().depth_integration(), v1::DEPTH_INTEGRATION_RAYCAST);
+    // The session's default, written explicitly.
+    ASSERT_EQ(config.map().depth_integration(),
+              v1::DEPTH_INTEGRATION_PROJECTIVE);
     config.mutable_map()->clear_depth_integration();
     std::string json;
     ASSERT_TRUE(
