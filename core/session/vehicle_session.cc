@@ -865,7 +865,7 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
   // emergency_min_stop_factor |v| / a_max (each covering |v| T / 2); if
   // none is clear, the shortest.
   const double min_duration = config_.occlusion.evaluation_dt_s;
-  std::optional<trajectory::Polynomial7> brake;
+  trajectory::Polynomial7 brake;  // set by the first try
   double duration = 0.0;
   Vector3d stop = start.p;
   constexpr int kTries = 5;
@@ -884,14 +884,13 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
     duration = T;
     stop = end;
     PiecewiseTrajectory probe;
-    probe.Append(*brake).IgnoreError();
+    probe.Append(brake).IgnoreError();
     const bool in_bounds = map_.InBounds(map_.IndexOf(end));
     if (in_bounds && !occlusion::FirstCollisionAhead(
                          map_, probe, 0.0, config_.occlusion.evaluation_dt_s)) {
       break;
     }
   }
-  if (!brake) return;
   // An emergency stop already braking toward a stop point no farther
   // (within kSameStopM: planned again from its own state, a constant-
   // deceleration stop of the same factor ends where it does) is kept
@@ -903,7 +902,7 @@ void VehicleSession::EmergencyStop(const VehicleState& state,
     return;
   }
   PiecewiseTrajectory traj;
-  traj.Append(*brake).IgnoreError();  // first segment: no join
+  traj.Append(brake).IgnoreError();  // first segment: no join
   ++counters_.emergency_stops;
   Record(state.stamp_s, DecisionKind::kEmergencyStop,
          absl::StrFormat("braking from %.2f m/s over %.2f s to %s", speed,
