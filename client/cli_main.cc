@@ -259,9 +259,11 @@ void PrintPlanInfo(const v1::PlanInfo& p) {
                p.local_goal_moved() ? ", moved" : "");
   absl::PrintF(
       "guide path %d points, A* expansions %d, optimizer iterations %d, "
-      "rebound rounds %d, time reallocations %d, unoptimized fallbacks %d\n",
+      "rebound rounds %d, time reallocations %d, slow seeds %d, unoptimized "
+      "fallbacks %d\n",
       p.guide_path_m_size(), p.astar_expansions(), p.optimizer_iterations(),
-      p.rebound_rounds(), p.time_reallocations(), p.unoptimized_fallbacks());
+      p.rebound_rounds(), p.time_reallocations(), p.slow_seeds(),
+      p.unoptimized_fallbacks());
 }
 
 void PrintTiming(const v1::ComputeTiming& t) {

@@ -1318,6 +1318,7 @@ v1::PlanInfo ToProto(const initial::InitialPlan& plan) {
   out.set_rebound_rounds(plan.rebound_rounds);
   out.set_time_reallocations(plan.time_reallocations);
   out.set_unoptimized_fallbacks(plan.unoptimized_fallbacks);
+  out.set_slow_seeds(plan.slow_seeds);
   return out;
 }
 

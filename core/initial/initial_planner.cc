@@ -507,7 +507,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
       // Slower seeds: the same guide at a fraction of the speed, braking
       // from the start speed at max_accel_mps2 first. Their control points
       // are denser along the collision-free guide, so the curve (in the
-      // hull of 4 consecutive points) cuts its corners less; unoptimized.
+      // hull of 4 consecutive points) cuts its corners less.
       // First slow within kDegree control-point spacings of each corner
       // only (control points on a straight leg keep the curve on it at any
       // spacing; speed changes at the optimizer's target acceleration,
@@ -535,7 +535,23 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::OptimizeAlongGuide(
               dt);
           slow_clear = clear(slow);
         }
-        if (slow_clear) {
+        if (!slow_clear) continue;
+        ++plan.slow_seeds;
+        // A clear slow seed is optimized at its own knot span before it is
+        // flown as it is, as EGO-Planner optimizes every initial guess it
+        // flies (docs/ALGORITHM-NOTES.md, "Slow-seed fallback"): its first
+        // free control points lie on the guide while the start state's
+        // velocity may point elsewhere, a kink of up to ~7 x max_accel_mps2
+        // that re-timing would otherwise remove by stretching the whole
+        // spline (4.7 x slower on partial route 7). The smoothness and
+        // feasibility terms remove the kink; the rebound keeps it clear.
+        OptimizeResult smoothed =
+            optimizer_.Optimize(map, plan.guide_path, slow, dt, limits);
+        plan.optimizer_iterations += smoothed.iterations;
+        plan.rebound_rounds += smoothed.rounds;
+        if (smoothed.collision_free) {
+          opt = std::move(smoothed);
+        } else {
           opt.control_points = std::move(slow);
           opt.collision_free = true;
           ++plan.unoptimized_fallbacks;

@@ -112,8 +112,12 @@ struct InitialPlan {
   int optimizer_iterations = 0;
   int rebound_rounds = 0;
   int time_reallocations = 0;
-  // Rounds in which the optimized spline still collided and the
-  // collision-free seed spline was kept instead.
+  // Rounds in which the optimized spline still collided and a slower seed
+  // along the guide replaced it (optimized, or as it is when its
+  // optimization collided: then also counted below).
+  int slow_seeds = 0;
+  // Rounds in which the optimized spline still collided and a
+  // collision-free seed spline was flown unoptimized instead.
   int unoptimized_fallbacks = 0;
 };
 

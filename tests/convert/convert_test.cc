@@ -1731,6 +1731,7 @@ TEST(ResultsTest, MapUpdatePlanInfoDecisionsAndCounters) {
   plan.rebound_rounds = 2;
   plan.time_reallocations = 1;
   plan.unoptimized_fallbacks = 3;
+  plan.slow_seeds = 4;
   const v1::PlanInfo info = ToProto(plan);
   EXPECT_EQ(info.local_goal_m().z(), 3.0);
   EXPECT_TRUE(info.local_goal_moved());
@@ -1740,6 +1741,7 @@ TEST(ResultsTest, MapUpdatePlanInfoDecisionsAndCounters) {
   EXPECT_EQ(info.rebound_rounds(), 2);
   EXPECT_EQ(info.time_reallocations(), 1);
   EXPECT_EQ(info.unoptimized_fallbacks(), 3);
+  EXPECT_EQ(info.slow_seeds(), 4);
 
   const session::DecisionRecord record{4.5, session::DecisionKind::kDiscard,
                                        "passed p_e"};

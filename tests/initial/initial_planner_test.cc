@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <random>
+#include <string>
 #include <vector>
 
 #include "core/initial/plan_error.h"
@@ -416,6 +417,51 @@ TEST(InitialPlannerTest, InvalidConfigNamesTheField) {
   EXPECT_NE(s.message().find("min_fallback_speed_fraction"), std::string::npos)
       << s;
   EXPECT_TRUE(ValidateInitialPlannerConfig(InitialPlannerConfig{}).ok());
+}
+
+// A replan from inside partial route 7's hairpin (framework, seed 1, the
+// fallback replan at 7.65 s; the flight's map written with SaveBt): the
+// optimized spline and the half-speed seeds collide, the quarter-speed
+// corner seed is clear, and the start velocity (2.4 m/s) points 45 degrees
+// off the guide's first leg. Flown as it is, that seed's first knots ask
+// ~6.7 x max_accel_mps2 and re-timing stretched the whole spline to 0.27
+// m/s; optimized at its own knot span it keeps its pace. No plan that
+// falls back to a slow seed may be slower than the guide flown at the
+// slowest fallback speed.
+TEST(InitialPlannerTest, SlowSeedJoinsAMovingStartWithoutStretchingThePlan) {
+  map::OccupancyMapConfig map_config;
+  map_config.inflation_radius_m = 0.25;
+  map_config.bounds_m =
+      AlignedBox3d(Vector3d(-1.45, -4.45, 0.25), Vector3d(6.45, 1.25, 2.75));
+  absl::StatusOr<map::OccupancyMap> m = map::OccupancyMap::FromBtFile(
+      std::string(BLINDSPOT_SOURCE_DIR) +
+          "/tests/initial/data/route7_hairpin_7.65s.bt",
+      map_config);
+  ASSERT_TRUE(m.ok()) << m.status();
+  m->MoveWindowTo(Vector3d(5.1, -2.2, 1.1), /*force=*/true);
+  InitialPlannerConfig config;
+  config.max_speed_mps = 5.0;
+  config.max_accel_mps2 = 4.0;
+  AstarBsplinePlanner planner(config);
+  const BoundaryState start{
+      Vector3d(5.1670219243479636, -2.1628676752428957, 1.1664250318986447),
+      Vector3d(-0.74303227751233214, -2.282703797948586, 0.13166595736710462),
+      Vector3d(1.9336045615426167, 3.7661273158090269, 1.9912520099542526)};
+  absl::StatusOr<InitialPlan> plan =
+      planner.Plan(*m, start, Vector3d(1.0, -3.2, 1.0));
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  EXPECT_GE(plan->slow_seeds, 1);
+  ExpectFlyable(*m, *plan, start, config);
+  double guide_m = 0.0;
+  for (size_t i = 1; i < plan->guide_path.size(); ++i) {
+    guide_m += (plan->guide_path[i] - plan->guide_path[i - 1]).norm();
+  }
+  const double slowest_mps =
+      config.min_fallback_speed_fraction * config.max_speed_mps;
+  EXPECT_LE(plan->trajectory.Duration(), guide_m / slowest_mps)
+      << "guide " << guide_m << " m, " << plan->time_reallocations
+      << " re-timings, " << plan->unoptimized_fallbacks
+      << " unoptimized fallbacks";
 }
 
 }  // namespace
