@@ -78,12 +78,14 @@ struct InitialPlannerConfig {
   // to cross one cell at max speed.
   double collision_check_cell_fraction = 0.5;
   // When the optimized spline still collides and the seed does too, the
-  // planner tries unoptimized seeds along the same guide at successively
-  // slower speeds: the cruise times fallback_speed_factor, its square, ...
-  // down to min_fallback_speed_fraction, each first only near the guide's
+  // planner tries seeds along the same guide at successively slower
+  // speeds: the cruise times fallback_speed_factor, its square, ... down
+  // to min_fallback_speed_fraction, each first only near the guide's
   // corners (GuideSpeedProfile, full cruise on the legs), then along the
   // whole guide (braking from the start speed at max_accel_mps2 first).
-  // Denser control points follow the collision-free guide more closely
+  // The first clear one is optimized at its own knot span and flown
+  // optimized when that stays clear, as it is otherwise. Denser control
+  // points follow the collision-free guide more closely
   // (docs/ALGORITHM-NOTES.md, "Slow-seed fallback").
   double fallback_speed_factor = 0.5;
   double min_fallback_speed_fraction = 0.1;
@@ -112,12 +114,12 @@ struct InitialPlan {
   int optimizer_iterations = 0;
   int rebound_rounds = 0;
   int time_reallocations = 0;
-  // Rounds in which the optimized spline still collided and a slower seed
-  // along the guide replaced it (optimized, or as it is when its
-  // optimization collided: then also counted below).
+  // Both per optimize / re-time round (a plan re-timed after a slow seed
+  // counts again in the next round): rounds in which the optimized spline
+  // still collided and a slower seed along the guide replaced it ...
   int slow_seeds = 0;
-  // Rounds in which the optimized spline still collided and a
-  // collision-free seed spline was flown unoptimized instead.
+  // ... and rounds in which a collision-free seed (that round's seed, or a
+  // slow seed whose own optimization collided) was kept unoptimized.
   int unoptimized_fallbacks = 0;
 };
 

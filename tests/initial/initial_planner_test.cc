@@ -424,10 +424,11 @@ TEST(InitialPlannerTest, InvalidConfigNamesTheField) {
 // optimized spline and the half-speed seeds collide, the quarter-speed
 // corner seed is clear, and the start velocity (2.4 m/s) points 45 degrees
 // off the guide's first leg. Flown as it is, that seed's first knots ask
-// ~6.7 x max_accel_mps2 and re-timing stretched the whole spline to 0.27
-// m/s; optimized at its own knot span it keeps its pace. No plan that
-// falls back to a slow seed may be slower than the guide flown at the
-// slowest fallback speed.
+// ~6.7 x max_accel_mps2 and re-timing stretched the whole spline 4.7x (a
+// 12.7 s plan for a 4.7 m guide); optimized at its own knot span it keeps
+// its pace (2.7 s). No plan that falls back to a slow seed may be slower
+// than the guide flown at the slowest fallback speed. The window centre is
+// the flight's at that replan.
 TEST(InitialPlannerTest, SlowSeedJoinsAMovingStartWithoutStretchingThePlan) {
   map::OccupancyMapConfig map_config;
   map_config.inflation_radius_m = 0.25;
@@ -450,7 +451,13 @@ TEST(InitialPlannerTest, SlowSeedJoinsAMovingStartWithoutStretchingThePlan) {
   absl::StatusOr<InitialPlan> plan =
       planner.Plan(*m, start, Vector3d(1.0, -3.2, 1.0));
   ASSERT_TRUE(plan.ok()) << plan.status();
-  EXPECT_GE(plan->slow_seeds, 1);
+  // The fixture's point: the main optimization collides here. If a better
+  // planner no longer reaches the slow seeds on this map, find another
+  // replan that does (the README beside the map says how it was written).
+  ASSERT_GE(plan->slow_seeds, 1)
+      << "the fixture no longer reaches the slow-seed fallback";
+  // The slow seed was flown optimized.
+  EXPECT_EQ(plan->unoptimized_fallbacks, 0);
   ExpectFlyable(*m, *plan, start, config);
   double guide_m = 0.0;
   for (size_t i = 1; i < plan->guide_path.size(); ++i) {
