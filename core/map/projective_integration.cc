@@ -73,6 +73,23 @@ namespace {
 constexpr float kNoReturn = std::numeric_limits<float>::infinity();
 constexpr float kMetresPerMillimetre = 0.001f;
 
+// The row kernels below are built twice, for AVX2 and for the baseline
+// (GCC's target_clones: the loader picks by CPU). Neither enables FMA, so
+// both give the same floats.
+#define BLINDSPOT_ROW_KERNEL \
+  [[gnu::noinline, gnu::target_clones("avx2", "default")]]
+
+// Depth in millimetres to metres, 0 (no return) to +inf.
+BLINDSPOT_ROW_KERNEL void MillimetresToMetres(const uint16_t* __restrict mm,
+                                              int n, float* __restrict out) {
+  // (0 mm gives 0 m, and only 0 does: the select is on the float.)
+  for (int i = 0; i < n; ++i) {
+    const float metres =
+        static_cast<float>(static_cast<int>(mm[i])) * kMetresPerMillimetre;
+    out[i] = metres > 0.0f ? metres : kNoReturn;
+  }
+}
+
 // The min-depth table of one frame, stored level after level in `data`:
 // level L holds, for every pixel (u, v), the minimum depth over the square
 // [u, u + 2^L) x [v, v + 2^L) clipped to the image (a min pyramid without
@@ -98,11 +115,7 @@ class DepthMinTable {
     data_.resize(static_cast<size_t>(plane_ * levels_));
     float* base = data_.data();
     if (image.depth_mm != nullptr) {
-      for (int64_t i = 0; i < plane_; ++i) {
-        const uint16_t mm = image.depth_mm[i];
-        base[i] =
-            mm > 0 ? static_cast<float>(mm) * kMetresPerMillimetre : kNoReturn;
-      }
+      MillimetresToMetres(image.depth_mm, static_cast<int>(plane_), base);
     } else {
       for (int64_t i = 0; i < plane_; ++i) {
         const float z = image.depth_m[i];
@@ -135,26 +148,28 @@ class DepthMinTable {
     return data_[static_cast<size_t>(int64_t{v} * width_ + u)];
   }
 
-  // Minimum depth over the pixel box [u0, u1] x [v0, v1] (inclusive, inside
-  // the image), exactly.
-  float MinOver(int u0, int u1, int v0, int v1) const {
+  // Whether every pixel of the box [u0, u1] x [v0, v1] (inclusive, inside
+  // the image) sees beyond `near` (depth > near, no return counting as
+  // +inf): the minimum over the box, exactly, read as overlapping squares
+  // of the level whose edge is the largest power of two not above the
+  // box's shorter side, stopping at the first square that does not.
+  bool AllBeyond(int u0, int u1, int v0, int v1, float near) const {
     const int side = std::min(u1 - u0, v1 - v0) + 1;
     int level = 31 - __builtin_clz(static_cast<unsigned>(side));
     if (level >= levels_) level = levels_ - 1;
     const int s = 1 << level;
     const float* texels = data_.data() + plane_ * level;
-    float m = kNoReturn;
     // Squares starting at v0, v0 + s, ... and the last at v1 - s + 1.
     for (int v = v0;; v += s) {
       const int vv = std::min(v, v1 - s + 1);
       const float* row = texels + int64_t{vv} * width_;
       for (int u = u0;; u += s) {
-        m = std::min(m, row[std::min(u, u1 - s + 1)]);
+        if (!(near < row[std::min(u, u1 - s + 1)])) return false;
         if (u + s > u1) break;
       }
       if (v + s > v1) break;
     }
-    return m;
+    return true;
   }
 
  private:
@@ -163,12 +178,6 @@ class DepthMinTable {
   const int64_t plane_;
   int levels_ = 1;
 };
-
-// The row kernels below are built twice, for AVX2 and for the baseline
-// (GCC's target_clones: the loader picks by CPU). Neither enables FMA, so
-// both give the same floats.
-#define BLINDSPOT_ROW_KERNEL \
-  [[gnu::noinline, gnu::target_clones("avx2", "default")]]
 
 // One row of AddProjectiveEndpoints: the world points p = o + z (b + xn
 // c0) of the pixels and their cells (floor(p / res)), kNoCell in x where
@@ -222,7 +231,7 @@ struct CentreParams {
 };
 struct RowScratch {
   RowScratch(int n, std::vector<float>* storage) {
-    storage->resize(static_cast<size_t>(9) * (n + 1));
+    storage->resize(static_cast<size_t>(8) * (n + 1));
     float* p = storage->data();
     z = p;
     xz = z + n + 1;
@@ -231,11 +240,10 @@ struct RowScratch {
     vs = us + n + 1;
     near = vs + n + 1;
     pass = reinterpret_cast<int*>(near + n + 1);
-    kept = pass + n + 1;
-    index = kept + n + 1;
+    index = pass + n + 1;
   }
   float *z, *xz, *yz, *us, *vs, *near;
-  int *pass, *kept, *index;
+  int *pass, *index;
 };
 // (Restrict pointers as parameters: GCC 12 does not vectorize the loops
 // through restrict locals loaded from a struct.)
@@ -287,6 +295,30 @@ void RowCentres(float x0, float y0, float z0, float dx, float dy, float dz,
                 const RowScratch& rs) {
   RowCentresRaw(x0, y0, z0, dx, dy, dz, n, k, depth, rs.z, rs.xz, rs.yz, rs.us,
                 rs.vs, rs.near, rs.index, rs.pass);
+}
+
+// The footprint box's edges: max(0, floor(x)) and min(hi, floor(x)) for
+// finite x, in float. An edge beyond the image's far side only has to stay
+// beyond it (the box is empty then either way), so x is clamped before the
+// conversion and never overflows.
+inline int FloorAtLeast0(float x, int hi) {
+  const float top = static_cast<float>(hi + 1);
+  return static_cast<int>(x < 0.0f ? 0.0f : (x > top ? top : x));
+}
+inline int FloorAtMost(float x, int hi) {
+  if (x < 0.0f) return -1;
+  return x < static_cast<float>(hi) ? static_cast<int>(x) : hi;
+}
+
+// Bits [first, first + count) of a bitmap, bit 0 of the result the bit
+// of `first` (1 <= count <= 64; the run lies inside the bitmap).
+inline uint64_t BitRun(const uint64_t* words, int64_t first, int count) {
+  const int64_t word = first >> 6;
+  const int offset = static_cast<int>(first & 63);
+  uint64_t bits = words[word] >> offset;
+  if (offset != 0 && offset + count > 64)
+    bits |= words[word + 1] << (64 - offset);
+  return count == 64 ? bits : bits & ((uint64_t{1} << count) - 1);
 }
 
 // Interval of t with a + b t >= 0, intersected into [*lo, *hi].
@@ -506,6 +538,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   const double pad_y_hi = ay + std::abs(ky_hi) * az;
 
   const uint64_t* const hit_bits = w_.endpoint_bits_.data();
+  const uint64_t* const clamp_bits = w_.free_clamp_bits_.data();
   const Index3& wo = w_.origin_;
   const Index3& wn = w_.size_;
   int frustum_cells = 0, free_updates = 0;
@@ -540,12 +573,12 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     const float hu = fxf * (axf + std::abs(rs.xz[i]) * azf) * inv_near;
     const float hv = fyf * (ayf + std::abs(rs.yz[i]) * azf) * inv_near;
     const float us = rs.us[i], vs = rs.vs[i];
-    const int u0 = std::max(0, ToIndex(us - hu));
-    const int u1 = std::min(u_max, ToIndex(us + hu));
-    const int v0 = std::max(0, ToIndex(vs - hv));
-    const int v1 = std::min(v_max, ToIndex(vs + hv));
+    const int u0 = FloorAtLeast0(us - hu, u_max);
+    const int u1 = FloorAtMost(us + hu, u_max);
+    const int v0 = FloorAtLeast0(vs - hv, v_max);
+    const int v1 = FloorAtMost(vs + hv, v_max);
     if (u0 > u1 || v0 > v1) return false;  // outside the image
-    return rs.near[i] < min_table.MinOver(u0, u1, v0, v1);
+    return min_table.AllBeyond(u0, u1, v0, v1, rs.near[i]);
   };
   // Both stages for one cell (outside the window, before the row's window
   // part reuses `rs`).
@@ -615,26 +648,39 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
                  static_cast<float>(c0.z()), static_cast<float>(dcx.x()),
                  static_cast<float>(dcx.y()), static_cast<float>(dcx.z()), n,
                  centre_params, depth0, rs);
-      // Pass 2: the cells that pass it, compacted without branches.
-      int kept = 0;
-      for (int i = 0; i < n; ++i) {
-        rs.kept[kept] = i;
-        kept += rs.pass[i];
-      }
-      for (int j = 0; j < kept; ++j) {
-        const int i = rs.kept[j];
-        int w = wx + i;
-        if (w >= wn.x()) w -= wn.x();
-        const int64_t slot = row_slot + w;
-        // At the free clamp a miss changes nothing (a bit per cell: the
-        // cells themselves are mostly not in the cache).
-        if (AtFreeClamp(slot)) continue;
-        if (!footprint_frees(i)) continue;
-        const int gx = w_lo + i;
-        const int64_t mark = row_mark + (gx - wo.x());
-        if (hit_bits[mark >> 6] & (uint64_t{1} << (mark & 63))) continue;
-        ++free_updates;
-        FuseWindowCell(Index3(gx, gy, gz), slot, miss_);
+      // Pass 2, 64 cells at a time as bit masks: the cells that pass it and
+      // are not at the free clamp (where a miss changes nothing; a bit per
+      // cell, read a word at a time: the cells themselves are mostly not
+      // in the cache), in order. The row's slots run from row_slot + wx to
+      // the window's end in x, then wrap to row_slot.
+      for (int i0 = 0; i0 < n; i0 += 64) {
+        const int count = std::min(64, n - i0);
+        uint64_t todo = 0;
+        for (int b = 0; b < count; ++b) {
+          todo |= static_cast<uint64_t>(rs.pass[i0 + b]) << b;  // 0 or 1
+        }
+        int w0 = wx + i0;
+        if (w0 >= wn.x()) w0 -= wn.x();
+        const int first_run = std::min(count, wn.x() - w0);
+        uint64_t clamped = BitRun(clamp_bits, row_slot + w0, first_run);
+        if (first_run < count) {
+          clamped |= BitRun(clamp_bits, row_slot, count - first_run)
+                     << first_run;
+        }
+        todo &= ~clamped;
+        while (todo != 0) {
+          const int b = __builtin_ctzll(todo);
+          todo &= todo - 1;
+          const int i = i0 + b;
+          if (!footprint_frees(i)) continue;
+          int w = w0 + b;
+          if (w >= wn.x()) w -= wn.x();
+          const int gx = w_lo + i;
+          const int64_t mark = row_mark + (gx - wo.x());
+          if (hit_bits[mark >> 6] & (uint64_t{1} << (mark & 63))) continue;
+          ++free_updates;
+          FuseWindowCell(Index3(gx, gy, gz), row_slot + w, miss_);
+        }
       }
     }
   }
