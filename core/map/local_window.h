@@ -115,6 +115,7 @@ class LocalWindow {
   std::vector<uint8_t> projective_fresh_;
   std::vector<int> projective_fresh_u_;
   std::vector<float> projective_row_test_;
+  std::vector<double> projective_row_bounds_;
   // Offsets (cells) of the inflation sphere, and the same as slot offsets
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;

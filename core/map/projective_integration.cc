@@ -321,15 +321,69 @@ inline uint64_t BitRun(const uint64_t* words, int64_t first, int count) {
   return count == 64 ? bits : bits & ((uint64_t{1} << count) - 1);
 }
 
-// Interval of t with a + b t >= 0, intersected into [*lo, *hi].
-inline void ClipLinear(double a, double b, double* lo, double* hi) {
-  if (b > 0.0) {
-    *lo = std::max(*lo, -a / b);
-  } else if (b < 0.0) {
-    *hi = std::min(*hi, -a / b);
-  } else if (a < 0.0) {
-    *lo = 1.0;
-    *hi = 0.0;
+// The frustum's extent along x of the rows (gy0 + j, gz), j < count, of
+// FinishProjective (step 3): per row, the centres c(t) = base + t dcx with
+// base = c000 + gy dcy + gz dcz, t in [t_lo0, t_hi0] clipped by the near
+// plane, the four padded side planes and the range sphere; t_lo = 1,
+// t_hi = 0 for a row with none. Each constraint a + b t >= 0 has a b that
+// is the same for every row; `b_sign` says which bound it clips (+1:
+// lower, -1: upper, 0: none, or all of the row when a < 0). The same
+// double operations in the same order as a row at a time, so the bounds
+// are bit for bit those of the scalar code; written without branches (and
+// with bool flags: int ones keep GCC from it) so that GCC vectorizes the
+// divisions and the square root across rows (with -fno-math-errno, set
+// for this file in core/map/CMakeLists.txt: std::sqrt's errno otherwise
+// keeps it scalar; the argument is never negative).
+struct RowBoundsParams {
+  double c000[3], dcx[3], dcy[3], dcz[3];
+  double min_depth, kx_lo, kx_hi, ky_lo, ky_hi;
+  double pad_x_lo, pad_x_hi, pad_y_lo, pad_y_hi;
+  double b[5];  // the constraints' b: near plane, x lo, x hi, y lo, y hi
+  int b_sign[5];
+  double qa, range2, t_lo0, t_hi0;
+};
+BLINDSPOT_ROW_KERNEL void RowBounds(const RowBoundsParams& params, int gz,
+                                    int gy0, int count, double* __restrict t_lo,
+                                    double* __restrict t_hi) {
+  const RowBoundsParams k = params;  // a local copy: no aliasing
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  const double gzd = static_cast<double>(gz);
+  for (int j = 0; j < count; ++j) {
+    const double gy = static_cast<double>(gy0 + j);
+    const double bx = k.c000[0] + gy * k.dcy[0] + gzd * k.dcz[0];
+    const double by = k.c000[1] + gy * k.dcy[1] + gzd * k.dcz[1];
+    const double bz = k.c000[2] + gy * k.dcy[2] + gzd * k.dcz[2];
+    double lo = k.t_lo0, hi = k.t_hi0;
+    bool empty = false;
+    // std::max(lo, r) for a lower bound, std::min(hi, r) for an upper one
+    // (a bound of +-inf changes nothing); written out per constraint, as
+    // a loop over them keeps GCC from vectorizing.
+    auto clip = [&](int c, double a_c) {
+      const double r = -a_c / k.b[c];
+      const double r_lo = k.b_sign[c] > 0 ? r : -kInf;
+      const double r_hi = k.b_sign[c] < 0 ? r : kInf;
+      lo = lo < r_lo ? r_lo : lo;
+      hi = r_hi < hi ? r_hi : hi;
+      empty = empty | ((k.b_sign[c] == 0) & (a_c < 0.0));
+    };
+    clip(0, bz - k.min_depth);
+    clip(1, bx - k.kx_lo * bz + k.pad_x_lo);
+    clip(2, k.kx_hi * bz - bx + k.pad_x_hi);
+    clip(3, by - k.ky_lo * bz + k.pad_y_lo);
+    clip(4, k.ky_hi * bz - by + k.pad_y_hi);
+    empty = empty | (lo > hi);
+    // |base + t dcx|^2 <= range^2.
+    const double qb = 2.0 * (bx * k.dcx[0] + by * k.dcx[1] + bz * k.dcx[2]);
+    const double qc = (bx * bx + by * by + bz * bz) - k.range2;
+    const double disc = qb * qb - 4.0 * k.qa * qc;
+    empty = empty | (disc < 0.0);
+    const double root = std::sqrt(disc < 0.0 ? 0.0 : disc);
+    const double r_lo = (-qb - root) / (2.0 * k.qa);
+    const double r_hi = (-qb + root) / (2.0 * k.qa);
+    lo = lo < r_lo ? r_lo : lo;
+    hi = r_hi < hi ? r_hi : hi;
+    t_lo[j] = empty ? 1.0 : lo;
+    t_hi[j] = empty ? 0.0 : hi;
   }
 }
 
@@ -589,33 +643,54 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
     return rs.pass[0] && footprint_frees(0);
   };
 
+  // The rows' x ranges, a plane of rows (all gy at one gz) at a time.
+  RowBoundsParams bounds;
+  for (int i = 0; i < 3; ++i) {
+    bounds.c000[i] = c000[i];
+    bounds.dcx[i] = dcx[i];
+    bounds.dcy[i] = dcy[i];
+    bounds.dcz[i] = dcz[i];
+  }
+  bounds.min_depth = min_depth;
+  bounds.kx_lo = kx_lo;
+  bounds.kx_hi = kx_hi;
+  bounds.ky_lo = ky_lo;
+  bounds.ky_hi = ky_hi;
+  bounds.pad_x_lo = pad_x_lo;
+  bounds.pad_x_hi = pad_x_hi;
+  bounds.pad_y_lo = pad_y_lo;
+  bounds.pad_y_hi = pad_y_hi;
+  // a + b t >= 0 per constraint, b from dcx (the row direction):
+  // z >= min_depth, x >= kx_lo z - pad, x <= kx_hi z + pad, likewise y.
+  bounds.b[0] = dcx.z();
+  bounds.b[1] = dcx.x() - kx_lo * dcx.z();
+  bounds.b[2] = kx_hi * dcx.z() - dcx.x();
+  bounds.b[3] = dcx.y() - ky_lo * dcx.z();
+  bounds.b[4] = ky_hi * dcx.z() - dcx.y();
+  for (int c = 0; c < 5; ++c) {
+    bounds.b_sign[c] = bounds.b[c] > 0.0 ? 1 : (bounds.b[c] < 0.0 ? -1 : 0);
+  }
+  bounds.qa = res_ * res_;  // |dcx|^2
+  bounds.range2 = range2;
+  bounds.t_lo0 = lo.x();
+  bounds.t_hi0 = hi.x();
+  const int num_rows = hi.y() - lo.y() + 1;
+  std::vector<double>& row_bounds = w_.projective_row_bounds_;
+  row_bounds.resize(static_cast<size_t>(2 * num_rows));
+  double* const row_t_lo = row_bounds.data();
+  double* const row_t_hi = row_t_lo + num_rows;
+
   for (int gz = lo.z(); gz <= hi.z(); ++gz) {
+    RowBounds(bounds, gz, lo.y(), num_rows, row_t_lo, row_t_hi);
     for (int gy = lo.y(); gy <= hi.y(); ++gy) {
-      // The row's centres: c(t) = base + t dcx, t the x index.
-      const Eigen::Vector3d base = c000 + gy * dcy + gz * dcz;
-      double t_lo = lo.x(), t_hi = hi.x();
-      ClipLinear(base.z() - min_depth, dcx.z(), &t_lo, &t_hi);
-      ClipLinear(base.x() - kx_lo * base.z() + pad_x_lo,
-                 dcx.x() - kx_lo * dcx.z(), &t_lo, &t_hi);
-      ClipLinear(kx_hi * base.z() - base.x() + pad_x_hi,
-                 kx_hi * dcx.z() - dcx.x(), &t_lo, &t_hi);
-      ClipLinear(base.y() - ky_lo * base.z() + pad_y_lo,
-                 dcx.y() - ky_lo * dcx.z(), &t_lo, &t_hi);
-      ClipLinear(ky_hi * base.z() - base.y() + pad_y_hi,
-                 ky_hi * dcx.z() - dcx.y(), &t_lo, &t_hi);
-      if (t_lo > t_hi) continue;
-      // |base + t dcx|^2 <= range^2, |dcx| = res.
-      const double qa = res_ * res_, qb = 2.0 * base.dot(dcx),
-                   qc = base.squaredNorm() - range2;
-      const double disc = qb * qb - 4.0 * qa * qc;
-      if (disc < 0.0) continue;
-      const double root = std::sqrt(disc);
-      t_lo = std::max(t_lo, (-qb - root) / (2.0 * qa));
-      t_hi = std::min(t_hi, (-qb + root) / (2.0 * qa));
+      const double t_lo = row_t_lo[gy - lo.y()];
+      const double t_hi = row_t_hi[gy - lo.y()];
       if (t_lo > t_hi) continue;
       const int x_lo = -ToIndex(-t_lo);  // ceil
       const int x_hi = ToIndex(t_hi);    // floor
       if (x_lo > x_hi) continue;
+      // The row's centres: c(t) = base + t dcx, t the x index.
+      const Eigen::Vector3d base = c000 + gy * dcy + gz * dcz;
       frustum_cells += x_hi - x_lo + 1;
       const bool row_in_window =
           static_cast<unsigned>(gy - wo.y()) < static_cast<unsigned>(wn.y()) &&
