@@ -520,17 +520,27 @@ class OccupancyMapImpl {
   template <typename Fn>
   void ForEachInBox(const Index3& lo, const Index3& hi, Fn fn) {
     const Index3& n = w_.size_;
+    const int wx0 = LocalWindow::Wrap(lo.x(), n.x());
+    const LocalWindow::Cell* const cells = w_.cells_.data();
+    int wz = LocalWindow::Wrap(lo.z(), n.z());
     for (int z = lo.z(); z < hi.z(); ++z) {
+      int wy = LocalWindow::Wrap(lo.y(), n.y());
       for (int y = lo.y(); y < hi.y(); ++y) {
-        const int64_t row = (int64_t{LocalWindow::Wrap(z, n.z())} * n.y() +
-                             LocalWindow::Wrap(y, n.y())) *
-                            n.x();
-        int wx = LocalWindow::Wrap(lo.x(), n.x());
+        const int64_t row = (int64_t{wz} * n.y() + wy) * n.x();
+        // A box narrow in x walks the cell array with a stride of a row:
+        // the row two ahead is fetched while this one is visited.
+        if (y + 2 < hi.y()) {
+          const int wy2 = wy + 2 < n.y() ? wy + 2 : wy + 2 - n.y();
+          __builtin_prefetch(cells + (int64_t{wz} * n.y() + wy2) * n.x() + wx0);
+        }
+        int wx = wx0;
         for (int x = lo.x(); x < hi.x(); ++x) {
           fn(Index3(x, y, z), row + wx);
           if (++wx == n.x()) wx = 0;
         }
+        if (++wy == n.y()) wy = 0;
       }
+      if (++wz == n.z()) wz = 0;
     }
   }
 
