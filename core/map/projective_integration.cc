@@ -326,8 +326,8 @@ inline uint64_t BitRun(const uint64_t* words, int64_t first, int count) {
 // base = c000 + gy dcy + gz dcz, t in [t_lo0, t_hi0] clipped by the near
 // plane, the four padded side planes and the range sphere; t_lo = 1,
 // t_hi = 0 for a row with none. Each constraint a + b t >= 0 has a b that
-// is the same for every row; `b_sign` says which bound it clips (+1:
-// lower, -1: upper, 0: none, or all of the row when a < 0). The same
+// is the same for every row; its sign says which bound it clips (> 0:
+// lower, < 0: upper, 0: none, or all of the row when a < 0). The same
 // double operations in the same order as a row at a time, so the bounds
 // are bit for bit those of the scalar code; written without branches (and
 // with bool flags: int ones keep GCC from it) so that GCC vectorizes the
@@ -339,7 +339,6 @@ struct RowBoundsParams {
   double min_depth, kx_lo, kx_hi, ky_lo, ky_hi;
   double pad_x_lo, pad_x_hi, pad_y_lo, pad_y_hi;
   double b[5];  // the constraints' b: near plane, x lo, x hi, y lo, y hi
-  int b_sign[5];
   double qa, range2, t_lo0, t_hi0;
 };
 BLINDSPOT_ROW_KERNEL void RowBounds(const RowBoundsParams& params, int gz,
@@ -360,11 +359,11 @@ BLINDSPOT_ROW_KERNEL void RowBounds(const RowBoundsParams& params, int gz,
     // a loop over them keeps GCC from vectorizing.
     auto clip = [&](int c, double a_c) {
       const double r = -a_c / k.b[c];
-      const double r_lo = k.b_sign[c] > 0 ? r : -kInf;
-      const double r_hi = k.b_sign[c] < 0 ? r : kInf;
+      const double r_lo = k.b[c] > 0.0 ? r : -kInf;
+      const double r_hi = k.b[c] < 0.0 ? r : kInf;
       lo = lo < r_lo ? r_lo : lo;
       hi = r_hi < hi ? r_hi : hi;
-      empty = empty | ((k.b_sign[c] == 0) & (a_c < 0.0));
+      empty = empty | ((k.b[c] == 0.0) & (a_c < 0.0));
     };
     clip(0, bz - k.min_depth);
     clip(1, bx - k.kx_lo * bz + k.pad_x_lo);
@@ -667,9 +666,6 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   bounds.b[2] = kx_hi * dcx.z() - dcx.x();
   bounds.b[3] = dcx.y() - ky_lo * dcx.z();
   bounds.b[4] = ky_hi * dcx.z() - dcx.y();
-  for (int c = 0; c < 5; ++c) {
-    bounds.b_sign[c] = bounds.b[c] > 0.0 ? 1 : (bounds.b[c] < 0.0 ? -1 : 0);
-  }
   bounds.qa = res_ * res_;  // |dcx|^2
   bounds.range2 = range2;
   bounds.t_lo0 = lo.x();
@@ -683,11 +679,9 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   for (int gz = lo.z(); gz <= hi.z(); ++gz) {
     RowBounds(bounds, gz, lo.y(), num_rows, row_t_lo, row_t_hi);
     for (int gy = lo.y(); gy <= hi.y(); ++gy) {
-      const double t_lo = row_t_lo[gy - lo.y()];
-      const double t_hi = row_t_hi[gy - lo.y()];
-      if (t_lo > t_hi) continue;
-      const int x_lo = -ToIndex(-t_lo);  // ceil
-      const int x_hi = ToIndex(t_hi);    // floor
+      // ceil and floor (an empty row's 1 > 0 stays empty).
+      const int x_lo = -ToIndex(-row_t_lo[gy - lo.y()]);
+      const int x_hi = ToIndex(row_t_hi[gy - lo.y()]);
       if (x_lo > x_hi) continue;
       // The row's centres: c(t) = base + t dcx, t the x index.
       const Eigen::Vector3d base = c000 + gy * dcy + gz * dcz;

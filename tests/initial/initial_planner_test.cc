@@ -22,6 +22,14 @@ using trajectory::BoundaryState;
 
 constexpr double kSampleDt = 0.01;  // the check step, seconds
 
+double PathLength(const std::vector<Vector3d>& path) {
+  double length = 0.0;
+  for (size_t i = 1; i < path.size(); ++i) {
+    length += (path[i] - path[i - 1]).norm();
+  }
+  return length;
+}
+
 // Checks every property the planner promises, sampling every 0.01 s.
 void ExpectFlyable(const map::OccupancyMap& m, const InitialPlan& plan,
                    const BoundaryState& start, const InitialPlannerConfig& c) {
@@ -135,11 +143,7 @@ TEST(InitialPlannerTest, FarGoalGivesLocalGoalAtHorizon) {
   // planning_horizon_m along the A* path, which runs through cell centres
   // (y = 0.05, z = 1.05) from the exact start.
   EXPECT_LT((plan->local_goal - Vector3d(4, 0, 1)).norm(), 0.1);
-  double length = 0.0;
-  for (size_t i = 1; i < plan->astar_path.size(); ++i) {
-    length += (plan->astar_path[i] - plan->astar_path[i - 1]).norm();
-  }
-  EXPECT_NEAR(length, 4.0, 1e-9);
+  EXPECT_NEAR(PathLength(plan->astar_path), 4.0, 1e-9);
   ExpectFlyable(m, *plan, start, config);
 }
 
@@ -459,10 +463,7 @@ TEST(InitialPlannerTest, SlowSeedJoinsAMovingStartWithoutStretchingThePlan) {
   // The slow seed was flown optimized.
   EXPECT_EQ(plan->unoptimized_fallbacks, 0);
   ExpectFlyable(*m, *plan, start, config);
-  double guide_m = 0.0;
-  for (size_t i = 1; i < plan->guide_path.size(); ++i) {
-    guide_m += (plan->guide_path[i] - plan->guide_path[i - 1]).norm();
-  }
+  const double guide_m = PathLength(plan->guide_path);
   const double slowest_mps =
       config.min_fallback_speed_fraction * config.max_speed_mps;
   EXPECT_LE(plan->trajectory.Duration(), guide_m / slowest_mps)
