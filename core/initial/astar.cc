@@ -239,9 +239,18 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
   // into inflation (the path would end in it, or graze it).
   const int escape_cells =
       map.IsInflatedOccupied(start) ? window.inflation_cells() + 1 : -1;
+  // An escape cell is no nearer an occupied cell than the start cell, and
+  // is entered only from another inflated cell (below): the guide leaves
+  // the start's inflation and never enters inflation again
+  // (OccupancyMap::EscapeFloorM).
+  const double escape_floor =
+      escape_cells >= 0 ? map.EscapeFloorM(map.CenterOf(start)) : 0.0;
   auto passable = [&](const Index3& c) {
     if (Passable(map, c)) return true;
     if ((c - start).cwiseAbs().maxCoeff() > escape_cells) return false;
+    if (map.OccupiedDistanceInReachM(map.CenterOf(c)) < escape_floor) {
+      return false;
+    }
     if (config_.unknown_is_occupied &&
         window.StateAt(c) == map::CellState::kUnknown) {
       return false;
@@ -313,12 +322,15 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       if (known < 0) known = passable(c) ? 1 : 0;
       return known == 1;
     };
+    const bool cell_free = escape_cells >= 0 && Passable(map, cell);
     for (const Neighbour& nb : Neighbours()) {
       const Index3 next = cell + nb.offset;
       if ((next.array() < lo.array()).any() ||
           (next.array() > hi.array()).any()) {
         continue;
       }
+      // Out of the start's inflation, no way back into inflation.
+      if (cell_free && !Passable(map, next)) continue;
       const int32_t next_slot = static_cast<int32_t>(window.Slot(next));
       Node& n = nodes[next_slot];
       const float next_g = g + nb.length;

@@ -72,11 +72,14 @@ class AstarSearch {
   // window; kStartInObstacle when the start cell is raw-occupied;
   // kNoPath, kSearchLimit. A start inside inflated (not raw) occupancy is
   // allowed to leave it: cells within the inflation distance of the start
-  // that are only inflated are passable. The goal must be passable (the
-  // caller moves it, see InitialPlanner). With allow_partial, a search
-  // that cannot reach the goal (volume exhausted, expansion limit, or goal
-  // not passable) returns the path to the expanded cell nearest to the goal
-  // (by the heuristic), unless that is the start cell itself.
+  // that are only inflated and no nearer an occupied cell than the start
+  // (OccupancyMap::EscapeFloorM) are passable, entered only from inflated
+  // cells, so the path never enters inflation again once out of it. The
+  // goal must be passable (the caller moves it, see InitialPlanner). With
+  // allow_partial, a search that cannot reach the goal (volume exhausted,
+  // expansion limit, or goal not passable) returns the path to the expanded
+  // cell nearest to the goal (by the heuristic), unless that is the start
+  // cell itself.
   absl::StatusOr<AstarResult> Search(const map::OccupancyMap& map,
                                      const Eigen::Vector3d& start_world,
                                      const Eigen::Vector3d& goal_world,

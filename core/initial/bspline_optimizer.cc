@@ -219,6 +219,14 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
   double first = -1.0;
   bool leading = true;  // still inside the inflation the start lies in
   Eigen::Vector3d a = spline.Position(0.0);
+  // The leading part may only leave: never nearer an occupied cell than
+  // the start (OccupancyMap::EscapeFloorM, computed at its first use).
+  const Eigen::Vector3d start = a;
+  std::optional<double> lead_floor;
+  auto leaves = [&](const Eigen::Vector3d& p) {
+    if (!lead_floor) lead_floor = map.EscapeFloorM(start);
+    return map.OccupiedDistanceInReachM(p) >= *lead_floor;
+  };
   // Whether the cell of `a` is blocked, when known. A step that starts and
   // ends in one cell visits only that cell (TraverseSegment walks the cells
   // from a's to b's), so it hits exactly when that cell is blocked: known
@@ -236,7 +244,8 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
     if (leading) {
       if (Blocked(map, b, unknown_is_occupied) &&
           map.State(b) != map::CellState::kOccupied &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied &&
+          leaves(b)) {
         a = b;
         cell_a = cell_b;
         continue;

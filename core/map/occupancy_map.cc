@@ -489,6 +489,14 @@ SegmentTraversal OccupancyMap::TraverseSegment(const Eigen::Vector3d& a_world,
   return result;
 }
 
+double OccupancyMap::OccupiedDistanceInReachM(
+    const Eigen::Vector3d& p_world) const {
+  const std::optional<Eigen::Vector3d> nearest =
+      NearestOccupied(p_world, config_.inflation_radius_m + resolution());
+  return nearest ? (*nearest - p_world).norm()
+                 : std::numeric_limits<double>::infinity();
+}
+
 std::optional<Eigen::Vector3d> OccupancyMap::NearestOccupied(
     const Eigen::Vector3d& p_world, double radius_m) const {
   if (!p_world.allFinite() || !(radius_m >= 0.0)) return std::nullopt;

@@ -26,16 +26,40 @@ const char* SwitchKindName(SwitchKind k) {
 
 std::optional<double> FirstCollisionAhead(const map::OccupancyMap& map,
                                           const trajectory::Trajectory& traj,
-                                          double t_from, double dt_s) {
+                                          double t_from, double dt_s,
+                                          InflatedStart inflated_start) {
   const double duration = traj.Duration();
   t_from = std::clamp(t_from, 0.0, duration);
   Vector3d a = traj.Position(t_from);
-  if (map.IsInflatedOccupied(a)) return t_from;
+  // From a point inside inflation (not a raw occupied cell) the trajectory
+  // may leave it: while it stays in inflation it must cross no raw
+  // occupied cell and come no nearer one than EscapeFloorM (the initial
+  // planner's own rule, BsplineOptimizer::FirstCollision); once out,
+  // entering inflation again is a collision.
+  bool leading = map.IsInflatedOccupied(a);
+  if (leading && (inflated_start == InflatedStart::kCollides ||
+                  map.State(a) == map::CellState::kOccupied)) {
+    return t_from;
+  }
+  const double lead_floor = leading ? map.EscapeFloorM(a) : 0.0;
   const int steps = static_cast<int>(std::ceil((duration - t_from) / dt_s));
   double t_prev = t_from;
   for (int k = 1; k <= steps; ++k) {
     const double t = std::min(duration, t_from + k * dt_s);
     const Vector3d b = traj.Position(t);
+    if (leading) {
+      if (map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+        return t_prev;
+      }
+      if (map.IsInflatedOccupied(b)) {
+        if (map.OccupiedDistanceInReachM(b) < lead_floor) return t_prev;
+      } else {
+        leading = false;  // this step leaves the start's inflation
+      }
+      a = b;
+      t_prev = t;
+      continue;
+    }
     const map::SegmentTraversal tr =
         map.TraverseSegment(a, b, map::OccupancyMap::kInflated);
     if (tr.first_occupied) {

@@ -29,12 +29,26 @@
 
 namespace blindspot::occlusion {
 
+// How a trajectory whose point at t_from lies inside inflation is judged.
+enum class InflatedStart {
+  // It may leave (OccupancyMap::EscapeFloorM): no collision while it
+  // moves away inside that inflation without crossing a raw occupied
+  // cell. The guided planner's and the framework's rule.
+  kMayLeave,
+  // A collision at t_from: EGO-Planner's check, which tests the inflated
+  // map from t_cur on, the first sample included (ego_replan_fsm.cpp
+  // checkCollisionCallback, FSM:389-395).
+  kCollides,
+};
+
 // First local time in [t_from, Duration()] at which `traj` enters inflated
 // occupancy: samples every dt_s, the chords between samples traversed cell
-// by cell (no gaps). nullopt when collision-free.
-std::optional<double> FirstCollisionAhead(const map::OccupancyMap& map,
-                                          const trajectory::Trajectory& traj,
-                                          double t_from, double dt_s);
+// by cell (no gaps). nullopt when collision-free. A point at t_from inside
+// inflation: see InflatedStart; a raw occupied one collides at t_from.
+std::optional<double> FirstCollisionAhead(
+    const map::OccupancyMap& map, const trajectory::Trajectory& traj,
+    double t_from, double dt_s,
+    InflatedStart inflated_start = InflatedStart::kMayLeave);
 
 enum class SwitchKind {
   kKeep = 0,         // no collision ahead before t_e: keep flying T

@@ -543,7 +543,9 @@ absl::StatusOr<MapUpdateResult> VehicleSession::UpdateMap(
     const double t =
         LocalTime(std::max(stamp_s, last_stamp_s_.value_or(stamp_s)));
     std::optional<double> hit = occlusion::FirstCollisionAhead(
-        map_, active_->trajectory, t, config_.occlusion.evaluation_dt_s);
+        map_, active_->trajectory, t, config_.occlusion.evaluation_dt_s,
+        ego_planner_ ? occlusion::InflatedStart::kCollides
+                     : occlusion::InflatedStart::kMayLeave);
     if (hit) result.active_collision_stamp_s = active_->start_stamp_s + *hit;
   }
   if (candidates_) {
@@ -825,7 +827,8 @@ void VehicleSession::EgoCycle(const VehicleState& state,
     const double t_part = fsm.collision_check_fraction * duration;
     const double t_end = t_cur < t_part ? t_part : duration;
     const std::optional<double> hit = occlusion::FirstCollisionAhead(
-        map_, active_->trajectory, t_cur, config_.occlusion.evaluation_dt_s);
+        map_, active_->trajectory, t_cur, config_.occlusion.evaluation_dt_s,
+        occlusion::InflatedStart::kCollides);
     if (hit && *hit <= t_end) {
       Replan(state, DecisionKind::kReplanCollision, hit, log);
       return;

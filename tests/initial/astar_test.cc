@@ -166,6 +166,46 @@ TEST(AstarTest, StartInObstacleAndOutsideWindow) {
   EXPECT_EQ(GetPlanError(r.status()), PlanError::kStartOutsideMap);
 }
 
+// A start inside a wall's inflation may only leave it (docs/ALGORITHM-
+// NOTES.md, "A start inside inflation may only leave it"): in a corner of
+// two walls, the start 0.2 m from the first wall's cell centres, the second
+// wall's inflation within the escape box the search may use near the
+// start. The path comes no nearer an occupied cell than the start while it
+// is in inflation, and once out of it it never enters inflation again; the
+// diagonal toward the goal would cut through the second wall's inflated
+// cells 0.2 m from its face.
+TEST(AstarTest, StartInInflationOnlyLeavesIt) {
+  const AlignedBox3d wall_1(Vector3d(-1.0, 0.8, 0), Vector3d(3, 1.0, 3));
+  const AlignedBox3d wall_2(Vector3d(-1.0, -0.5, 0), Vector3d(-0.8, 1.0, 3));
+  map::OccupancyMap m =
+      MakeKnownWorld(kRoom, {wall_1, wall_2}, Vector3d(0, 0, 1.5));
+  const Vector3d start(-0.45, 0.65, 1.05);
+  ASSERT_TRUE(m.IsInflatedOccupied(start));
+  const double floor_m = m.EscapeFloorM(start);
+  ASSERT_NEAR(floor_m, 0.175, 1e-9);
+  for (double weight : {1.0, 2.0}) {
+    AstarConfig config;
+    config.heuristic_weight = weight;
+    AstarSearch astar(config);
+    absl::StatusOr<AstarResult> r =
+        astar.Search(m, start, Vector3d(-2.05, -2.05, 1.05));
+    ASSERT_TRUE(r.ok()) << r.status();
+    ASSERT_TRUE(r->reached_goal);
+    bool left = false;
+    for (const Vector3d& p : r->path_world) {
+      const bool inflated = m.IsInflatedOccupied(p);
+      if (!inflated) left = true;
+      EXPECT_FALSE(left && inflated) << "re-entered inflation at "
+                                     << p.transpose() << ", weight " << weight;
+      if (inflated) {
+        EXPECT_GE(m.OccupiedDistanceInReachM(p), floor_m)
+            << p.transpose() << ", weight " << weight;
+      }
+    }
+    EXPECT_TRUE(left);
+  }
+}
+
 TEST(AstarTest, ConservativeModeStaysInKnownFreeSpace) {
   // Only a band y in [-0.6, 0.6] plus a loop through y in [2, 3] is known.
   map::OccupancyMapConfig config;

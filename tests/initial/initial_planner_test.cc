@@ -334,12 +334,14 @@ double ReferenceFirstCollision(const map::OccupancyMap& map,
   double first = -1.0;
   bool leading = true;
   Vector3d a = spline.Position(0.0);
+  const double floor_m = map.EscapeFloorM(a);
   for (int k = 1; k <= steps; ++k) {
     const double t = std::min(duration, k * sample_dt);
     const Vector3d b = spline.Position(t);
     if (leading) {
       if (blocked(b) && map.State(b) != map::CellState::kOccupied &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied &&
+          map.OccupiedDistanceInReachM(b) >= floor_m) {
         a = b;
         continue;
       }
@@ -399,6 +401,48 @@ TEST(BsplineOptimizerTest, FirstCollisionMatchesTraversingEveryStep) {
   EXPECT_EQ(compared, 400);
   EXPECT_GT(colliding, 50);
   EXPECT_LT(colliding, 400);
+}
+
+// The optimizer's collision check lets a spline that starts inside
+// inflation only leave it (docs/ALGORITHM-NOTES.md, "A start inside
+// inflation may only leave it"): a wall of cells x in [3.0, 3.5), the
+// spline from x = 2.85 (0.2 m from the wall's centres) along x at 1 m/s.
+TEST(BsplineOptimizerTest, FirstCollisionLetsAStartInInflationOnlyLeave) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(6, 4, 3));
+  const AlignedBox3d wall(Vector3d(3.0, -4, 0), Vector3d(3.5, 4, 3));
+  map::OccupancyMap m = MakeKnownWorld(room, {wall}, Vector3d(1, 0, 1.5));
+  const Vector3d start(2.85, 0.05, 1.05);
+  ASSERT_TRUE(m.IsInflatedOccupied(start));
+  // Control points q_i = start + (i - 1) d: a cubic uniform B-spline at
+  // constant velocity d / dt from q_1 = start.
+  auto line = [&](const Vector3d& d, int n) {
+    Eigen::Matrix3Xd q(3, n);
+    for (int i = 0; i < n; ++i) q.col(i) = start + (i - 1) * d;
+    return q;
+  };
+  constexpr double kDt = 0.1;
+  const Eigen::Matrix3Xd away = line(Vector3d(-0.1, 0, 0), 16);
+  EXPECT_LT(BsplineOptimizer::FirstCollision(m, away, kDt, false, kSampleDt),
+            0.0);
+  // Along the wall: the distance stays 0.2 m.
+  EXPECT_LT(BsplineOptimizer::FirstCollision(m, line(Vector3d(0, 0.1, 0), 12),
+                                             kDt, false, kSampleDt),
+            0.0);
+  // Toward it: a collision within the first sample past the floor
+  // (0.175 m, reached 0.025 m in, at 0.025 s).
+  const double toward = BsplineOptimizer::FirstCollision(
+      m, line(Vector3d(0.1, 0, 0), 12), kDt, false, kSampleDt);
+  EXPECT_GE(toward, 0.0);
+  EXPECT_LE(toward, 0.025 + kSampleDt);
+  // Leaving, then a block's inflation ahead (its inflated cells reach
+  // x = 1.7, entered at (2.85 - 1.7) s): a collision there.
+  map::OccupancyMap m2 = MakeKnownWorld(
+      room, {wall, AlignedBox3d(Vector3d(1.0, -4, 0), Vector3d(1.5, 4, 3))},
+      Vector3d(1, 0, 1.5));
+  const double second =
+      BsplineOptimizer::FirstCollision(m2, away, kDt, false, kSampleDt);
+  EXPECT_GE(second, 2.85 - 1.7);
+  EXPECT_LE(second, 2.85 - 1.7 + kSampleDt);
 }
 
 TEST(InitialPlannerTest, InvalidConfigNamesTheField) {

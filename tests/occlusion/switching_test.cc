@@ -214,7 +214,9 @@ TEST(SwitchingTest, CollisionBeforeTheBranchPointIsNoCandidate) {
     SCOPED_TRACE(t_e);
     ASSERT_GT(t_e, 0.1);
     CandidateSet set = f.MakeSet(t_e);
-    set.candidates.push_back(f.MakeCandidate(t_e, Vector3d(1.0, -1.5, 0),
+    // The candidate ends clear of the wall's inflation (a connector from a
+    // state inside inflation moving nearer the wall is not a way out).
+    set.candidates.push_back(f.MakeCandidate(t_e, Vector3d(1.0, -2.0, 0),
                                              Vector3d(1, -1, 0),
                                              CandidateState::kPrimary, 0.9));
     SwitchDecision d =
@@ -250,6 +252,65 @@ TEST(SwitchingTest, FirstCollisionAheadFindsTheEntryTime) {
   EXPECT_NEAR(*t, (3.0 - 0.05) / 2.0, 1e-6);
   // From beyond the block nothing is ahead.
   EXPECT_FALSE(FirstCollisionAhead(m, *line, 1.8, 0.02).has_value());
+}
+
+// A straight line at constant velocity: p(t) = p0 + v t on [0, duration].
+Polynomial7 Line(const Vector3d& p0, const Vector3d& v, double duration) {
+  Polynomial7::Coefficients c = Polynomial7::Coefficients::Zero();
+  c.col(0) = p0;
+  c.col(1) = v;
+  return Polynomial7(c, duration);
+}
+
+// A start inside inflation may only leave it (InflatedStart::kMayLeave,
+// docs/ALGORITHM-NOTES.md "A start inside inflation may only leave it"):
+// a wall of cells x in [3.0, 3.5) (centres 3.05 .. 3.45), inflation 0.25 m,
+// and a start at the cell centre x = 2.85, 0.2 m from the wall's centres.
+TEST(SwitchingTest, FirstCollisionAheadLetsAStartInInflationOnlyLeave) {
+  map::OccupancyMap m = MakeKnownWorld(kRoom, {}, Vector3d(3, 0, 1.5));
+  m.SetRegion(AlignedBox3d(Vector3d(3.0, -3, 0), Vector3d(3.5, 3, 3)),
+              map::CellState::kOccupied);
+  const Vector3d start(2.85, 0.05, 1.05);
+  ASSERT_TRUE(m.IsInflatedOccupied(start));
+  EXPECT_NEAR(m.OccupiedDistanceInReachM(start), 0.2, 1e-9);
+  EXPECT_NEAR(m.EscapeFloorM(start), 0.2 - 0.025, 1e-9);
+  constexpr double kDt = 0.02;
+  // Away from the wall: no collision; EGO's rule: a collision now.
+  const Polynomial7 away = Line(start, Vector3d(-1, 0, 0), 2.0);
+  EXPECT_FALSE(FirstCollisionAhead(m, away, 0.0, kDt).has_value());
+  std::optional<double> ego =
+      FirstCollisionAhead(m, away, 0.0, kDt, InflatedStart::kCollides);
+  ASSERT_TRUE(ego.has_value());
+  EXPECT_EQ(*ego, 0.0);
+  // Along the wall the distance stays 0.2 m: still leaving (it never
+  // comes nearer), so no collision.
+  EXPECT_FALSE(
+      FirstCollisionAhead(m, Line(start, Vector3d(0, 1, 0), 2.0), 0.0, kDt)
+          .has_value());
+  // Toward the wall at 1 m/s: the sample at 0.02 s (x = 2.87, 0.18 m) is
+  // above the floor (0.175 m), the one at 0.04 s (0.16 m) below it: the
+  // collision is reported at the last sample that kept the floor.
+  std::optional<double> toward =
+      FirstCollisionAhead(m, Line(start, Vector3d(1, 0, 0), 1.0), 0.0, kDt);
+  ASSERT_TRUE(toward.has_value());
+  EXPECT_NEAR(*toward, 0.02, 1e-12);
+  // Out of the wall's inflation, a second block's inflation counts: block
+  // x in [1.0, 1.5), its inflated cells reach x = 1.7 (centre 1.65, 0.2 m
+  // from the centre 1.45), entered at t = (2.85 - 1.7) / 1 s.
+  m.SetRegion(AlignedBox3d(Vector3d(1.0, -3, 0), Vector3d(1.5, 3, 3)),
+              map::CellState::kOccupied);
+  std::optional<double> second = FirstCollisionAhead(m, away, 0.0, kDt);
+  ASSERT_TRUE(second.has_value());
+  EXPECT_NEAR(*second, 2.85 - 1.7, 1e-9);
+  // A start in a raw occupied cell collides at once under either rule.
+  const Polynomial7 inside =
+      Line(Vector3d(3.25, 0.05, 1.05), Vector3d(-1, 0, 0), 1.0);
+  for (InflatedStart rule :
+       {InflatedStart::kMayLeave, InflatedStart::kCollides}) {
+    std::optional<double> t = FirstCollisionAhead(m, inside, 0.0, kDt, rule);
+    ASSERT_TRUE(t.has_value());
+    EXPECT_EQ(*t, 0.0);
+  }
 }
 
 }  // namespace

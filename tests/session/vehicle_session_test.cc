@@ -694,5 +694,48 @@ TEST(VehicleSessionTest, AnEmergencyStopInProgressIsKept) {
   EXPECT_GE(s.counters().replan_failures, 2);
 }
 
+// A vehicle at rest inside a wall's inflation (an emergency stop can end
+// there) flies the plan that leaves it: the cycle's collision check lets a
+// trajectory from inside inflation leave (docs/ALGORITHM-NOTES.md, "A start
+// inside inflation may only leave it"), so the plan is kept, cycle after
+// cycle, and never comes nearer the wall than it started. Before, the
+// check found a collision at the current point every cycle: each cycle
+// replaced the plan with a new one from the same spot, never flown.
+TEST(VehicleSessionTest, AVehicleInsideInflationFliesThePlanThatLeavesIt) {
+  SessionConfig c;
+  c.mode = PlannerMode::kOptimistic;
+  c.initial_planner = InitialPlannerKind::kGuided;
+  c.map.bounds_m = AlignedBox3d(Vector3d(-2, -2, 0), Vector3d(4, 2, 3));
+  auto created = VehicleSession::Create(c);
+  ASSERT_TRUE(created.ok()) << created.status();
+  VehicleSession& s = **created;
+  map::OccupancyMap& m = s.mutable_map();
+  m.MoveWindowTo(Vector3d(1, 0, 1), /*force=*/true);
+  m.SetRegion(c.map.bounds_m, map::CellState::kFree);
+  m.SetRegion(AlignedBox3d(Vector3d(3.0, -2, 0), Vector3d(3.2, 2, 3)),
+              map::CellState::kOccupied);
+  const Vector3d start(2.85, 0.05, 1.05);  // 0.2 m from the wall's cells
+  ASSERT_TRUE(m.IsInflatedOccupied(start));
+  const double floor_m = m.EscapeFloorM(start);
+  ASSERT_TRUE(s.PlanInitial(At(start, 0.0), Vector3d(-1, 0.05, 1.05)).ok());
+  const uint64_t plan_id = s.active_id();
+  for (double t = 0.033; t < 0.4; t += 0.033) {
+    SCOPED_TRACE(t);
+    auto step = s.Step(nullptr, On(*s.active_trajectory(), t, t));
+    ASSERT_TRUE(step.ok()) << step.status();
+    EXPECT_EQ(s.active_id(), plan_id);
+  }
+  EXPECT_EQ(s.counters().replans, 0);
+  EXPECT_EQ(s.counters().emergency_stops, 0);
+  const trajectory::Trajectory& plan = *s.active_trajectory();
+  for (double t = 0.0; t <= plan.Duration(); t += 0.01) {
+    const Vector3d p = plan.Position(t);
+    if (m.IsInflatedOccupied(p)) {
+      EXPECT_GE(m.OccupiedDistanceInReachM(p), floor_m) << "t=" << t;
+    }
+  }
+  EXPECT_FALSE(m.IsInflatedOccupied(plan.Position(0.4)));
+}
+
 }  // namespace
 }  // namespace blindspot::session
