@@ -80,13 +80,13 @@ class LocalWindow {
   }
 
   // One slot, stored together (array of structs, 8 bytes) so that an
-  // update touches one cache line.
+  // update touches one cache line. Whether it changed since the last
+  // write-back to the octree is its bit in dirty_bits_.
   struct Cell {
     float log_odds = 0.0f;  // meaningful only where state != kUnknown
     // Number of occupied cells (in the window) within the inflation radius.
     uint16_t inflation_count = 0;
     uint8_t state = 0;  // CellState
-    uint8_t dirty = 0;  // changed since the last write-back to the octree
   };
 
   Index3 origin_ = Index3::Zero();
@@ -103,6 +103,13 @@ class LocalWindow {
   // cell (occupancy_map.cc), so that the projective insert skips those
   // cells reading 72 KB (the default window) instead of the 4.6 MB of cells.
   std::vector<uint64_t> free_clamp_bits_;
+  // One bit per slot each, kept by the same writes: the cell is occupied
+  // (a cache of its state), and the cell changed since the last write-back
+  // to the octree (the only record of that). A scroll visits only the
+  // cells of its slabs whose bits are set (window_sync.cc), reading 72 KB
+  // each instead of the cells.
+  std::vector<uint64_t> occupied_bits_;
+  std::vector<uint64_t> dirty_bits_;
   // Whether the marks may hold bits of an earlier scan (a ray-cast scan
   // leaves them set; a projective scan clears what it set).
   bool marks_dirty_ = false;
@@ -120,6 +127,8 @@ class LocalWindow {
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;
   std::vector<int64_t> inflation_slot_offsets_;
+  // AdjustInflation's scratch near the border: 3 x (2 inflation_cells_ + 1).
+  std::vector<int64_t> inflation_axis_parts_;
   // Insert scratch: endpoint cells outside the window, an open-addressing
   // set whose entries carry far_generation_ (see occupancy_map.cc).
   std::vector<uint64_t> far_table_;

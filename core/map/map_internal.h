@@ -331,23 +331,73 @@ class OccupancyMapImpl {
       }
       return;
     }
+    ForEachInflationNeighbour(g, [&](const Index3&, int64_t q_slot) {
+      cells[q_slot].inflation_count =
+          static_cast<uint16_t>(cells[q_slot].inflation_count + delta);
+    });
+  }
+
+  // Calls fn(q, slot) for the window cells q within the inflation radius
+  // of g (g included), in the order of the inflation offsets. Per axis,
+  // each offset's stride contribution of its wrapped index is computed
+  // once (-1 outside the window), so that a neighbour's slot is three loads
+  // and two additions instead of three divisions: the way near the
+  // border, where the sphere leaves the window or wraps (a scroll's
+  // leaving and entering occupied cells all lie there).
+  template <typename Fn>
+  void ForEachInflationNeighbour(const Index3& g, Fn fn) {
+    const int r = w_.inflation_cells_;
+    const Index3& n = w_.size_;
+    const int span = 2 * r + 1;
+    int64_t* const part = w_.inflation_axis_parts_.data();
+    const int64_t stride[3] = {1, n.x(), int64_t{n.x()} * n.y()};
+    for (int i = 0; i < 3; ++i) {
+      for (int d = -r; d <= r; ++d) {
+        const int l = g[i] - w_.origin_[i] + d;
+        part[i * span + d + r] =
+            l >= 0 && l < n[i] ? LocalWindow::Wrap(g[i] + d, n[i]) * stride[i]
+                               : -1;
+      }
+    }
     for (const Index3& offset : w_.inflation_offsets_) {
-      const Index3 q = g + offset;
-      if (!w_.Contains(q)) continue;
-      LocalWindow::Cell& c = cells[w_.Slot(q)];
-      c.inflation_count = static_cast<uint16_t>(c.inflation_count + delta);
+      const int64_t px = part[offset.x() + r];
+      const int64_t py = part[span + offset.y() + r];
+      const int64_t pz = part[2 * span + offset.z() + r];
+      if ((px | py | pz) < 0) continue;
+      fn(Index3(g + offset), px + py + pz);
     }
   }
 
-  // Keeps LocalWindow::free_clamp_bits_ for a cell just written.
-  void NoteFreeClamp(int64_t slot, uint8_t state, float log_odds) {
+  // Keeps LocalWindow::free_clamp_bits_ and occupied_bits_ for a cell just
+  // written.
+  void NoteCachedBits(int64_t slot, uint8_t state, float log_odds) {
     const uint64_t bit = uint64_t{1} << (slot & 63);
-    uint64_t& word = w_.free_clamp_bits_[static_cast<size_t>(slot >> 6)];
+    const size_t i = static_cast<size_t>(slot >> 6);
+    uint64_t& clamp = w_.free_clamp_bits_[i];
     if (state == uint8_t(CellState::kFree) && log_odds == clamp_min_) {
-      word |= bit;
+      clamp |= bit;
     } else {
-      word &= ~bit;
+      clamp &= ~bit;
     }
+    uint64_t& occupied = w_.occupied_bits_[i];
+    if (state == uint8_t(CellState::kOccupied)) {
+      occupied |= bit;
+    } else {
+      occupied &= ~bit;
+    }
+  }
+  // The dirty flag (LocalWindow::dirty_bits_).
+  void MarkDirty(int64_t slot) {
+    w_.dirty_bits_[static_cast<size_t>(slot >> 6)] |= uint64_t{1}
+                                                      << (slot & 63);
+  }
+  // Clears the flag; whether it was set.
+  bool TakeDirty(int64_t slot) {
+    const uint64_t bit = uint64_t{1} << (slot & 63);
+    uint64_t& word = w_.dirty_bits_[static_cast<size_t>(slot >> 6)];
+    const bool was = (word & bit) != 0;
+    word &= ~bit;
+    return was;
   }
   bool AtFreeClamp(int64_t slot) const {
     return (w_.free_clamp_bits_[static_cast<size_t>(slot >> 6)] >>
@@ -363,8 +413,8 @@ class OccupancyMapImpl {
     const bool is_occupied = state == CellState::kOccupied;
     c.state = static_cast<uint8_t>(state);
     c.log_odds = state == CellState::kUnknown ? 0.0f : log_odds;
-    c.dirty = 1;
-    NoteFreeClamp(slot, c.state, c.log_odds);
+    MarkDirty(slot);
+    NoteCachedBits(slot, c.state, c.log_odds);
     if (was_occupied != is_occupied) {
       AdjustInflation(g, slot, is_occupied ? 1 : -1);
     }
@@ -385,8 +435,8 @@ class OccupancyMapImpl {
     const uint8_t new_state = static_cast<uint8_t>(StateOf(value));
     c.log_odds = value;
     c.state = new_state;
-    c.dirty = 1;
-    NoteFreeClamp(slot, new_state, value);
+    MarkDirty(slot);
+    NoteCachedBits(slot, new_state, value);
     constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
     if ((old_state == kOcc) != (new_state == kOcc)) {
       AdjustInflation(g, slot, new_state == kOcc ? 1 : -1);
@@ -395,9 +445,8 @@ class OccupancyMapImpl {
 
   // --- Window <-> octree -----------------------------------------------------
   void WriteBack(const Index3& g, int64_t slot) {
-    LocalWindow::Cell& c = w_.cells_[slot];
-    if (!c.dirty) return;
-    c.dirty = 0;
+    if (!TakeDirty(slot)) return;
+    const LocalWindow::Cell& c = w_.cells_[slot];
     if (!KeyInRange(g)) return;
     if (c.state == uint8_t(CellState::kUnknown)) {
       DeleteCell(&tree_, KeyOf(g));
@@ -426,9 +475,8 @@ class OccupancyMapImpl {
       WriteBack(g, slot);
       return;
     }
-    LocalWindow::Cell& c = w_.cells_[slot];
-    if (!c.dirty) return;
-    c.dirty = 0;
+    if (!TakeDirty(slot)) return;
+    const LocalWindow::Cell& c = w_.cells_[slot];
     if (!KeyInRange(g)) return;
     const uint64_t key = PackKey(KeyOf(g));
     w_.pending_[key] =
@@ -508,8 +556,13 @@ class OccupancyMapImpl {
     Index3 g;
     int64_t slot;
   };
+  // Loads the window cells of the box [lo, hi) from the octree and from
+  // the pending write-backs (LoadBoxFromOctree, then LoadPendingInBoxes),
+  // appending the occupied ones to `occupied` when given.
   void LoadBox(const Index3& lo, const Index3& hi,
                std::vector<LoadedCell>* occupied = nullptr);
+  void LoadBoxFromOctree(const Index3& lo, const Index3& hi,
+                         std::vector<LoadedCell>* occupied);
 
   void Sync();
 
@@ -544,6 +597,70 @@ class OccupancyMapImpl {
     }
   }
 
+  // Calls fn(first, count, x0, y, z) for the rows of the box [lo, hi)
+  // (global indices, inside the window) as runs of consecutive slots: the
+  // cells x0 .. x0 + count - 1 of row (y, z) are the slots first ..
+  // first + count - 1. A row is one run, or two where it wraps around the
+  // ring buffer. In ForEachInBox's order (x fastest).
+  template <typename Fn>
+  void ForEachRunInBox(const Index3& lo, const Index3& hi, Fn fn) {
+    const Index3& n = w_.size_;
+    const int len = hi.x() - lo.x();
+    if (len <= 0) return;
+    const int wx0 = LocalWindow::Wrap(lo.x(), n.x());
+    const int len1 = std::min(len, n.x() - wx0);
+    int wz = LocalWindow::Wrap(lo.z(), n.z());
+    for (int z = lo.z(); z < hi.z(); ++z) {
+      int wy = LocalWindow::Wrap(lo.y(), n.y());
+      for (int y = lo.y(); y < hi.y(); ++y) {
+        const int64_t row = (int64_t{wz} * n.y() + wy) * n.x();
+        fn(row + wx0, len1, lo.x(), y, z);
+        if (len1 < len) fn(row, len - len1, lo.x() + len1, y, z);
+        if (++wy == n.y()) wy = 0;
+      }
+      if (++wz == n.z()) wz = 0;
+    }
+  }
+
+  // Calls fn(g, slot) for the cells of the box [lo, hi) (global indices,
+  // inside the window) whose bit is set in `bits_a` or in `bits_b` (bit
+  // masks over the slots, as LocalWindow's per-slot bits; bits_b may be
+  // null), in ForEachInBox's order (x fastest). Reads the masks, not the
+  // cells: a box narrow in x costs a word or two a row.
+  template <typename Fn>
+  void ForEachMarkedInBox(const Index3& lo, const Index3& hi,
+                          const uint64_t* bits_a, const uint64_t* bits_b,
+                          Fn fn) {
+    ForEachRunInBox(
+        lo, hi, [&](int64_t first, int count, int x0, int y, int z) {
+          const int64_t end = first + count;
+          for (int64_t word = first >> 6; word <= (end - 1) >> 6; ++word) {
+            uint64_t m = bits_a[word];
+            if (bits_b != nullptr) m |= bits_b[word];
+            const int64_t base = word << 6;
+            if (base < first) m &= ~uint64_t{0} << (first - base);
+            if (end - base < 64) m &= (uint64_t{1} << (end - base)) - 1;
+            while (m != 0) {
+              const int64_t slot = base + __builtin_ctzll(m);
+              m &= m - 1;
+              fn(Index3(x0 + static_cast<int>(slot - first), y, z), slot);
+            }
+          }
+        });
+  }
+
+  // Clears the bits [first, first + count) of a per-slot bit mask.
+  static void ClearBitRun(uint64_t* bits, int64_t first, int count) {
+    const int64_t end = first + count;
+    for (int64_t word = first >> 6; word <= (end - 1) >> 6; ++word) {
+      const int64_t base = word << 6;
+      uint64_t keep = 0;
+      if (base < first) keep |= ~(~uint64_t{0} << (first - base));
+      if (end - base < 64) keep |= ~uint64_t{0} << (end - base);
+      bits[word] &= keep;
+    }
+  }
+
   // The cells of window `a` (origin a, size n) that are not in window `b`
   // (origin b), as up to three disjoint boxes [lo, hi): per axis i, the
   // cells whose index on axis i is outside b's range while the axes before
@@ -557,6 +674,10 @@ class OccupancyMapImpl {
     return (g.array() >= box.lo.array()).all() &&
            (g.array() < box.hi.array()).all();
   }
+  // The pending write-backs of cells in the (disjoint) boxes come back
+  // into the window: one pass over the pending cells.
+  void LoadPendingInBoxes(const Box* boxes, int num_boxes,
+                          std::vector<LoadedCell>* occupied);
 
   // Scrolls the window. Cost proportional to the cells that leave and enter
   // (plus the occupied cells within the inflation radius of the entering
@@ -565,11 +686,13 @@ class OccupancyMapImpl {
   // RecomputeInflation() would give:
   //  1. occupied cells leaving: -1 around them (the cells that stay lose
   //     them; leaving cells are reset on load anyway);
-  //  2. leaving cells are written back, the origin moves, entering cells
-  //     are loaded (counter 0);
+  //  2. leaving cells are written back (dirty ones; steps 1 and 2 visit
+  //     the leaving cells whose occupied or dirty bit is set, reading the
+  //     bit masks, not the cells), the origin moves, entering cells are
+  //     loaded (counter 0);
   //  3. occupied cells entering: +1 around them (staying and entering);
-  //  4. occupied staying cells within the radius of an entering cell: +1
-  //     on the entering cells around them only.
+  //  4. occupied staying cells within the radius of an entering cell (by
+  //     their occupied bits): +1 on the entering cells around them only.
   // A move by a window size or more on any axis reloads everything.
   void MoveOrigin(const Index3& new_origin);
 

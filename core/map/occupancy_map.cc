@@ -219,6 +219,8 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
   w.seen_bits_.assign(words, 0);
   w.endpoint_bits_.assign(words, 0);
   w.free_clamp_bits_.assign(words, 0);  // every cell unknown
+  w.occupied_bits_.assign(words, 0);
+  w.dirty_bits_.assign(words, 0);
 
   // Inflation sphere: offsets d with |d| * res <= inflation_radius_m, tested
   // in cell units with a rounding tolerance.
@@ -238,6 +240,7 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
       }
     }
   }
+  w.inflation_axis_parts_.assign(3 * (2 * w.inflation_cells_ + 1), 0);
   CellBounds(config, &w.bound_lo_, &w.bound_hi_);
 }
 
@@ -402,13 +405,21 @@ absl::Status OccupancyMap::VerifyWindowCaches() const {
     const LocalWindow::Cell& c = w.cells_[static_cast<size_t>(slot)];
     const bool expected =
         c.state == uint8_t(CellState::kFree) && c.log_odds == clamp_min;
-    const bool bit =
-        (w.free_clamp_bits_[static_cast<size_t>(slot >> 6)] >> (slot & 63)) & 1;
+    const size_t word = static_cast<size_t>(slot >> 6);
+    const int shift = static_cast<int>(slot & 63);
+    const bool bit = (w.free_clamp_bits_[word] >> shift) & 1;
     if (bit != expected) {
       return absl::InternalError(absl::StrCat(
           "window slot ", slot, ": free-clamp bit ", bit, ", cell ",
           CellStateName(static_cast<CellState>(c.state)), " log-odds ",
           c.log_odds));
+    }
+    const bool occupied = c.state == uint8_t(CellState::kOccupied);
+    const bool occupied_bit = (w.occupied_bits_[word] >> shift) & 1;
+    if (occupied_bit != occupied) {
+      return absl::InternalError(absl::StrCat(
+          "window slot ", slot, ": occupied bit ", occupied_bit, ", cell ",
+          CellStateName(static_cast<CellState>(c.state))));
     }
   }
   return absl::OkStatus();

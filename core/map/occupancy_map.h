@@ -325,8 +325,9 @@ class OccupancyMap {
   static constexpr double kEscapeToleranceCells = 0.25;
 
   // For tests and debugging: InternalError naming the first window cell
-  // whose cached per-cell datum (LocalWindow's free-clamp bit) differs from
-  // its value recomputed from the cell. Cost: one pass over the window.
+  // whose cached per-cell datum (LocalWindow's free-clamp and occupied
+  // bits) differs from its value recomputed from the cell. Cost: one pass
+  // over the window.
   absl::Status VerifyWindowCaches() const;
 
   // The dense window, for hot loops that need inline per-cell access

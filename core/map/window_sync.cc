@@ -52,11 +52,23 @@ void OccupancyMapImpl::LoadAll() {
 
 void OccupancyMapImpl::LoadBox(const Index3& lo, const Index3& hi,
                                std::vector<LoadedCell>* occupied) {
+  LoadBoxFromOctree(lo, hi, occupied);
+  const Box box{lo, hi};
+  LoadPendingInBoxes(&box, 1, occupied);
+}
+
+void OccupancyMapImpl::LoadBoxFromOctree(const Index3& lo, const Index3& hi,
+                                         std::vector<LoadedCell>* occupied) {
   if ((lo.array() >= hi.array()).any()) return;
   LocalWindow::Cell* const cells = w_.cells_.data();
-  ForEachInBox(lo, hi, [&](const Index3&, int64_t slot) {
-    cells[slot] = LocalWindow::Cell{};
-    NoteFreeClamp(slot, cells[slot].state, cells[slot].log_odds);
+  // Every cell unknown and clean first: a run of a row at a time, its bits
+  // (free clamp, occupied, dirty: all clear for an unknown cell) a word at
+  // a time.
+  ForEachRunInBox(lo, hi, [&](int64_t first, int count, int, int, int) {
+    std::fill(cells + first, cells + first + count, LocalWindow::Cell{});
+    ClearBitRun(w_.free_clamp_bits_.data(), first, count);
+    ClearBitRun(w_.occupied_bits_.data(), first, count);
+    ClearBitRun(w_.dirty_bits_.data(), first, count);
   });
   Index3 klo, khi;  // the part of the box with octree keys, inclusive
   for (int i = 0; i < 3; ++i) {
@@ -86,18 +98,28 @@ void OccupancyMapImpl::LoadBox(const Index3& lo, const Index3& hi,
                  [&](const Index3& g, int64_t slot) {
                    cells[slot].log_odds = log_odds;
                    cells[slot].state = state;
-                   NoteFreeClamp(slot, state, log_odds);
+                   NoteCachedBits(slot, state, log_odds);
                    if (note) occupied->push_back({g, slot});
                  });
   }
+}
+
+void OccupancyMapImpl::LoadPendingInBoxes(const Box* boxes, int num_boxes,
+                                          std::vector<LoadedCell>* occupied) {
   // Cells pending since an earlier scroll are newer than the octree: they
-  // come back into the window (dirty: the octree still lacks them).
+  // come back into the window (dirty: the octree still lacks them). One
+  // pass over the pending cells for all the boxes (disjoint).
+  LocalWindow::Cell* const cells = w_.cells_.data();
   for (auto it = w_.pending_.begin(); it != w_.pending_.end();) {
     const octomap::OcTreeKey key = UnpackKey(it->first);
     const Index3 g(int{key[0]} - kOctreeKeyOffset,
                    int{key[1]} - kOctreeKeyOffset,
                    int{key[2]} - kOctreeKeyOffset);
-    if ((g.array() < klo.array()).any() || (g.array() > khi.array()).any()) {
+    bool inside = false;
+    for (int b = 0; b < num_boxes && !inside; ++b) {
+      inside = InBox(g, boxes[b]);
+    }
+    if (!inside) {
       ++it;
       continue;
     }
@@ -113,8 +135,8 @@ void OccupancyMapImpl::LoadBox(const Index3& lo, const Index3& hi,
         occupied->push_back({g, slot});
       }
     }
-    c.dirty = 1;
-    NoteFreeClamp(slot, c.state, c.log_odds);
+    MarkDirty(slot);
+    NoteCachedBits(slot, c.state, c.log_odds);
     w_.pending_.erase(it++);
   }
 }
@@ -178,20 +200,25 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
   Box leaving[3], entering[3];
   const int num_leaving = DifferenceBoxes(old_origin, new_origin, n, leaving);
   const int num_entering = DifferenceBoxes(new_origin, old_origin, n, entering);
+  // Only the occupied (inflation) and dirty (write-back) cells of the
+  // leaving slabs need anything.
+  const uint64_t* const occupied_bits = w_.occupied_bits_.data();
   for (int b = 0; b < num_leaving; ++b) {
-    ForEachInBox(leaving[b].lo, leaving[b].hi,
-                 [&](const Index3& g, int64_t slot) {
-                   if (cells[slot].state == kOcc) {
-                     AdjustInflation(g, slot, -1);
-                   }
-                   DeferWriteBack(g, slot);
-                 });
+    ForEachMarkedInBox(leaving[b].lo, leaving[b].hi, occupied_bits,
+                       w_.dirty_bits_.data(),
+                       [&](const Index3& g, int64_t slot) {
+                         if (cells[slot].state == kOcc) {
+                           AdjustInflation(g, slot, -1);
+                         }
+                         DeferWriteBack(g, slot);
+                       });
   }
   w_.origin_ = new_origin;
   std::vector<LoadedCell> loaded;
   for (int b = 0; b < num_entering; ++b) {
-    LoadBox(entering[b].lo, entering[b].hi, &loaded);
+    LoadBoxFromOctree(entering[b].lo, entering[b].hi, &loaded);
   }
+  LoadPendingInBoxes(entering, num_entering, &loaded);
   // The entering cells that are occupied now, each once (the boxes are
   // disjoint; a cell may be listed by its leaf and by a pending value).
   std::sort(
@@ -225,18 +252,19 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
   };
   for (int b = 0; b < num_entering; ++b) {
     if ((band[b].lo.array() >= band[b].hi.array()).any()) continue;
-    ForEachInBox(band[b].lo, band[b].hi, [&](const Index3& g, int64_t slot) {
-      if (cells[slot].state != kOcc) return;
-      for (int e = 0; e < b; ++e) {
-        if (InBox(g, band[e])) return;  // visited in an earlier band
-      }
-      for (const Index3& offset : w_.inflation_offsets_) {
-        const Index3 q = g + offset;
-        if (!w_.Contains(q) || !is_entering(q)) continue;
-        LocalWindow::Cell& c = cells[w_.Slot(q)];
-        c.inflation_count = static_cast<uint16_t>(c.inflation_count + 1);
-      }
-    });
+    ForEachMarkedInBox(
+        band[b].lo, band[b].hi, occupied_bits, nullptr,
+        [&](const Index3& g, int64_t) {
+          // Visited in an earlier band?
+          for (int e = 0; e < b; ++e) {
+            if (InBox(g, band[e])) return;
+          }
+          ForEachInflationNeighbour(g, [&](const Index3& q, int64_t q_slot) {
+            if (!is_entering(q)) return;
+            LocalWindow::Cell& c = cells[q_slot];
+            c.inflation_count = static_cast<uint16_t>(c.inflation_count + 1);
+          });
+        });
   }
 }
 
