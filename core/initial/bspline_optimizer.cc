@@ -217,16 +217,16 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
   const int steps =
       std::max(1, static_cast<int>(std::ceil(duration / sample_dt_s)));
   double first = -1.0;
-  bool leading = true;  // still inside the inflation the start lies in
   Eigen::Vector3d a = spline.Position(0.0);
-  // The leading part may only leave: never nearer an occupied cell than
-  // the start (OccupancyMap::EscapeFloorM, computed at its first use).
-  const Eigen::Vector3d start = a;
-  std::optional<double> lead_floor;
-  auto leaves = [&](const Eigen::Vector3d& p) {
-    if (!lead_floor) lead_floor = map.EscapeFloorM(start);
-    return map.OccupiedDistanceInReachM(p) >= *lead_floor;
-  };
+  // A start inside inflation (not in a raw occupied cell) may leave it
+  // (OccupancyMap::EscapeFloorM): while the spline stays in that inflation,
+  // known (or unknown counting free) and in bounds, crossing no raw
+  // occupied cell, it may come no nearer an occupied cell than it has been
+  // (the floor rises with every sample, less the rounding allowance, so
+  // the session's check from any later point of it agrees).
+  bool leading =
+      map.IsInflatedOccupied(a) && map.State(a) != map::CellState::kOccupied;
+  double lead_floor = leading ? map.EscapeFloorM(a) : 0.0;
   // Whether the cell of `a` is blocked, when known. A step that starts and
   // ends in one cell visits only that cell (TraverseSegment walks the cells
   // from a's to b's), so it hits exactly when that cell is blocked: known
@@ -242,10 +242,17 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
     const Eigen::Vector3d b = spline.Position(t);
     const map::Index3 cell_b = map.IndexOf(b);
     if (leading) {
-      if (Blocked(map, b, unknown_is_occupied) &&
-          map.State(b) != map::CellState::kOccupied &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied &&
-          leaves(b)) {
+      const map::CellState state_b = map.State(cell_b);
+      const bool in_inflation =
+          map.IsInflatedOccupied(cell_b) && map.InBounds(cell_b) &&
+          state_b != map::CellState::kOccupied &&
+          !(unknown_is_occupied && state_b == map::CellState::kUnknown);
+      const double d = in_inflation ? map.OccupiedDistanceInReachM(b) : -1.0;
+      if (d >= lead_floor &&
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+        lead_floor =
+            std::max(lead_floor, d - map::OccupancyMap::kEscapeToleranceCells *
+                                         map.resolution());
         a = b;
         cell_a = cell_b;
         continue;

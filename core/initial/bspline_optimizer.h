@@ -82,13 +82,14 @@ class BsplineOptimizer {
 
   // First local time (s) at which the cubic spline with these control
   // points enters inflated occupancy (or unknown, when unknown_is_occupied),
-  // ignoring the leading stretch that starts inside inflation but not in a
-  // raw-occupied cell while it only leaves (it crosses no raw occupied cell
-  // and comes no nearer one than OccupancyMap::EscapeFloorM of its start);
-  // negative when collision-free. Traverses the segments between samples
-  // `sample_dt_s` apart cell by cell; a segment within one cell whose state
-  // is already known is not traversed again. Cost: one spline evaluation
-  // per sample plus the cells crossed.
+  // ignoring the leading stretch of a spline that starts inside inflation
+  // but not in a raw-occupied cell while it stays in that inflation (known,
+  // or unknown counting free, and in bounds), crosses no raw occupied cell
+  // and comes no nearer one than it has been (OccupancyMap::EscapeFloorM
+  // of every sample so far); negative when collision-free. Traverses the
+  // segments between samples `sample_dt_s` apart cell by cell; a segment within
+  // one cell whose state is already known is not traversed again. Cost: one
+  // spline evaluation per sample plus the cells crossed.
   static double FirstCollision(const map::OccupancyMap& map,
                                const Eigen::Matrix3Xd& control_points,
                                double knot_span_s, bool unknown_is_occupied,

@@ -627,7 +627,9 @@ uint64_t OccupancyMap::MemoryBytes() const {
   const LocalWindow& w = *window_;
   const uint64_t window_bytes =
       w.cells_.capacity() * sizeof(LocalWindow::Cell) +
-      (w.seen_bits_.capacity() + w.endpoint_bits_.capacity()) *
+      (w.seen_bits_.capacity() + w.endpoint_bits_.capacity() +
+       w.free_clamp_bits_.capacity() + w.occupied_bits_.capacity() +
+       w.dirty_bits_.capacity()) *
           sizeof(uint64_t) +
       w.inflation_offsets_.capacity() * sizeof(Index3) +
       w.inflation_slot_offsets_.capacity() * sizeof(int64_t) +

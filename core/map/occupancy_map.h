@@ -307,17 +307,18 @@ class OccupancyMap {
 
   // Inflation escape (docs/ALGORITHM-NOTES.md, "A start inside inflation
   // may only leave it"): a path that starts inside inflation (not in a raw
-  // occupied cell) is not colliding while it only moves away from the
-  // occupied cells there: at every point its distance to the nearest raw
-  // occupied cell centre is at least EscapeFloorM(start). Out of the
-  // start's inflation, entering inflation again is a collision.
+  // occupied cell) is not colliding while it stays in that inflation and
+  // comes no nearer the occupied cells there: at every sample its distance
+  // to the nearest raw occupied cell centre is at least EscapeFloorM of
+  // every sample before. Out of the start's inflation, entering inflation
+  // again is a collision.
   // The distance from p to the nearest raw occupied cell centre, metres,
   // when one lies within inflation_radius_m plus one resolution (the reach
   // of inflation); +infinity otherwise.
   double OccupiedDistanceInReachM(const Eigen::Vector3d& p_world) const;
-  // The start's distance less a rounding allowance of
-  // kEscapeToleranceCells: passing a wall's cell centres parallel to it
-  // changes the distance to the nearest one by under 0.06 cells.
+  // The distance less a rounding allowance of kEscapeToleranceCells:
+  // flying parallel to a wall, the distance to the nearest cell centre
+  // ripples by under a quarter cell wherever it is above 0.9 cells.
   double EscapeFloorM(const Eigen::Vector3d& start_world) const {
     return OccupiedDistanceInReachM(start_world) -
            kEscapeToleranceCells * resolution();

@@ -33,7 +33,8 @@ std::optional<double> FirstCollisionAhead(const map::OccupancyMap& map,
   Vector3d a = traj.Position(t_from);
   // From a point inside inflation (not a raw occupied cell) the trajectory
   // may leave it: while it stays in inflation it must cross no raw
-  // occupied cell and come no nearer one than EscapeFloorM (the initial
+  // occupied cell and come no nearer one than it has been, less the
+  // rounding allowance (EscapeFloorM of every sample so far: the initial
   // planner's own rule, BsplineOptimizer::FirstCollision); once out,
   // entering inflation again is a collision.
   bool leading = map.IsInflatedOccupied(a);
@@ -41,7 +42,7 @@ std::optional<double> FirstCollisionAhead(const map::OccupancyMap& map,
                   map.State(a) == map::CellState::kOccupied)) {
     return t_from;
   }
-  const double lead_floor = leading ? map.EscapeFloorM(a) : 0.0;
+  double lead_floor = leading ? map.EscapeFloorM(a) : 0.0;
   const int steps = static_cast<int>(std::ceil((duration - t_from) / dt_s));
   double t_prev = t_from;
   for (int k = 1; k <= steps; ++k) {
@@ -52,7 +53,12 @@ std::optional<double> FirstCollisionAhead(const map::OccupancyMap& map,
         return t_prev;
       }
       if (map.IsInflatedOccupied(b)) {
-        if (map.OccupiedDistanceInReachM(b) < lead_floor) return t_prev;
+        const double d = map.OccupiedDistanceInReachM(b);
+        if (d < lead_floor) return t_prev;
+        // The floor rises with the path (the optimizer's rule).
+        lead_floor =
+            std::max(lead_floor, d - map::OccupancyMap::kEscapeToleranceCells *
+                                         map.resolution());
       } else {
         leading = false;  // this step leaves the start's inflation
       }

@@ -332,16 +332,21 @@ double ReferenceFirstCollision(const map::OccupancyMap& map,
   const int steps =
       std::max(1, static_cast<int>(std::ceil(duration / sample_dt)));
   double first = -1.0;
-  bool leading = true;
   Vector3d a = spline.Position(0.0);
-  const double floor_m = map.EscapeFloorM(a);
+  bool leading =
+      map.IsInflatedOccupied(a) && map.State(a) != map::CellState::kOccupied;
+  double floor_m = map.EscapeFloorM(a);
   for (int k = 1; k <= steps; ++k) {
     const double t = std::min(duration, k * sample_dt);
     const Vector3d b = spline.Position(t);
     if (leading) {
-      if (blocked(b) && map.State(b) != map::CellState::kOccupied &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied &&
-          map.OccupiedDistanceInReachM(b) >= floor_m) {
+      const map::Index3 c = map.IndexOf(b);
+      if (map.IsInflatedOccupied(c) && map.InBounds(c) &&
+          map.State(c) != map::CellState::kOccupied &&
+          !(unknown_is_occupied && map.State(c) == map::CellState::kUnknown) &&
+          map.OccupiedDistanceInReachM(b) >= floor_m &&
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+        floor_m = std::max(floor_m, map.EscapeFloorM(b));
         a = b;
         continue;
       }
@@ -441,8 +446,44 @@ TEST(BsplineOptimizerTest, FirstCollisionLetsAStartInInflationOnlyLeave) {
       Vector3d(1, 0, 1.5));
   const double second =
       BsplineOptimizer::FirstCollision(m2, away, kDt, false, kSampleDt);
-  EXPECT_GE(second, 2.85 - 1.7);
-  EXPECT_LE(second, 2.85 - 1.7 + kSampleDt);
+  EXPECT_GT(second, 2.85 - 1.7 - 1e-9);
+  EXPECT_LT(second, 2.85 - 1.7 + kSampleDt + 1e-9);
+}
+
+// Only a start inside inflation has a leading stretch, and it ends where
+// the spline leaves that inflation for anything else: a free start 0.255 m
+// from the wall's cell centres (x = 2.795, its cell's centre 0.3 m) that
+// moves toward the wall at 1 m/s collides at the first sample past the
+// inflated face x = 2.8; a start inside inflation that runs along the wall
+// into unknown space collides there when unknown counts as occupied.
+TEST(BsplineOptimizerTest, OnlyAStartInInflationHasALeadingStretch) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(6, 4, 3));
+  const AlignedBox3d wall(Vector3d(3.0, -4, 0), Vector3d(3.5, 4, 3));
+  map::OccupancyMap m = MakeKnownWorld(room, {wall}, Vector3d(1, 0, 1.5));
+  auto line = [](const Vector3d& p0, const Vector3d& d, int n) {
+    Eigen::Matrix3Xd q(3, n);
+    for (int i = 0; i < n; ++i) q.col(i) = p0 + (i - 1) * d;
+    return q;
+  };
+  constexpr double kDt = 0.1;
+  const Vector3d free_start(2.795, 0.05, 1.05);
+  ASSERT_FALSE(m.IsInflatedOccupied(free_start));
+  EXPECT_EQ(
+      BsplineOptimizer::FirstCollision(
+          m, line(free_start, Vector3d(0.1, 0, 0), 8), kDt, false, kSampleDt),
+      kSampleDt);
+  m.SetRegion(AlignedBox3d(Vector3d(2.0, 0.3, 0), Vector3d(3.0, 1.0, 3)),
+              map::CellState::kUnknown);
+  const Vector3d start(2.85, 0.045, 1.05);
+  ASSERT_TRUE(m.IsInflatedOccupied(start));
+  const Eigen::Matrix3Xd along = line(start, Vector3d(0, 0.1, 0), 16);
+  // y = 0.305 at 0.26 s: the first sample in the unknown cells.
+  EXPECT_NEAR(BsplineOptimizer::FirstCollision(m, along, kDt, true, kSampleDt),
+              0.26, 1e-9);
+  // Unknown counting free, the stretch stays in the wall's inflation at
+  // 0.2 m: no collision.
+  EXPECT_LT(BsplineOptimizer::FirstCollision(m, along, kDt, false, kSampleDt),
+            0.0);
 }
 
 TEST(InitialPlannerTest, InvalidConfigNamesTheField) {
