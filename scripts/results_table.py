@@ -326,6 +326,20 @@ def main(directory, svg_dir):
           "standard deviation of trajectory length (ATL, STL, m) and flight "
           "time (AFT, SFT, s) over successful trials, and of the measured "
           "replanning compute time (ART, SRT, ms) over all replans.\n")
+    commits = {}
+    try:
+        with open(os.path.join(directory, "commits.txt")) as f:
+            for line in f:
+                part, _, commit = line.strip().partition(" ")
+                if part:
+                    commits[part] = commit
+    except FileNotFoundError:
+        pass
+    if commits:
+        flown = ", ".join(f"{part} on `{commit}`"
+                          for part, commit in sorted(commits.items()))
+        print(f"Flown by the code of commit: {flown} "
+              "(`build/results/commits.txt`).\n")
     for loop, latency, sensor_s, plan_s in sorted(loops):
         print(f"Flight loop: **{loop}** (docs/SCENARIOS.md, \"The flight "
               f"loop\"), sensing delay {sensor_s * 1e3:.0f} ms, planning "

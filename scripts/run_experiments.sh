@@ -51,9 +51,19 @@ fly() {
   done
 }
 
+# Provenance: each part's commit (a `-dirty` suffix for uncommitted
+# changes) in $out/commits.txt, the newest line per part counting;
+# scripts/results_table.py prints them.
+commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
+if [ "$commit" != unknown ] && ! git diff --quiet HEAD -- 2>/dev/null; then
+  commit="$commit-dirty"
+fi
+mkdir -p "$out"
+
 # Two queues, one per core; each line of a queue is one command.
 queue_a=() queue_b=()
 for part in $parts; do
+  echo "$part $commit" >> "$out/commits.txt"
   case $part in
     main)
       rm -rf "$out/guided" "$out/ego"
