@@ -242,17 +242,12 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
     const Eigen::Vector3d b = spline.Position(t);
     const map::Index3 cell_b = map.IndexOf(b);
     if (leading) {
-      const map::CellState state_b = map.State(cell_b);
-      const bool in_inflation =
-          map.IsInflatedOccupied(cell_b) && map.InBounds(cell_b) &&
-          state_b != map::CellState::kOccupied &&
-          !(unknown_is_occupied && state_b == map::CellState::kUnknown);
-      const double d = in_inflation ? map.OccupiedDistanceInReachM(b) : -1.0;
-      if (d >= lead_floor &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
-        lead_floor =
-            std::max(lead_floor, d - map::OccupancyMap::kEscapeToleranceCells *
-                                         map.resolution());
+      // It stays only in bounds and, in conservative mode, in known cells.
+      const bool may_stay = map.InBounds(cell_b) &&
+                            !(unknown_is_occupied &&
+                              map.State(cell_b) == map::CellState::kUnknown);
+      if (may_stay && map.StepEscape(a, b, &lead_floor) ==
+                          map::OccupancyMap::EscapeStep::kStays) {
         a = b;
         cell_a = cell_b;
         continue;

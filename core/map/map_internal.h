@@ -58,6 +58,17 @@ inline void SetBit(uint64_t* bits, int64_t i) {
 inline void ClearBit(uint64_t* bits, int64_t i) {
   bits[i >> 6] &= ~(uint64_t{1} << (i & 63));
 }
+// Bits [first, first + count) of a bitmap, bit 0 of the result the bit
+// of `first` (1 <= count <= 64; the run lies inside the bitmap).
+inline uint64_t BitRun(const uint64_t* words, int64_t first, int count) {
+  const int64_t word = first >> 6;
+  const int offset = static_cast<int>(first & 63);
+  uint64_t bits = words[word] >> offset;
+  if (offset != 0 && offset + count > 64)
+    bits |= words[word + 1] << (64 - offset);
+  return count == 64 ? bits : bits & ((uint64_t{1} << count) - 1);
+}
+
 // Sets bit i; returns whether it was clear.
 inline bool TestAndSetBit(uint64_t* bits, int64_t i) {
   uint64_t& word = bits[i >> 6];
@@ -387,16 +398,12 @@ class OccupancyMapImpl {
     }
   }
   // The dirty flag (LocalWindow::dirty_bits_).
-  void MarkDirty(int64_t slot) {
-    w_.dirty_bits_[static_cast<size_t>(slot >> 6)] |= uint64_t{1}
-                                                      << (slot & 63);
-  }
+  void MarkDirty(int64_t slot) { SetBit(w_.dirty_bits_.data(), slot); }
   // Clears the flag; whether it was set.
   bool TakeDirty(int64_t slot) {
-    const uint64_t bit = uint64_t{1} << (slot & 63);
-    uint64_t& word = w_.dirty_bits_[static_cast<size_t>(slot >> 6)];
-    const bool was = (word & bit) != 0;
-    word &= ~bit;
+    uint64_t* const bits = w_.dirty_bits_.data();
+    const bool was = (bits[slot >> 6] >> (slot & 63)) & 1;
+    ClearBit(bits, slot);
     return was;
   }
   bool AtFreeClamp(int64_t slot) const {
@@ -631,22 +638,20 @@ class OccupancyMapImpl {
   void ForEachMarkedInBox(const Index3& lo, const Index3& hi,
                           const uint64_t* bits_a, const uint64_t* bits_b,
                           Fn fn) {
-    ForEachRunInBox(
-        lo, hi, [&](int64_t first, int count, int x0, int y, int z) {
-          const int64_t end = first + count;
-          for (int64_t word = first >> 6; word <= (end - 1) >> 6; ++word) {
-            uint64_t m = bits_a[word];
-            if (bits_b != nullptr) m |= bits_b[word];
-            const int64_t base = word << 6;
-            if (base < first) m &= ~uint64_t{0} << (first - base);
-            if (end - base < 64) m &= (uint64_t{1} << (end - base)) - 1;
-            while (m != 0) {
-              const int64_t slot = base + __builtin_ctzll(m);
-              m &= m - 1;
-              fn(Index3(x0 + static_cast<int>(slot - first), y, z), slot);
-            }
-          }
-        });
+    ForEachRunInBox(lo, hi,
+                    [&](int64_t first, int count, int x0, int y, int z) {
+                      for (int i0 = 0; i0 < count; i0 += 64) {
+                        const int chunk = std::min(64, count - i0);
+                        uint64_t m = BitRun(bits_a, first + i0, chunk);
+                        if (bits_b != nullptr)
+                          m |= BitRun(bits_b, first + i0, chunk);
+                        while (m != 0) {
+                          const int i = i0 + __builtin_ctzll(m);
+                          m &= m - 1;
+                          fn(Index3(x0 + i, y, z), first + i);
+                        }
+                      }
+                    });
   }
 
   // Clears the bits [first, first + count) of a per-slot bit mask.

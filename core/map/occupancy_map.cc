@@ -508,6 +508,19 @@ double OccupancyMap::OccupiedDistanceInReachM(
                  : std::numeric_limits<double>::infinity();
 }
 
+OccupancyMap::EscapeStep OccupancyMap::StepEscape(
+    const Eigen::Vector3d& a_world, const Eigen::Vector3d& b_world,
+    double* floor_m) const {
+  if (TraverseSegment(a_world, b_world, kRaw).first_occupied) {
+    return EscapeStep::kViolates;
+  }
+  if (!IsInflatedOccupied(b_world)) return EscapeStep::kLeaves;
+  const double d = OccupiedDistanceInReachM(b_world);
+  if (d < *floor_m) return EscapeStep::kViolates;
+  *floor_m = std::max(*floor_m, d - kEscapeToleranceCells * resolution());
+  return EscapeStep::kStays;
+}
+
 std::optional<Eigen::Vector3d> OccupancyMap::NearestOccupied(
     const Eigen::Vector3d& p_world, double radius_m) const {
   if (!p_world.allFinite() || !(radius_m >= 0.0)) return std::nullopt;

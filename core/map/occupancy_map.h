@@ -324,6 +324,14 @@ class OccupancyMap {
            kEscapeToleranceCells * resolution();
   }
   static constexpr double kEscapeToleranceCells = 0.25;
+  // One step a -> b of such a path while it is still in its start's
+  // inflation, `*floor_m` the floor so far (EscapeFloorM of the start,
+  // raised to b's when it stays): kViolates when the step crosses a raw
+  // occupied cell or b comes nearer than the floor, kLeaves when b is out
+  // of inflation, kStays otherwise.
+  enum class EscapeStep { kStays, kLeaves, kViolates };
+  EscapeStep StepEscape(const Eigen::Vector3d& a_world,
+                        const Eigen::Vector3d& b_world, double* floor_m) const;
 
   // For tests and debugging: InternalError naming the first window cell
   // whose cached per-cell datum (LocalWindow's free-clamp and occupied

@@ -310,17 +310,6 @@ inline int FloorAtMost(float x, int hi) {
   return x < static_cast<float>(hi) ? static_cast<int>(x) : hi;
 }
 
-// Bits [first, first + count) of a bitmap, bit 0 of the result the bit
-// of `first` (1 <= count <= 64; the run lies inside the bitmap).
-inline uint64_t BitRun(const uint64_t* words, int64_t first, int count) {
-  const int64_t word = first >> 6;
-  const int offset = static_cast<int>(first & 63);
-  uint64_t bits = words[word] >> offset;
-  if (offset != 0 && offset + count > 64)
-    bits |= words[word + 1] << (64 - offset);
-  return count == 64 ? bits : bits & ((uint64_t{1} << count) - 1);
-}
-
 // The frustum's extent along x of the rows (gy0 + j, gz), j < count, of
 // FinishProjective (step 3): per row, the centres c(t) = base + t dcx with
 // base = c000 + gy dcy + gz dcz, t in [t_lo0, t_hi0] clipped by the near

@@ -49,18 +49,14 @@ std::optional<double> FirstCollisionAhead(const map::OccupancyMap& map,
     const double t = std::min(duration, t_from + k * dt_s);
     const Vector3d b = traj.Position(t);
     if (leading) {
-      if (map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
-        return t_prev;
-      }
-      if (map.IsInflatedOccupied(b)) {
-        const double d = map.OccupiedDistanceInReachM(b);
-        if (d < lead_floor) return t_prev;
-        // The floor rises with the path (the optimizer's rule).
-        lead_floor =
-            std::max(lead_floor, d - map::OccupancyMap::kEscapeToleranceCells *
-                                         map.resolution());
-      } else {
-        leading = false;  // this step leaves the start's inflation
+      switch (map.StepEscape(a, b, &lead_floor)) {
+        case map::OccupancyMap::EscapeStep::kViolates:
+          return t_prev;
+        case map::OccupancyMap::EscapeStep::kLeaves:
+          leading = false;  // this step leaves the start's inflation
+          break;
+        case map::OccupancyMap::EscapeStep::kStays:
+          break;
       }
       a = b;
       t_prev = t;

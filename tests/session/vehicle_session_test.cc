@@ -639,23 +639,35 @@ TEST(VehicleSessionTest, BlindMotionNeedsTheYawTheRuleAndTheGuidedPlanner) {
   }
 }
 
+// An optimistic session on the guided planner whose map bounds are `bounds`,
+// all known free, the window centred at `window_centre`.
+absl::StatusOr<std::unique_ptr<VehicleSession>> OptimisticInFreeBounds(
+    const AlignedBox3d& bounds, const Vector3d& window_centre) {
+  SessionConfig c;
+  c.mode = PlannerMode::kOptimistic;
+  c.initial_planner = InitialPlannerKind::kGuided;
+  c.map.bounds_m = bounds;
+  auto created = VehicleSession::Create(c);
+  if (!created.ok()) return created.status();
+  map::OccupancyMap& m = (*created)->mutable_map();
+  m.MoveWindowTo(window_centre, /*force=*/true);
+  m.SetRegion(bounds, map::CellState::kFree);
+  return created;
+}
+
 // A vehicle at 4 m/s 1.8 m short of a wall that closes the whole flyable
 // cross-section: no plan avoids it (braking takes 2 m), so the cycle
 // brakes (EMERGENCY_STOP). The next cycles' replans fail too; the stop
 // already braking is kept, not planned again from its own state (which
 // would restart its deceleration ramp).
 TEST(VehicleSessionTest, AnEmergencyStopInProgressIsKept) {
-  SessionConfig c;
-  c.mode = PlannerMode::kOptimistic;
-  c.initial_planner = InitialPlannerKind::kGuided;
-  c.map.bounds_m = AlignedBox3d(Vector3d(-1, -1.5, 0), Vector3d(8, 1.5, 3));
-  auto created = VehicleSession::Create(c);
+  auto created = OptimisticInFreeBounds(
+      AlignedBox3d(Vector3d(-1, -1.5, 0), Vector3d(8, 1.5, 3)),
+      Vector3d(0.5, 0, 1));
   ASSERT_TRUE(created.ok()) << created.status();
   VehicleSession& s = **created;
+  const SessionConfig& c = s.config();
   map::OccupancyMap& m = s.mutable_map();
-  m.MoveWindowTo(Vector3d(0.5, 0, 1), /*force=*/true);
-  m.SetRegion(AlignedBox3d(Vector3d(-1, -1.5, 0), Vector3d(8, 1.5, 3)),
-              map::CellState::kFree);
   VehicleState start = At(Vector3d(0.5, 0, 1.025), 0.0);
   start.v = Vector3d(4, 0, 0);
   ASSERT_TRUE(s.PlanInitial(start, Vector3d(7, 0, 1.025)).ok());
@@ -702,16 +714,11 @@ TEST(VehicleSessionTest, AnEmergencyStopInProgressIsKept) {
 // check found a collision at the current point every cycle: each cycle
 // replaced the plan with a new one from the same spot, never flown.
 TEST(VehicleSessionTest, AVehicleInsideInflationFliesThePlanThatLeavesIt) {
-  SessionConfig c;
-  c.mode = PlannerMode::kOptimistic;
-  c.initial_planner = InitialPlannerKind::kGuided;
-  c.map.bounds_m = AlignedBox3d(Vector3d(-2, -2, 0), Vector3d(4, 2, 3));
-  auto created = VehicleSession::Create(c);
+  auto created = OptimisticInFreeBounds(
+      AlignedBox3d(Vector3d(-2, -2, 0), Vector3d(4, 2, 3)), Vector3d(1, 0, 1));
   ASSERT_TRUE(created.ok()) << created.status();
   VehicleSession& s = **created;
   map::OccupancyMap& m = s.mutable_map();
-  m.MoveWindowTo(Vector3d(1, 0, 1), /*force=*/true);
-  m.SetRegion(c.map.bounds_m, map::CellState::kFree);
   m.SetRegion(AlignedBox3d(Vector3d(3.0, -2, 0), Vector3d(3.2, 2, 3)),
               map::CellState::kOccupied);
   const Vector3d start(2.85, 0.05, 1.05);  // 0.2 m from the wall's cells
