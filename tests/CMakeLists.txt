@@ -13,7 +13,7 @@ function(blindspot_add_test name)
 endfunction()
 
 blindspot_add_test(map_test
-  SOURCES map/occupancy_map_test.cc
+  SOURCES map/occupancy_map_test.cc map/pending_write_backs_test.cc
   LIBS blindspot_map)
 
 blindspot_add_test(trajectory_test

@@ -15,7 +15,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "absl/container/flat_hash_map.h"
+#include "core/map/pending_write_backs.h"
 
 namespace blindspot::map {
 
@@ -139,13 +139,10 @@ class LocalWindow {
   Index3 bound_lo_ = Index3::Zero();
   Index3 bound_hi_ = Index3::Zero();
   // Cells that left the window in a scroll and are not yet written back to
-  // the octree (occupancy_map.cc, DeferWriteBack): packed octree key ->
-  // log-odds, NaN for unknown (the node is deleted). Queries that fall back
-  // to the octree read these first. pending_order_ is the write-back order
-  // from pending_next_ on (it may hold keys resolved since).
-  absl::flat_hash_map<uint64_t, float> pending_;
-  std::vector<uint64_t> pending_order_;
-  size_t pending_next_ = 0;
+  // the octree (map_internal.h, DeferWriteBack): log-odds, NaN for unknown
+  // (the node is deleted). Queries that fall back to the octree read these
+  // first.
+  PendingWriteBacks pending_;
 };
 
 }  // namespace blindspot::map

@@ -463,32 +463,31 @@ class OccupancyMapImpl {
     w_.octree_inner_stale_ = true;
   }
 
-  // --- Deferred write-back (LocalWindow::pending_) ---------------------------
   static uint64_t PackKey(const octomap::OcTreeKey& k) {
     return (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
   }
-  static octomap::OcTreeKey UnpackKey(uint64_t packed) {
-    return octomap::OcTreeKey(static_cast<uint16_t>(packed >> 32),
-                              static_cast<uint16_t>(packed >> 16),
-                              static_cast<uint16_t>(packed));
-  }
+
+  // --- Deferred write-back (LocalWindow::pending_, PendingWriteBacks) -------
   static constexpr float kPendingUnknown =
       std::numeric_limits<float>::quiet_NaN();
 
   // WriteBack of a cell leaving the window in a scroll: into the pending
-  // set, or straight to the octree when deferral is off.
+  // run the scroll opened for its box (cells in the walk's order), or
+  // straight to the octree when deferral is off.
+  bool DeferringWriteBack() const {
+    return config_.deferred_write_back_cells_per_insert != 0;
+  }
   void DeferWriteBack(const Index3& g, int64_t slot) {
-    if (config_.deferred_write_back_cells_per_insert == 0) {
+    if (!DeferringWriteBack()) {
       WriteBack(g, slot);
       return;
     }
     if (!TakeDirty(slot)) return;
     const LocalWindow::Cell& c = w_.cells_[slot];
     if (!KeyInRange(g)) return;
-    const uint64_t key = PackKey(KeyOf(g));
-    w_.pending_[key] =
-        c.state == uint8_t(CellState::kUnknown) ? kPendingUnknown : c.log_odds;
-    w_.pending_order_.push_back(key);
+    w_.pending_.Append(g, c.state == uint8_t(CellState::kUnknown)
+                              ? kPendingUnknown
+                              : c.log_odds);
   }
   void ApplyToOctree(const octomap::OcTreeKey& key, float value) {
     if (std::isnan(value)) {
@@ -505,25 +504,19 @@ class OccupancyMapImpl {
   void FlushPendingAfterInsert();
   // Before a direct octree update of `key`: its pending value goes first.
   void ResolvePending(const octomap::OcTreeKey& key) {
-    if (w_.pending_.empty()) return;
-    auto it = w_.pending_.find(PackKey(key));
-    if (it == w_.pending_.end()) return;
-    ApplyToOctree(key, it->second);
-    w_.pending_.erase(it);
+    float value;
+    if (w_.pending_.Take(IndexOfKey(key), &value)) ApplyToOctree(key, value);
   }
   // Before a direct octree write that replaces `key`'s value.
   void DropPending(const octomap::OcTreeKey& key) {
-    if (!w_.pending_.empty()) w_.pending_.erase(PackKey(key));
+    float value;
+    w_.pending_.Take(IndexOfKey(key), &value);
   }
   // The stored (octree or pending) state of a cell outside the window.
   CellState StoredState(const Index3& g) const {
     if (!KeyInRange(g)) return CellState::kUnknown;
-    if (!w_.pending_.empty()) {
-      auto it = w_.pending_.find(PackKey(KeyOf(g)));
-      if (it != w_.pending_.end()) {
-        return std::isnan(it->second) ? CellState::kUnknown
-                                      : StateOf(it->second);
-      }
+    if (const float* value = w_.pending_.Find(g)) {
+      return std::isnan(*value) ? CellState::kUnknown : StateOf(*value);
     }
     return OctreeState(tree_, g);
   }
@@ -680,7 +673,7 @@ class OccupancyMapImpl {
            (g.array() < box.hi.array()).all();
   }
   // The pending write-backs of cells in the (disjoint) boxes come back
-  // into the window: one pass over the pending cells.
+  // into the window: the pending runs whose boxes meet them are read.
   void LoadPendingInBoxes(const Box* boxes, int num_boxes,
                           std::vector<LoadedCell>* occupied);
 

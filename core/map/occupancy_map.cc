@@ -646,9 +646,7 @@ uint64_t OccupancyMap::MemoryBytes() const {
           sizeof(uint64_t) +
       w.inflation_offsets_.capacity() * sizeof(Index3) +
       w.inflation_slot_offsets_.capacity() * sizeof(int64_t) +
-      w.far_table_.capacity() * sizeof(uint64_t) +
-      w.pending_.capacity() * (sizeof(std::pair<uint64_t, float>) + 1) +
-      w.pending_order_.capacity() * sizeof(uint64_t);
+      w.far_table_.capacity() * sizeof(uint64_t) + w.pending_.MemoryBytes();
   return tree_->memoryUsage() + window_bytes;
 }
 

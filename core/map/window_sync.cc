@@ -23,19 +23,9 @@
 namespace blindspot::map {
 
 void OccupancyMapImpl::FlushPending(size_t max_cells) {
-  size_t written = 0;
-  while (written < max_cells && w_.pending_next_ < w_.pending_order_.size()) {
-    const uint64_t key = w_.pending_order_[w_.pending_next_++];
-    auto it = w_.pending_.find(key);
-    if (it == w_.pending_.end()) continue;  // reloaded or resolved since
-    ApplyToOctree(UnpackKey(key), it->second);
-    w_.pending_.erase(it);
-    ++written;
-  }
-  if (w_.pending_next_ == w_.pending_order_.size()) {
-    w_.pending_order_.clear();
-    w_.pending_next_ = 0;
-  }
+  w_.pending_.TakeOldest(max_cells, [&](const Index3& g, float value) {
+    ApplyToOctree(KeyOf(g), value);
+  });
 }
 
 void OccupancyMapImpl::FlushPendingAfterInsert() {
@@ -107,37 +97,27 @@ void OccupancyMapImpl::LoadBoxFromOctree(const Index3& lo, const Index3& hi,
 void OccupancyMapImpl::LoadPendingInBoxes(const Box* boxes, int num_boxes,
                                           std::vector<LoadedCell>* occupied) {
   // Cells pending since an earlier scroll are newer than the octree: they
-  // come back into the window (dirty: the octree still lacks them). One
-  // pass over the pending cells for all the boxes (disjoint).
+  // come back into the window (dirty: the octree still lacks them).
   LocalWindow::Cell* const cells = w_.cells_.data();
-  for (auto it = w_.pending_.begin(); it != w_.pending_.end();) {
-    const octomap::OcTreeKey key = UnpackKey(it->first);
-    const Index3 g(int{key[0]} - kOctreeKeyOffset,
-                   int{key[1]} - kOctreeKeyOffset,
-                   int{key[2]} - kOctreeKeyOffset);
-    bool inside = false;
-    for (int b = 0; b < num_boxes && !inside; ++b) {
-      inside = InBox(g, boxes[b]);
-    }
-    if (!inside) {
-      ++it;
-      continue;
-    }
-    const int64_t slot = w_.Slot(g);
-    LocalWindow::Cell& c = cells[slot];
-    if (std::isnan(it->second)) {
-      c.state = uint8_t(CellState::kUnknown);
-      c.log_odds = 0.0f;
-    } else {
-      c.log_odds = it->second;
-      c.state = static_cast<uint8_t>(StateOf(it->second));
-      if (occupied != nullptr && c.state == uint8_t(CellState::kOccupied)) {
-        occupied->push_back({g, slot});
-      }
-    }
-    MarkDirty(slot);
-    NoteCachedBits(slot, c.state, c.log_odds);
-    w_.pending_.erase(it++);
+  for (int b = 0; b < num_boxes; ++b) {
+    w_.pending_.TakeInBox(boxes[b].lo, boxes[b].hi,
+                          [&](const Index3& g, float value) {
+                            const int64_t slot = w_.Slot(g);
+                            LocalWindow::Cell& c = cells[slot];
+                            if (std::isnan(value)) {
+                              c.state = uint8_t(CellState::kUnknown);
+                              c.log_odds = 0.0f;
+                            } else {
+                              c.log_odds = value;
+                              c.state = static_cast<uint8_t>(StateOf(value));
+                              if (occupied != nullptr &&
+                                  c.state == uint8_t(CellState::kOccupied)) {
+                                occupied->push_back({g, slot});
+                              }
+                            }
+                            MarkDirty(slot);
+                            NoteCachedBits(slot, c.state, c.log_odds);
+                          });
   }
 }
 
@@ -203,7 +183,11 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
   // Only the occupied (inflation) and dirty (write-back) cells of the
   // leaving slabs need anything.
   const uint64_t* const occupied_bits = w_.occupied_bits_.data();
+  // Each leaving box's dirty cells are one pending run, appended in the
+  // walk's order.
   for (int b = 0; b < num_leaving; ++b) {
+    if (DeferringWriteBack())
+      w_.pending_.BeginRun(leaving[b].lo, leaving[b].hi);
     ForEachMarkedInBox(leaving[b].lo, leaving[b].hi, occupied_bits,
                        w_.dirty_bits_.data(),
                        [&](const Index3& g, int64_t slot) {
@@ -212,6 +196,7 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
                          }
                          DeferWriteBack(g, slot);
                        });
+    if (DeferringWriteBack()) w_.pending_.EndRun();
   }
   w_.origin_ = new_origin;
   std::vector<LoadedCell> loaded;
