@@ -310,6 +310,7 @@ persist::VehicleSnapshot ToSnapshotProto(
     *out.mutable_planned_from() = ToProto(snapshot.active->planned_from);
     out.set_active_emergency_hold(snapshot.active->emergency_hold);
     out.set_active_emergency_stop(snapshot.active->emergency_stop);
+    out.set_active_unoptimized_fallback(snapshot.active->unoptimized_fallback);
     if (snapshot.active->blind_release_local_s) {
       out.set_active_blind_release_local_s(
           *snapshot.active->blind_release_local_s);
@@ -395,6 +396,7 @@ absl::StatusOr<session::SessionSnapshot> FromSnapshotProto(
     active.planned_from = *planned_from;
     active.emergency_hold = in.active_emergency_hold();
     active.emergency_stop = in.active_emergency_stop();
+    active.unoptimized_fallback = in.active_unoptimized_fallback();
     if (in.has_active_blind_release_local_s()) {
       if (absl::Status s = FiniteOrDataLoss(in.active_blind_release_local_s(),
                                             "active_blind_release_local_s");

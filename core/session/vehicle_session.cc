@@ -286,7 +286,8 @@ absl::StatusOr<std::unique_ptr<VehicleSession>> VehicleSession::Restore(
                               a.planned_from,
                               a.emergency_hold,
                               a.blind_release_local_s,
-                              a.emergency_stop};
+                              a.emergency_stop,
+                              a.unoptimized_fallback};
   }
   if (snapshot.ego_planner && session->ego_planner_) {
     if (absl::Status s =
@@ -322,7 +323,8 @@ SessionSnapshot VehicleSession::Snapshot() const {
                                                  active_->planned_from,
                                                  active_->emergency_hold,
                                                  active_->blind_release_local_s,
-                                                 active_->emergency_stop};
+                                                 active_->emergency_stop,
+                                                 active_->unoptimized_fallback};
   }
   if (ego_planner_) s.ego_planner = ego_planner_->State();
   s.last_collision_check_stamp_s = last_collision_check_stamp_s_;
@@ -591,6 +593,7 @@ absl::StatusOr<PlanResult> VehicleSession::PlanInitial(
   goal_reached_ = false;
   SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal, state.p);
   active_->blind_release_local_s = release_local_s;
+  active_->unoptimized_fallback = plan->unoptimized_fallbacks > 0;
   ++counters_.plans;
   Record(state.stamp_s, DecisionKind::kPlanInitial,
          absl::StrCat("to local goal ", Fmt(plan->local_goal), ", ",
@@ -617,6 +620,17 @@ ClassifyResult VehicleSession::Classify(const VehicleState& state,
   }
   if (candidates_) {
     result.note = "a candidate set is live for the active trajectory";
+    return result;
+  }
+  if (active_->unoptimized_fallback) {
+    // eq. 10 takes v_avg (and so T_d and v_ij) from the active trajectory.
+    // An unoptimized fallback's pace is its re-timing's (one start kink
+    // stretches the whole spline, docs/ALGORITHM-NOTES.md "A slow seed is
+    // optimized"), not the initial planner's, and a primary is flown whole
+    // at it, past the planner's own next replan; the initial planner's
+    // cycle replaces such a plan as in the optimistic mode.
+    result.note =
+        "no candidates: the active trajectory is an unoptimized fallback";
     return result;
   }
   absl::StatusOr<occlusion::CandidateSet> set = occlusion::GenerateCandidates(
@@ -762,6 +776,7 @@ bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
     SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal,
               start.p);
     active_->blind_release_local_s = release_local_s;
+    active_->unoptimized_fallback = plan->unoptimized_fallbacks > 0;
     return true;
   }
   ++counters_.replan_failures;

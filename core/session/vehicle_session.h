@@ -264,6 +264,9 @@ struct SessionSnapshot {
     // A plan capped for blind motion: local time of its full-speed replan.
     std::optional<double> blind_release_local_s;
     bool emergency_stop = false;  // the optimistic cycle's braking stop
+    // The initial planner kept a seed it could not optimize: no candidate
+    // set is made on it (Active::unoptimized_fallback).
+    bool unoptimized_fallback = false;
   };
   std::optional<ActiveTrajectory> active;
   std::optional<occlusion::CandidateSet> candidates;
@@ -393,6 +396,11 @@ class VehicleSession {
     // can see the entry point, when the cycle replans at full speed.
     std::optional<double> blind_release_local_s;
     bool emergency_stop = false;  // EmergencyStop's braking trajectory
+    // The initial planner kept a seed it could not optimize (unsmoothed
+    // and re-timed as a whole): its pace is the fallback's, so no
+    // candidate set is made on it (eq. 10 would copy that pace;
+    // docs/ALGORITHM-NOTES.md, "No candidates on an unoptimized fallback").
+    bool unoptimized_fallback = false;
   };
 
   VehicleSession(const SessionConfig& config, map::OccupancyMap map);

@@ -311,6 +311,7 @@ void ExpectSameSession(const VehicleSession& a, const VehicleSession& b) {
     EXPECT_EQ(sa.active->blind_release_local_s,
               sb.active->blind_release_local_s);
     EXPECT_EQ(sa.active->emergency_stop, sb.active->emergency_stop);
+    EXPECT_EQ(sa.active->unoptimized_fallback, sb.active->unoptimized_fallback);
   }
   EXPECT_EQ(sa.last_collision_check_stamp_s, sb.last_collision_check_stamp_s);
   EXPECT_EQ(sa.ego_replan_pending, sb.ego_replan_pending);

@@ -253,6 +253,41 @@ TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
   EXPECT_EQ(step->decisions.back().kind, DecisionKind::kCandidatesCreated);
 }
 
+// A plan whose seed the initial planner could not optimize has the pace of
+// its re-timing, which eq. 10 would copy into the candidates: no set is
+// made on it, and a restored flag says the same.
+TEST(VehicleSessionTest, NoCandidatesOnAnUnoptimizedFallback) {
+  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+  ASSERT_TRUE(s.ok());
+  VehicleSession& session = **s;
+  SeedWallWorld(&session);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  SessionSnapshot snap = session.Snapshot();
+  ASSERT_TRUE(snap.active.has_value());
+  ASSERT_FALSE(snap.active->unoptimized_fallback);  // an optimized plan
+  for (const bool fallback : {false, true}) {
+    SCOPED_TRACE(fallback);
+    snap.active->unoptimized_fallback = fallback;
+    absl::StatusOr<std::string> bytes = session.mutable_map().ToBtBytes();
+    ASSERT_TRUE(bytes.ok()) << bytes.status();
+    absl::StatusOr<map::OccupancyMap> map =
+        map::OccupancyMap::FromBtBytes(*bytes, session.config().map);
+    ASSERT_TRUE(map.ok()) << map.status();
+    absl::StatusOr<std::unique_ptr<VehicleSession>> restored =
+        VehicleSession::Restore(session.config(), *std::move(map), snap);
+    ASSERT_TRUE(restored.ok()) << restored.status();
+    VehicleSession& r = **restored;
+    absl::StatusOr<StepResult> step = r.Step(nullptr, At(Vector3d(0, 0, 1), 0));
+    ASSERT_TRUE(step.ok()) << step.status();
+    ASSERT_TRUE(step->occlusion.has_value());
+    EXPECT_EQ(step->occlusion->occlusion_class,
+              occlusion::OcclusionClass::kFull);
+    EXPECT_EQ(r.candidates().has_value(), !fallback);
+    EXPECT_EQ(r.counters().full_occlusions, fallback ? 0 : 1);
+  }
+}
+
 TEST(VehicleSessionTest, FrameworkSwitchesWhenTheWayRoundTheWallIsBlocked) {
   std::unique_ptr<VehicleSession> s = FrameworkAtTheWall();
   ASSERT_NE(s, nullptr);
