@@ -10,6 +10,6 @@ set_source_files_properties(projective_integration.cc
   PROPERTIES COMPILE_OPTIONS -fno-math-errno)
 target_include_directories(blindspot_map PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(blindspot_map
-  PUBLIC Eigen3::Eigen absl::status absl::statusor absl::flat_hash_map
+  PUBLIC Eigen3::Eigen absl::status absl::statusor
          blindspot_octomap
   PRIVATE absl::strings)

@@ -463,10 +463,6 @@ class OccupancyMapImpl {
     w_.octree_inner_stale_ = true;
   }
 
-  static uint64_t PackKey(const octomap::OcTreeKey& k) {
-    return (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
-  }
-
   // --- Deferred write-back (LocalWindow::pending_, PendingWriteBacks) -------
   static constexpr float kPendingUnknown =
       std::numeric_limits<float>::quiet_NaN();
@@ -768,6 +764,10 @@ class OccupancyMapImpl {
   void BeginScan(const Eigen::Vector3d& origin, size_t num_points, Scan* scan,
                  bool projective = false);
 
+  // An octree key packed into 48 bits (the far-endpoint table's entries).
+  static uint64_t PackKey(const octomap::OcTreeKey& k) {
+    return (uint64_t{k[0]} << 32) | (uint64_t{k[1]} << 16) | uint64_t{k[2]};
+  }
   // Inserts a key into this scan's far-endpoint set; false if present.
   bool InsertFar(const Index3& cell, Scan* scan) {
     const uint64_t packed = PackKey(KeyOf(cell));

@@ -8,7 +8,11 @@
 // is pending (a cell leaves the window again only after it came back, which
 // took it out). Lookups of one cell test the runs' boxes and binary-search
 // the runs that contain it; the cells of an entering box are found in the
-// runs whose boxes meet it; the write-back takes the oldest runs first.
+// runs whose boxes meet it; the write-back takes the oldest runs first. A
+// cell pending again after it came back is written back at its newer place
+// in the queue (the hash map and order list this replaced wrote its newest
+// value at its first place): the same values reach the octree, in another
+// order, and every query reads the same state either way.
 //
 // Thread safety: thread-compatible.
 #ifndef BLINDSPOT_CORE_MAP_PENDING_WRITE_BACKS_H_
@@ -16,9 +20,11 @@
 
 #include <Eigen/Core>
 #include <algorithm>
+#include <cassert>
 #include <cstddef>
 #include <cstdint>
 #include <deque>
+#include <utility>
 #include <vector>
 
 namespace blindspot::map {
@@ -39,16 +45,22 @@ class PendingWriteBacks {
       run.entries.clear();
     }
     runs_.push_back(std::move(run));
+    open_ = true;
   }
   // `g` must lie in the open run's box, after the cells appended before
   // it in (z, y, x) order, and must not be pending already.
   void Append(const Index3& g, float value) {
+    assert(open_);
     Run& run = runs_.back();
-    run.entries.push_back({SortKey(g), value, true});
+    const uint64_t key = SortKey(g);
+    assert(run.entries.empty() || run.entries.back().key < key);
+    run.entries.push_back({key, value, true});
     ++run.live;
     ++live_;
   }
   void EndRun() {
+    assert(open_);
+    open_ = false;
     if (runs_.back().entries.empty()) Recycle(runs_.size() - 1);
   }
 
@@ -117,7 +129,9 @@ class PendingWriteBacks {
       if (run.next < run.entries.size()) break;
       Recycle(0);
     }
-    // Runs emptied by lookups or loads, anywhere in the queue.
+    // Runs emptied by lookups or loads at the back of the queue (one
+    // emptied in the middle waits until it is at the front; lookups skip
+    // it).
     while (!runs_.empty() && runs_.back().live == 0) Recycle(runs_.size() - 1);
     return taken;
   }
@@ -193,6 +207,7 @@ class PendingWriteBacks {
   std::deque<Run> runs_;  // oldest first
   std::vector<std::vector<Entry>> spare_;
   size_t live_ = 0;
+  bool open_ = false;  // between BeginRun and EndRun
 };
 
 }  // namespace blindspot::map

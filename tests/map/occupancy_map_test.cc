@@ -580,6 +580,48 @@ TEST(MapWindow, DeferredWriteBackHoldsTheSameMapAsDirect) {
   EXPECT_EQ(*a, *b);
 }
 
+// Cells that leave the window, come back from the pending write-backs and
+// leave again before any insert wrote them back (scrolls on several axes
+// at once, both signs, rows that wrap the ring buffer): every query and
+// the synced octree are the same as with the write-back done at once.
+TEST(MapWindow, CellsPendingTwiceBeforeTheirWriteBackKeepTheSameMap) {
+  OccupancyMapConfig config;
+  config.window_size_m = Vector3d(3.0, 3.0, 1.6);
+  config.max_range_m = 2.5;
+  OccupancyMapConfig deferred_config = config;
+  config.deferred_write_back_cells_per_insert = 0;
+  deferred_config.deferred_write_back_cells_per_insert = 1;
+  OccupancyMap direct(config), deferred(deferred_config);
+  std::mt19937 rng(5);
+  const std::vector<Vector3d> stops = {
+      {0.0, 0.0, 0.0},    {0.75, 0.0, 0.0},     {0.0, 0.0, 0.0},
+      {0.65, -0.45, 0.2}, {-0.35, 0.55, -0.25}, {0.65, -0.45, 0.2},
+      {0.0, 0.0, 0.0},    {-0.85, -0.85, 0.3},  {0.0, 0.0, 0.0}};
+  for (int lap = 0; lap < 3; ++lap) {
+    const Vector3d at = stops[3 * lap];
+    direct.MoveWindowTo(at, /*force=*/true);
+    deferred.MoveWindowTo(at, /*force=*/true);
+    const std::vector<Vector3f> points = PointsAround(at, &rng);
+    ASSERT_TRUE(direct.InsertPointCloud(points, at).ok());
+    ASSERT_TRUE(deferred.InsertPointCloud(points, at).ok());
+    // Away and back and away with no insert between: nothing written back.
+    for (size_t k = 0; k < stops.size(); ++k) {
+      const size_t pending = deferred.PendingWriteBackCells();
+      direct.MoveWindowTo(stops[k], /*force=*/true);
+      deferred.MoveWindowTo(stops[k], /*force=*/true);
+      EXPECT_EQ(direct.window().origin(), deferred.window().origin());
+      ExpectSameCells(direct, deferred, 100 * lap + int(k));
+      if (k == 1 && lap == 0)
+        EXPECT_GT(deferred.PendingWriteBackCells(), pending);
+    }
+  }
+  EXPECT_GT(deferred.PendingWriteBackCells(), 100u);
+  absl::StatusOr<std::string> a = direct.ToOtBytes();
+  absl::StatusOr<std::string> b = deferred.ToOtBytes();
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(*a, *b);
+}
+
 // With the write-back left to the caller, an insert only owes it: the
 // caller's WriteBackOwedCells() runs one share, or the next insert runs it
 // first; the map is the same as written back at once throughout.
