@@ -706,6 +706,8 @@ CandidateDecision VehicleSession::Decide(const VehicleState& state,
       // Same time axis: the switched trajectory keeps T[0, t_e] as prefix.
       SetActive(d.trajectory, active_->start_stamp_s, d.connector->local_goal,
                 state.p);
+      // Its connector is most of what eq. 10's v_avg measures on it.
+      active_->unoptimized_fallback = d.connector->unoptimized_fallbacks > 0;
       break;
     }
     case occlusion::SwitchKind::kDiscard:

@@ -397,8 +397,9 @@ class VehicleSession {
     std::optional<double> blind_release_local_s;
     bool emergency_stop = false;  // EmergencyStop's braking trajectory
     // The initial planner kept a seed it could not optimize (unsmoothed
-    // and re-timed as a whole): its pace is the fallback's, so no
-    // candidate set is made on it (eq. 10 would copy that pace;
+    // and re-timed as a whole) in any of its rounds, for the plan or for a
+    // switch's connector: its pace is the fallback's, so no candidate set
+    // is made on it (eq. 10 would copy that pace;
     // docs/ALGORITHM-NOTES.md, "No candidates on an unoptimized fallback").
     bool unoptimized_fallback = false;
   };

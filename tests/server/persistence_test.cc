@@ -611,6 +611,45 @@ TEST_F(PersistenceTest, AnEmergencyStopComesBackAsOne) {
   ExpectSameSession(original, restored);
 }
 
+TEST_F(PersistenceTest, AnUnoptimizedFallbackComesBackAsOne) {
+  // The flag that keeps candidates off a fallback plan survives the store:
+  // set on a restored session (a real fallback needs a map the optimizer
+  // cannot clear), saved, reloaded.
+  session::SessionConfig config;
+  config.mode = PlannerMode::kFramework;
+  config.initial_planner = session::InitialPlannerKind::kGuided;
+  config.map.bounds_m = AlignedBox3d(Vector3d(-1, -3, 0), Vector3d(9, 3, 3));
+  absl::StatusOr<std::unique_ptr<VehicleSession>> created =
+      VehicleSession::Create(config);
+  ASSERT_TRUE(created.ok()) << created.status();
+  VehicleSession& planned = **created;
+  planned.mutable_map().MoveWindowTo(Vector3d(1, 0, 1), /*force=*/true);
+  planned.mutable_map().SetRegion(
+      AlignedBox3d(Vector3d(-1, -3, 0.2), Vector3d(9, 3, 2.5)),
+      map::CellState::kFree);
+  ASSERT_TRUE(
+      planned.PlanInitial(At(Vector3d(0, 0, 1.025), 0.0), Vector3d(7, 0, 1.025))
+          .ok());
+  SessionSnapshot snap = planned.Snapshot();
+  ASSERT_TRUE(snap.active.has_value());
+  snap.active->unoptimized_fallback = true;
+  absl::StatusOr<std::string> bytes = planned.mutable_map().ToBtBytes();
+  ASSERT_TRUE(bytes.ok()) << bytes.status();
+  absl::StatusOr<map::OccupancyMap> map =
+      map::OccupancyMap::FromBtBytes(*bytes, config.map);
+  ASSERT_TRUE(map.ok()) << map.status();
+  absl::StatusOr<std::unique_ptr<VehicleSession>> original =
+      VehicleSession::Restore(config, *std::move(map), snap);
+  ASSERT_TRUE(original.ok()) << original.status();
+  ASSERT_TRUE((*original)->Snapshot().active->unoptimized_fallback);
+
+  std::unique_ptr<VehicleSession> reloaded =
+      SaveAndReloadOne("fallback-1", **original);
+  ASSERT_NE(reloaded, nullptr);
+  EXPECT_TRUE(reloaded->Snapshot().active->unoptimized_fallback);
+  ExpectSameSession(**original, *reloaded);
+}
+
 TEST_F(PersistenceTest, VehicleWithoutAPlanComesBackWithout) {
   session::SessionConfig config;
   config.mode = PlannerMode::kConservative;
