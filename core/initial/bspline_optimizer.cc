@@ -227,6 +227,14 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
   bool leading =
       map.IsInflatedOccupied(a) && map.State(a) != map::CellState::kOccupied;
   double lead_floor = leading ? map.EscapeFloorM(a) : 0.0;
+  // With unknown counting as occupied (conservative), a start in an
+  // unknown cell clear of inflation (the vehicle's own cells are often
+  // unobserved) may leave the unknown it starts in: while the spline stays
+  // in unknown cells clear of inflation and in bounds, crossing no raw
+  // occupied cell; out of it, unknown and inflation are blocked again (as
+  // before the inflation escape's review fix, 8fba0be, which dropped it).
+  bool leading_unknown = !leading && unknown_is_occupied &&
+                         map.State(a) == map::CellState::kUnknown;
   // Whether the cell of `a` is blocked, when known. A step that starts and
   // ends in one cell visits only that cell (TraverseSegment walks the cells
   // from a's to b's), so it hits exactly when that cell is blocked: known
@@ -241,6 +249,24 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
     const double t = std::min(duration, k * sample_dt_s);
     const Eigen::Vector3d b = spline.Position(t);
     const map::Index3 cell_b = map.IndexOf(b);
+    if (leading_unknown) {
+      if (map.InBounds(cell_b) &&
+          map.State(cell_b) == map::CellState::kUnknown &&
+          !map.IsInflatedOccupied(cell_b) &&
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+        a = b;
+        cell_a = cell_b;
+        continue;
+      }
+      leading_unknown = false;
+      if (!Blocked(map, b, unknown_is_occupied)) {
+        a = b;
+        cell_a = cell_b;
+        cell_a_known = true;
+        cell_a_blocked = false;
+        continue;  // this step leaves the unknown the start lies in
+      }
+    }
     if (leading) {
       // It stays only in bounds and, in conservative mode, in known cells.
       const bool may_stay = map.InBounds(cell_b) &&

@@ -86,7 +86,10 @@ class BsplineOptimizer {
   // but not in a raw-occupied cell while it stays in that inflation (known,
   // or unknown counting free, and in bounds), crosses no raw occupied cell
   // and comes no nearer one than it has been (OccupancyMap::EscapeFloorM
-  // of every sample so far); negative when collision-free. Traverses the
+  // of every sample so far), and, with unknown counting as occupied, the
+  // leading stretch of one that starts in an unknown cell clear of
+  // inflation while it stays in such cells, in bounds, crossing no raw
+  // occupied cell; negative when collision-free. Traverses the
   // segments between samples `sample_dt_s` apart cell by cell; a segment within
   // one cell whose state is already known is not traversed again. Cost: one
   // spline evaluation per sample plus the cells crossed.

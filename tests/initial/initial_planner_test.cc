@@ -336,9 +336,26 @@ double ReferenceFirstCollision(const map::OccupancyMap& map,
   bool leading =
       map.IsInflatedOccupied(a) && map.State(a) != map::CellState::kOccupied;
   double floor_m = map.EscapeFloorM(a);
+  // Conservative: a start in unknown clear of inflation may leave it.
+  bool leading_unknown = !leading && unknown_is_occupied &&
+                         map.State(a) == map::CellState::kUnknown;
   for (int k = 1; k <= steps; ++k) {
     const double t = std::min(duration, k * sample_dt);
     const Vector3d b = spline.Position(t);
+    if (leading_unknown) {
+      const map::Index3 c = map.IndexOf(b);
+      if (map.InBounds(c) && map.State(c) == map::CellState::kUnknown &&
+          !map.IsInflatedOccupied(c) &&
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+        a = b;
+        continue;
+      }
+      leading_unknown = false;
+      if (!blocked(b)) {
+        a = b;
+        continue;
+      }
+    }
     if (leading) {
       const map::Index3 c = map.IndexOf(b);
       if (map.IsInflatedOccupied(c) && map.InBounds(c) &&
@@ -484,6 +501,44 @@ TEST(BsplineOptimizerTest, OnlyAStartInInflationHasALeadingStretch) {
   // 0.2 m: no collision.
   EXPECT_LT(BsplineOptimizer::FirstCollision(m, along, kDt, false, kSampleDt),
             0.0);
+}
+
+// Conservative (unknown counts as occupied): a spline that starts in
+// unknown cells may leave them for known free space, but one that starts
+// free may not enter unknown, and the unknown start's stretch ends at
+// inflation.
+TEST(BsplineOptimizerTest, AConservativeStartInUnknownMayLeaveIt) {
+  const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(6, 4, 3));
+  const AlignedBox3d wall(Vector3d(3.0, -4, 0), Vector3d(3.5, 4, 3));
+  map::OccupancyMap m = MakeKnownWorld(room, {wall}, Vector3d(1, 0, 1.5));
+  m.SetRegion(AlignedBox3d(Vector3d(-0.5, -0.5, 0.5), Vector3d(0.5, 0.5, 1.5)),
+              map::CellState::kUnknown);
+  auto line = [](const Vector3d& p0, const Vector3d& d, int n) {
+    Eigen::Matrix3Xd q(3, n);
+    for (int i = 0; i < n; ++i) q.col(i) = p0 + (i - 1) * d;
+    return q;
+  };
+  constexpr double kDt = 0.1;
+  const Vector3d unknown_start(0.05, 0.05, 1.05);
+  ASSERT_EQ(m.State(unknown_start), map::CellState::kUnknown);
+  // +x out of the unknown box into the known free room, short of the wall.
+  EXPECT_LT(BsplineOptimizer::FirstCollision(
+                m, line(unknown_start, Vector3d(0.1, 0, 0), 12), kDt, true,
+                kSampleDt),
+            0.0);
+  // From the free room back into the unknown box: blocked at the first
+  // unknown sample, x = 0.495 at 0.26 s.
+  const Vector3d free_start(0.755, 0.05, 1.05);
+  ASSERT_EQ(m.State(free_start), map::CellState::kFree);
+  EXPECT_NEAR(
+      BsplineOptimizer::FirstCollision(
+          m, line(free_start, Vector3d(-0.1, 0, 0), 8), kDt, true, kSampleDt),
+      0.26, 1e-9);
+  // Unknown counting free, neither collides.
+  EXPECT_LT(
+      BsplineOptimizer::FirstCollision(
+          m, line(free_start, Vector3d(-0.1, 0, 0), 8), kDt, false, kSampleDt),
+      0.0);
 }
 
 TEST(InitialPlannerTest, InvalidConfigNamesTheField) {
