@@ -224,17 +224,21 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
   // occupied cell, it may come no nearer an occupied cell than it has been
   // (the floor rises with every sample, less the rounding allowance, so
   // the session's check from any later point of it agrees).
-  bool leading =
-      map.IsInflatedOccupied(a) && map.State(a) != map::CellState::kOccupied;
-  double lead_floor = leading ? map.EscapeFloorM(a) : 0.0;
+  //
   // With unknown counting as occupied (conservative), a start in an
   // unknown cell clear of inflation (the vehicle's own cells are often
   // unobserved) may leave the unknown it starts in: while the spline stays
   // in unknown cells clear of inflation and in bounds, crossing no raw
   // occupied cell; out of it, unknown and inflation are blocked again (as
   // before the inflation escape's review fix, 8fba0be, which dropped it).
-  bool leading_unknown = !leading && unknown_is_occupied &&
-                         map.State(a) == map::CellState::kUnknown;
+  enum class Lead { kNone, kInflation, kUnknown };
+  Lead lead = Lead::kNone;
+  if (map.IsInflatedOccupied(a)) {
+    if (map.State(a) != map::CellState::kOccupied) lead = Lead::kInflation;
+  } else if (unknown_is_occupied && map.State(a) == map::CellState::kUnknown) {
+    lead = Lead::kUnknown;
+  }
+  double lead_floor = lead == Lead::kInflation ? map.EscapeFloorM(a) : 0.0;
   // Whether the cell of `a` is blocked, when known. A step that starts and
   // ends in one cell visits only that cell (TraverseSegment walks the cells
   // from a's to b's), so it hits exactly when that cell is blocked: known
@@ -249,42 +253,33 @@ double BsplineOptimizer::FirstCollision(const map::OccupancyMap& map,
     const double t = std::min(duration, k * sample_dt_s);
     const Eigen::Vector3d b = spline.Position(t);
     const map::Index3 cell_b = map.IndexOf(b);
-    if (leading_unknown) {
-      if (map.InBounds(cell_b) &&
-          map.State(cell_b) == map::CellState::kUnknown &&
-          !map.IsInflatedOccupied(cell_b) &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+    if (lead != Lead::kNone) {
+      // Both stay only in bounds; the inflation stretch, in conservative
+      // mode, only in known cells.
+      const bool unknown_b = map.State(cell_b) == map::CellState::kUnknown;
+      bool stays;
+      if (lead == Lead::kUnknown) {
+        stays =
+            map.InBounds(cell_b) && unknown_b &&
+            !map.IsInflatedOccupied(cell_b) &&
+            !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied;
+      } else {
+        stays = map.InBounds(cell_b) && !(unknown_is_occupied && unknown_b) &&
+                map.StepEscape(a, b, &lead_floor) ==
+                    map::OccupancyMap::EscapeStep::kStays;
+      }
+      if (stays) {
         a = b;
         cell_a = cell_b;
         continue;
       }
-      leading_unknown = false;
+      lead = Lead::kNone;
       if (!Blocked(map, b, unknown_is_occupied)) {
         a = b;
         cell_a = cell_b;
         cell_a_known = true;
         cell_a_blocked = false;
-        continue;  // this step leaves the unknown the start lies in
-      }
-    }
-    if (leading) {
-      // It stays only in bounds and, in conservative mode, in known cells.
-      const bool may_stay = map.InBounds(cell_b) &&
-                            !(unknown_is_occupied &&
-                              map.State(cell_b) == map::CellState::kUnknown);
-      if (may_stay && map.StepEscape(a, b, &lead_floor) ==
-                          map::OccupancyMap::EscapeStep::kStays) {
-        a = b;
-        cell_a = cell_b;
-        continue;
-      }
-      leading = false;
-      if (!Blocked(map, b, unknown_is_occupied)) {
-        a = b;
-        cell_a = cell_b;
-        cell_a_known = true;
-        cell_a_blocked = false;
-        continue;  // this step leaves the start's inflation
+        continue;  // this step leaves what the start lies in
       }
     }
     const bool one_cell = cell_a == cell_b;

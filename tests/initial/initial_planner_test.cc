@@ -342,32 +342,25 @@ double ReferenceFirstCollision(const map::OccupancyMap& map,
   for (int k = 1; k <= steps; ++k) {
     const double t = std::min(duration, k * sample_dt);
     const Vector3d b = spline.Position(t);
-    if (leading_unknown) {
+    if (leading || leading_unknown) {
       const map::Index3 c = map.IndexOf(b);
-      if (map.InBounds(c) && map.State(c) == map::CellState::kUnknown &&
-          !map.IsInflatedOccupied(c) &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
+      const bool raw_clear =
+          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied;
+      const bool stays =
+          leading_unknown
+              ? map.InBounds(c) && map.State(c) == map::CellState::kUnknown &&
+                    !map.IsInflatedOccupied(c) && raw_clear
+              : map.IsInflatedOccupied(c) && map.InBounds(c) &&
+                    map.State(c) != map::CellState::kOccupied &&
+                    !(unknown_is_occupied &&
+                      map.State(c) == map::CellState::kUnknown) &&
+                    map.OccupiedDistanceInReachM(b) >= floor_m && raw_clear;
+      if (stays) {
+        if (leading) floor_m = std::max(floor_m, map.EscapeFloorM(b));
         a = b;
         continue;
       }
-      leading_unknown = false;
-      if (!blocked(b)) {
-        a = b;
-        continue;
-      }
-    }
-    if (leading) {
-      const map::Index3 c = map.IndexOf(b);
-      if (map.IsInflatedOccupied(c) && map.InBounds(c) &&
-          map.State(c) != map::CellState::kOccupied &&
-          !(unknown_is_occupied && map.State(c) == map::CellState::kUnknown) &&
-          map.OccupiedDistanceInReachM(b) >= floor_m &&
-          !map.TraverseSegment(a, b, map::OccupancyMap::kRaw).first_occupied) {
-        floor_m = std::max(floor_m, map.EscapeFloorM(b));
-        a = b;
-        continue;
-      }
-      leading = false;
+      leading = leading_unknown = false;
       if (!blocked(b)) {
         a = b;
         continue;

@@ -51,15 +51,34 @@ VehicleState On(const trajectory::Trajectory& traj, double t, double stamp) {
 
 // A framework session at the large wall, planned from (0, 0, 1) to
 // (8, 0, 1) and stepped once at t = 0: FULL occlusion, candidates live.
-std::unique_ptr<VehicleSession> FrameworkAtTheWall() {
+// The same, planned but not stepped.
+std::unique_ptr<VehicleSession> FrameworkPlannedAtTheWall() {
   auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
   EXPECT_TRUE(s.ok()) << s.status();
   if (!s.ok()) return nullptr;
   SeedWallWorld(s->get());
   EXPECT_TRUE(
       (*s)->PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
-  EXPECT_TRUE((*s)->Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
   return *std::move(s);
+}
+
+std::unique_ptr<VehicleSession> FrameworkAtTheWall() {
+  std::unique_ptr<VehicleSession> s = FrameworkPlannedAtTheWall();
+  if (s == nullptr) return nullptr;
+  EXPECT_TRUE(s->Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+  return s;
+}
+
+// A new session restored from `snap` with a copy of `session`'s map (its
+// octree bytes), as a server's restart restores one.
+absl::StatusOr<std::unique_ptr<VehicleSession>> RestoreWithMapOf(
+    VehicleSession& session, const SessionSnapshot& snap) {
+  absl::StatusOr<std::string> bytes = session.mutable_map().ToBtBytes();
+  if (!bytes.ok()) return bytes.status();
+  absl::StatusOr<map::OccupancyMap> map =
+      map::OccupancyMap::FromBtBytes(*bytes, session.config().map);
+  if (!map.ok()) return map.status();
+  return VehicleSession::Restore(session.config(), *std::move(map), snap);
 }
 
 TEST(VehicleSessionTest, BadConfigNamesTheField) {
@@ -234,12 +253,9 @@ TEST(VehicleSessionTest, PeriodicReplanCountsProgressAlongTheTrajectory) {
 }
 
 TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
-  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
-  ASSERT_TRUE(s.ok());
-  VehicleSession& session = **s;
-  SeedWallWorld(&session);
-  ASSERT_TRUE(
-      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  std::unique_ptr<VehicleSession> s = FrameworkPlannedAtTheWall();
+  ASSERT_NE(s, nullptr);
+  VehicleSession& session = *s;
   absl::StatusOr<StepResult> step =
       session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0));
   ASSERT_TRUE(step.ok()) << step.status();
@@ -257,25 +273,17 @@ TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
 // its re-timing, which eq. 10 would copy into the candidates: no set is
 // made on it, and a restored flag says the same.
 TEST(VehicleSessionTest, NoCandidatesOnAnUnoptimizedFallback) {
-  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
-  ASSERT_TRUE(s.ok());
-  VehicleSession& session = **s;
-  SeedWallWorld(&session);
-  ASSERT_TRUE(
-      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  std::unique_ptr<VehicleSession> s = FrameworkPlannedAtTheWall();
+  ASSERT_NE(s, nullptr);
+  VehicleSession& session = *s;
   SessionSnapshot snap = session.Snapshot();
   ASSERT_TRUE(snap.active.has_value());
   ASSERT_FALSE(snap.active->unoptimized_fallback);  // an optimized plan
   for (const bool fallback : {false, true}) {
     SCOPED_TRACE(fallback);
     snap.active->unoptimized_fallback = fallback;
-    absl::StatusOr<std::string> bytes = session.mutable_map().ToBtBytes();
-    ASSERT_TRUE(bytes.ok()) << bytes.status();
-    absl::StatusOr<map::OccupancyMap> map =
-        map::OccupancyMap::FromBtBytes(*bytes, session.config().map);
-    ASSERT_TRUE(map.ok()) << map.status();
     absl::StatusOr<std::unique_ptr<VehicleSession>> restored =
-        VehicleSession::Restore(session.config(), *std::move(map), snap);
+        RestoreWithMapOf(session, snap);
     ASSERT_TRUE(restored.ok()) << restored.status();
     VehicleSession& r = **restored;
     absl::StatusOr<StepResult> step = r.Step(nullptr, At(Vector3d(0, 0, 1), 0));
@@ -452,13 +460,8 @@ TEST(VehicleSessionTest, SnapshotRestoreGivesTheSameNextStep) {
   std::unique_ptr<VehicleSession> original = MidFlight();
   ASSERT_TRUE(original->candidates().has_value());  // the wall is FULL
   const SessionSnapshot snap = original->Snapshot();
-  absl::StatusOr<std::string> bytes = original->mutable_map().ToBtBytes();
-  ASSERT_TRUE(bytes.ok()) << bytes.status();
-  absl::StatusOr<map::OccupancyMap> map =
-      map::OccupancyMap::FromBtBytes(*bytes, original->config().map);
-  ASSERT_TRUE(map.ok()) << map.status();
   absl::StatusOr<std::unique_ptr<VehicleSession>> restored =
-      VehicleSession::Restore(original->config(), *std::move(map), snap);
+      RestoreWithMapOf(*original, snap);
   ASSERT_TRUE(restored.ok()) << restored.status();
   VehicleSession& r = **restored;
   EXPECT_EQ(r.active_id(), original->active_id());
