@@ -14,6 +14,7 @@ endfunction()
 
 blindspot_add_test(map_test
   SOURCES map/occupancy_map_test.cc map/pending_write_backs_test.cc
+          map/octree_leaf_writer_test.cc
   LIBS blindspot_map)
 
 blindspot_add_test(trajectory_test

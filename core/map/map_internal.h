@@ -161,6 +161,70 @@ inline void DeleteCell(octomap::OcTree* tree, const octomap::OcTreeKey& key) {
   }
 }
 
+// Writes leaf values into an octree node for node as OctoMap's
+// setNodeValue(key, value, /*lazy_eval=*/true) does (OccupancyOcTreeBase.hxx,
+// setNodeValue and setNodeValueRecurs: the value clamped, a missing child
+// created, a pruned block expanded, inner nodes left stale), but each
+// descent starts at the deepest node the previous key's path shares with
+// this key's instead of at the root. Keys written in sorted order (the
+// pending runs, window rows) share all but the last few levels, so a write
+// walks 1-3 levels instead of 16. The tree must not change by other means
+// between two Set calls (Invalidate() after any other write). A tree with
+// change detection on goes through setNodeValue.
+class OctreeLeafWriter {
+ public:
+  explicit OctreeLeafWriter(octomap::OcTree* tree) : tree_(tree) {}
+
+  void Set(const octomap::OcTreeKey& key, float log_odds) {
+    constexpr int kDepth = 16;
+    octomap::OcTreeNode* node = tree_->getRoot();
+    if (node == nullptr || tree_->isChangeDetectionEnabled()) {
+      tree_->setNodeValue(key, log_odds, /*lazy_eval=*/true);
+      valid_ = false;
+      return;
+    }
+    log_odds = std::min(std::max(log_odds, tree_->getClampingThresMinLog()),
+                        tree_->getClampingThresMaxLog());
+    int depth = 0;
+    if (valid_) {
+      // The nodes at depth d are those of the top d bits of each axis.
+      const unsigned diff = static_cast<unsigned>(
+          (key[0] ^ last_[0]) | (key[1] ^ last_[1]) | (key[2] ^ last_[2]));
+      depth = diff == 0 ? kDepth : __builtin_clz(diff) - (32 - kDepth);
+      node = path_[depth];
+    }
+    // A node on the previous path above its leaf has children, so it is
+    // not a pruned block: OctoMap creates the missing child there.
+    bool just_created = false;
+    for (int d = depth; d < kDepth; ++d) {
+      const unsigned pos = octomap::computeChildIdx(key, kDepth - 1 - d);
+      bool created = false;
+      if (!tree_->nodeChildExists(node, pos)) {
+        if (!tree_->nodeHasChildren(node) && !just_created) {
+          tree_->expandNode(node);  // a pruned block
+        } else {
+          tree_->createNodeChild(node, pos);
+          created = true;
+        }
+      }
+      just_created = created;
+      node = tree_->getNodeChild(node, pos);
+      path_[d + 1] = node;
+    }
+    path_[0] = tree_->getRoot();
+    node->setLogOdds(log_odds);
+    last_ = key;
+    valid_ = true;
+  }
+  void Invalidate() { valid_ = false; }
+
+ private:
+  octomap::OcTree* tree_;
+  octomap::OcTreeNode* path_[17] = {};  // path_[d]: the last key's node at d
+  octomap::OcTreeKey last_{0, 0, 0};
+  bool valid_ = false;
+};
+
 // State of a cell in the octree (no window). Unknown = no node.
 inline CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
   if (!KeyInRange(g)) return CellState::kUnknown;
@@ -451,16 +515,16 @@ class OccupancyMapImpl {
   }
 
   // --- Window <-> octree -----------------------------------------------------
-  void WriteBack(const Index3& g, int64_t slot) {
+  // A dirty cell's value to the octree (`writer` on it; cells in a sorted
+  // order share their octree paths).
+  void WriteBack(const Index3& g, int64_t slot, OctreeLeafWriter* writer) {
     if (!TakeDirty(slot)) return;
     const LocalWindow::Cell& c = w_.cells_[slot];
     if (!KeyInRange(g)) return;
-    if (c.state == uint8_t(CellState::kUnknown)) {
-      DeleteCell(&tree_, KeyOf(g));
-    } else {
-      tree_.setNodeValue(KeyOf(g), c.log_odds, /*lazy_eval=*/true);
-    }
-    w_.octree_inner_stale_ = true;
+    ApplyToOctree(
+        KeyOf(g),
+        c.state == uint8_t(CellState::kUnknown) ? kPendingUnknown : c.log_odds,
+        writer);
   }
 
   // --- Deferred write-back (LocalWindow::pending_, PendingWriteBacks) -------
@@ -469,13 +533,13 @@ class OccupancyMapImpl {
 
   // WriteBack of a cell leaving the window in a scroll: into the pending
   // run the scroll opened for its box (cells in the walk's order), or
-  // straight to the octree when deferral is off.
+  // straight to the octree (through `writer`) when deferral is off.
   bool DeferringWriteBack() const {
     return config_.deferred_write_back_cells_per_insert != 0;
   }
-  void DeferWriteBack(const Index3& g, int64_t slot) {
+  void DeferWriteBack(const Index3& g, int64_t slot, OctreeLeafWriter* writer) {
     if (!DeferringWriteBack()) {
-      WriteBack(g, slot);
+      WriteBack(g, slot, writer);
       return;
     }
     if (!TakeDirty(slot)) return;
@@ -485,11 +549,14 @@ class OccupancyMapImpl {
                               ? kPendingUnknown
                               : c.log_odds);
   }
-  void ApplyToOctree(const octomap::OcTreeKey& key, float value) {
+  // A value (NaN: unknown, the leaf deleted) to the octree through `writer`.
+  void ApplyToOctree(const octomap::OcTreeKey& key, float value,
+                     OctreeLeafWriter* writer) {
     if (std::isnan(value)) {
       DeleteCell(&tree_, key);
+      writer->Invalidate();
     } else {
-      tree_.setNodeValue(key, value, /*lazy_eval=*/true);
+      writer->Set(key, value);
     }
     w_.octree_inner_stale_ = true;
   }
@@ -501,7 +568,10 @@ class OccupancyMapImpl {
   // Before a direct octree update of `key`: its pending value goes first.
   void ResolvePending(const octomap::OcTreeKey& key) {
     float value;
-    if (w_.pending_.Take(IndexOfKey(key), &value)) ApplyToOctree(key, value);
+    if (w_.pending_.Take(IndexOfKey(key), &value)) {
+      OctreeLeafWriter writer(&tree_);
+      ApplyToOctree(key, value, &writer);
+    }
   }
   // Before a direct octree write that replaces `key`'s value.
   void DropPending(const octomap::OcTreeKey& key) {

@@ -23,8 +23,11 @@
 namespace blindspot::map {
 
 void OccupancyMapImpl::FlushPending(size_t max_cells) {
+  // The runs come in their walk's order (z, y, x ascending), so consecutive
+  // keys share most of their octree path.
+  OctreeLeafWriter writer(&tree_);
   w_.pending_.TakeOldest(max_cells, [&](const Index3& g, float value) {
-    ApplyToOctree(KeyOf(g), value);
+    ApplyToOctree(KeyOf(g), value, &writer);
   });
 }
 
@@ -123,7 +126,9 @@ void OccupancyMapImpl::LoadPendingInBoxes(const Box* boxes, int num_boxes,
 
 void OccupancyMapImpl::Sync() {
   FlushAllPending();
-  ForEachWindowCell([&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
+  OctreeLeafWriter writer(&tree_);  // the window's rows in x order
+  ForEachWindowCell(
+      [&](const Index3& g, int64_t slot) { WriteBack(g, slot, &writer); });
   if (w_.octree_inner_stale_) {
     tree_.updateInnerOccupancy();
     tree_.prune();
@@ -169,8 +174,9 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
   const Index3 shift = new_origin - old_origin;
   if ((shift.array().abs() >= n.array()).any()) {
     FlushAllPending();
+    OctreeLeafWriter writer(&tree_);
     ForEachWindowCell(
-        [&](const Index3& g, int64_t slot) { WriteBack(g, slot); });
+        [&](const Index3& g, int64_t slot) { WriteBack(g, slot, &writer); });
     w_.origin_ = new_origin;
     LoadAll();
     return;
@@ -183,6 +189,7 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
   // Only the occupied (inflation) and dirty (write-back) cells of the
   // leaving slabs need anything.
   const uint64_t* const occupied_bits = w_.occupied_bits_.data();
+  OctreeLeafWriter writer(&tree_);  // deferral off: in the walk's order
   // Each leaving box's dirty cells are one pending run, appended in the
   // walk's order.
   for (int b = 0; b < num_leaving; ++b) {
@@ -194,7 +201,7 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
                          if (cells[slot].state == kOcc) {
                            AdjustInflation(g, slot, -1);
                          }
-                         DeferWriteBack(g, slot);
+                         DeferWriteBack(g, slot, &writer);
                        });
     if (DeferringWriteBack()) w_.pending_.EndRun();
   }

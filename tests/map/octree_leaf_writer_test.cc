@@ -1,0 +1,124 @@
+// OctreeLeafWriter against OctoMap's own setNodeValue: the same writes give
+// the same tree, node for node (its .ot stream, inner nodes and pruned
+// blocks included).
+#include <gtest/gtest.h>
+#include <octomap/OcTree.h>
+
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "core/map/map_internal.h"
+
+namespace blindspot::map {
+namespace {
+
+std::string Stream(const octomap::OcTree& tree) {
+  std::ostringstream out;
+  tree.write(out);
+  return out.str();
+}
+
+// A write (a value) or a deletion (NaN) of one key.
+struct Op {
+  octomap::OcTreeKey key;
+  float value;
+};
+
+// Sorted runs through boxes (one straddles the key space's middle, 32768,
+// where two keys share only the root), a repeat, a few keys in random
+// order and deletions among them.
+std::vector<Op> Ops() {
+  std::vector<Op> ops;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> value(-2.5f, 3.0f);
+  auto box = [&](int x0, int y0, int z0, int nx, int ny, int nz) {
+    for (int z = z0; z < z0 + nz; ++z) {
+      for (int y = y0; y < y0 + ny; ++y) {
+        for (int x = x0; x < x0 + nx; ++x) {
+          ops.push_back({octomap::OcTreeKey(x, y, z), value(rng)});
+        }
+      }
+    }
+  };
+  box(32760, 32764, 32766, 12, 6, 4);  // across 32768 on every axis
+  box(1000, 2000, 3000, 5, 5, 5);
+  box(32800, 32800, 32800, 9, 3, 2);  // into the pruned block below
+  ops.push_back(ops[17]);             // the same key again
+  std::uniform_int_distribution<int> key(32700, 32900);
+  for (int i = 0; i < 200; ++i) {
+    const octomap::OcTreeKey k(key(rng), key(rng), key(rng));
+    const bool erase = i % 9 == 0;
+    ops.push_back({k, erase ? std::numeric_limits<float>::quiet_NaN()
+                            : value(rng) * 10.0f});  // some beyond the clamp
+  }
+  box(32760, 32764, 32766, 3, 2, 2);  // back over cells some deletes left
+  return ops;
+}
+
+// The tree both writers start from: some leaves and a pruned 8^3 block.
+octomap::OcTree StartTree() {
+  octomap::OcTree tree(0.1);
+  for (int z = 32800; z < 32808; ++z) {
+    for (int y = 32800; y < 32808; ++y) {
+      for (int x = 32800; x < 32808; ++x) {
+        tree.setNodeValue(octomap::OcTreeKey(x, y, z), 1.5f, true);
+      }
+    }
+  }
+  tree.setNodeValue(octomap::OcTreeKey(32770, 32770, 32770), -1.0f, true);
+  tree.updateInnerOccupancy();
+  tree.prune();
+  return tree;
+}
+
+TEST(OctreeLeafWriterTest, GivesTheTreeSetNodeValueGives) {
+  const std::vector<Op> ops = Ops();
+  octomap::OcTree reference = StartTree();
+  octomap::OcTree written = StartTree();
+  const size_t start_size = reference.size();
+  ASSERT_LT(start_size, 8u * 8u * 8u);  // the block is pruned
+  OctreeLeafWriter writer(&written);
+  for (const Op& op : ops) {
+    if (std::isnan(op.value)) {
+      DeleteCell(&reference, op.key);
+      DeleteCell(&written, op.key);
+      writer.Invalidate();
+    } else {
+      reference.setNodeValue(op.key, op.value, /*lazy_eval=*/true);
+      writer.Set(op.key, op.value);
+    }
+  }
+  EXPECT_GT(reference.size(), start_size);
+  EXPECT_EQ(written.size(), reference.size());
+  EXPECT_EQ(Stream(written), Stream(reference));  // inner nodes stale alike
+  reference.updateInnerOccupancy();
+  written.updateInnerOccupancy();
+  EXPECT_EQ(Stream(written), Stream(reference));
+  // Spot checks of the leaves: clamped values.
+  const octomap::OcTreeNode* big = nullptr;
+  for (const Op& op : ops) {
+    if (!std::isnan(op.value) && op.value > 5.0f) {
+      big = written.search(op.key);
+      if (big != nullptr) break;
+    }
+  }
+  ASSERT_NE(big, nullptr);
+  EXPECT_FLOAT_EQ(big->getLogOdds(), written.getClampingThresMaxLog());
+}
+
+TEST(OctreeLeafWriterTest, StartsAnEmptyTree) {
+  octomap::OcTree reference(0.1), written(0.1);
+  OctreeLeafWriter writer(&written);
+  for (int x = 32765; x < 32772; ++x) {
+    const octomap::OcTreeKey k(x, 32768, 32767);
+    reference.setNodeValue(k, 0.5f, true);
+    writer.Set(k, 0.5f);
+  }
+  EXPECT_EQ(written.size(), reference.size());
+  EXPECT_EQ(Stream(written), Stream(reference));
+}
+
+}  // namespace
+}  // namespace blindspot::map
