@@ -1163,12 +1163,23 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanOnce(const map::OccupancyMap& map,
                                                  EgoInitialGuess guess,
                                                  const UniformBspline* previous,
                                                  double previous_t_s) {
+  if (guess == EgoInitialGuess::kPreviousTrajectory && previous != nullptr &&
+      previous->empty()) {
+    previous = nullptr;  // refused below
+  }
+  return PlanOnceAlong(map, start, target, guess, previous, previous_t_s);
+}
+
+absl::StatusOr<InitialPlan> EgoPlanner::PlanOnceAlong(
+    const map::OccupancyMap& map, const BoundaryState& start,
+    const EgoLocalTarget& target, EgoInitialGuess guess,
+    const trajectory::Trajectory* previous, double previous_t_s) {
   if (!AllFinite(start) || !target.p.allFinite() || !target.v.allFinite()) {
     return MakePlanError(PlanError::kInvalidRequest,
                          "start state and local target must be finite");
   }
   if (guess == EgoInitialGuess::kPreviousTrajectory &&
-      (previous == nullptr || previous->empty() ||
+      (previous == nullptr || !(previous->Duration() > 0.0) ||
        !std::isfinite(previous_t_s))) {
     return MakePlanError(PlanError::kInvalidRequest,
                          "the previous-trajectory guess needs a previous "
@@ -1415,6 +1426,20 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanOnce(const map::OccupancyMap& map,
 absl::StatusOr<InitialPlan> EgoPlanner::Plan(const map::OccupancyMap& map,
                                              const BoundaryState& start,
                                              const Vector3d& goal_world) {
+  return PlanGuided(map, start, goal_world, nullptr, 0.0);
+}
+
+absl::StatusOr<InitialPlan> EgoPlanner::PlanAlong(
+    const map::OccupancyMap& map, const BoundaryState& start,
+    const Vector3d& goal_world, const trajectory::Trajectory& flown,
+    double flown_t_s) {
+  return PlanGuided(map, start, goal_world, &flown, flown_t_s);
+}
+
+absl::StatusOr<InitialPlan> EgoPlanner::PlanGuided(
+    const map::OccupancyMap& map, const BoundaryState& start,
+    const Vector3d& goal_world, const trajectory::Trajectory* flown,
+    double flown_t_s) {
   if (!AllFinite(start) || !goal_world.allFinite()) {
     return MakePlanError(PlanError::kInvalidRequest,
                          "start p, v, a and the goal must be finite");
@@ -1434,8 +1459,11 @@ absl::StatusOr<InitialPlan> EgoPlanner::Plan(const map::OccupancyMap& map,
   // which is then not repeated.
   std::vector<EgoInitialGuess> guesses;
   double previous_t = 0.0;
-  if (previous_ && !have_new_target_) {
-    previous_t = NearestTime(*previous_, start.p);
+  const trajectory::Trajectory* previous =
+      flown != nullptr ? flown : (previous_ ? &*previous_ : nullptr);
+  if (previous != nullptr && !have_new_target_) {
+    previous_t =
+        flown != nullptr ? flown_t_s : NearestTime(*previous_, start.p);
     guesses.push_back(EgoInitialGuess::kPreviousTrajectory);
   }
   guesses.push_back(EgoInitialGuess::kPolynomial);
@@ -1444,8 +1472,7 @@ absl::StatusOr<InitialPlan> EgoPlanner::Plan(const map::OccupancyMap& map,
   absl::Status last;
   for (EgoInitialGuess guess : guesses) {
     absl::StatusOr<InitialPlan> plan =
-        PlanOnce(map, start, target, guess, previous_ ? &*previous_ : nullptr,
-                 previous_t);
+        PlanOnceAlong(map, start, target, guess, previous, previous_t);
     if (plan.ok()) {
       previous_ = plan->trajectory;
       return plan;

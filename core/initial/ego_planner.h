@@ -279,8 +279,47 @@ class EgoPlanner : public InitialPlanner {
                                    const trajectory::BoundaryState& start,
                                    const Eigen::Vector3d& goal_world) override;
 
+  // Plan, with the first guess following `flown` from its local time
+  // `flown_t_s` instead of the last plan returned here: EGO's
+  // planFromCurrentTraj takes its initial path from the trajectory being
+  // flown (spec 1.5, 2.2(B)), which is the last plan only while every
+  // trajectory flown is EGO's own. For a client that flies trajectories EGO
+  // did not plan (the framework's switched candidate + connector). Skipped
+  // for a new target, as in Plan.
+  absl::StatusOr<InitialPlan> PlanAlong(const map::OccupancyMap& map,
+                                        const trajectory::BoundaryState& start,
+                                        const Eigen::Vector3d& goal_world,
+                                        const trajectory::Trajectory& flown,
+                                        double flown_t_s);
+
   const EgoPlannerConfig& config() const { return config_; }
   int continuous_failures() const { return continuous_failures_; }
+
+  // What Plan changes besides its result: the progress along the
+  // reference, the local target, the pending new target, the failure count,
+  // the previous plan and the generator. For plans made from states the
+  // vehicle may never be in (the framework's connectors from candidate
+  // ends), which must leave EGO's memory of its own replans as it was.
+  struct Memory {
+    double last_progress_time_s = 0.0;
+    EgoLocalTarget local_target;
+    bool have_new_target = false;
+    int continuous_failures = 0;
+    std::optional<trajectory::UniformBspline> previous;
+    std::mt19937_64 rng;
+  };
+  Memory memory() const {
+    return {last_progress_time_s_, local_target_, have_new_target_,
+            continuous_failures_,  previous_,     rng_};
+  }
+  void set_memory(Memory m) {
+    last_progress_time_s_ = m.last_progress_time_s;
+    local_target_ = m.local_target;
+    have_new_target_ = m.have_new_target;
+    continuous_failures_ = m.continuous_failures;
+    previous_ = std::move(m.previous);
+    rng_ = m.rng;
+  }
 
   EgoPlannerState State() const;
   // InvalidArgument naming the field for a state no planner can be in (a
@@ -289,6 +328,16 @@ class EgoPlanner : public InitialPlanner {
   absl::Status RestoreState(const EgoPlannerState& state);
 
  private:
+  absl::StatusOr<InitialPlan> PlanGuided(const map::OccupancyMap& map,
+                                         const trajectory::BoundaryState& start,
+                                         const Eigen::Vector3d& goal_world,
+                                         const trajectory::Trajectory* flown,
+                                         double flown_t_s);
+  absl::StatusOr<InitialPlan> PlanOnceAlong(
+      const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+      const EgoLocalTarget& target, EgoInitialGuess guess,
+      const trajectory::Trajectory* previous, double previous_t_s);
+
   EgoPlannerConfig config_;
   AstarSearch astar_;
   std::mt19937_64 rng_;

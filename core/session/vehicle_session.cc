@@ -395,9 +395,12 @@ void VehicleSession::MakePlanner() {
 absl::StatusOr<initial::InitialPlan> VehicleSession::PlanToGoal(
     const BoundaryState& start, const Vector3d& goal,
     std::optional<double> yaw_rad, std::optional<double>* release_local_s,
-    std::string* note) {
+    std::string* note, const trajectory::Trajectory* flown, double flown_t_s) {
   release_local_s->reset();
-  absl::StatusOr<initial::InitialPlan> plan = planner_->Plan(map_, start, goal);
+  absl::StatusOr<initial::InitialPlan> plan =
+      flown != nullptr && ego_planner_ != nullptr
+          ? ego_planner_->PlanAlong(map_, start, goal, *flown, flown_t_s)
+          : planner_->Plan(map_, start, goal);
   if (!plan.ok() || guided_planner_ == nullptr || !yaw_rad ||
       !config_.blind_motion.enabled ||
       config_.mode == PlannerMode::kConservative) {
@@ -683,9 +686,15 @@ CandidateDecision VehicleSession::Decide(const VehicleState& state,
   }
   out.candidates = *candidates_;
   const double t_cur = LocalTime(state.stamp_s);
+  // The connectors are planned from the candidates' ends, states the
+  // vehicle is not in: on EGO they leave its memory (progress along the
+  // reference, failure count, previous plan) as its own replans left it.
+  std::optional<initial::EgoPlanner::Memory> ego_memory;
+  if (ego_planner_) ego_memory = ego_planner_->memory();
   occlusion::SwitchDecision d =
       occlusion::DecideSwitch(map_, active_->trajectory, t_cur, *candidates_,
                               *goal_, *planner_, config_.occlusion);
+  if (ego_memory) ego_planner_->set_memory(*std::move(ego_memory));
   out.kind = d.kind;
   switch (d.kind) {
     case occlusion::SwitchKind::kKeep:
@@ -765,8 +774,19 @@ bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
   map_.MoveWindowTo(start.p);
   std::optional<double> release_local_s;
   std::string note;
+  // EGO takes its first guess from the trajectory being flown (its
+  // planFromCurrentTraj, docs/EGO-PLANNER.md 1.5, 2.2(B)); after a switch
+  // that is the candidate and its connector, not EGO's last plan, and the
+  // connector (planned from the candidate's end) is not where the vehicle
+  // is. Only a switch makes an active trajectory of several segments (the
+  // prefix to t_e, the candidate, the connector); EGO's own plans and its
+  // position hold are one.
+  const bool along_flown = ego_planner_ != nullptr && !from &&
+                           active_->trajectory.num_segments() > 1 &&
+                           t_cur <= active_->trajectory.Duration();
   absl::StatusOr<initial::InitialPlan> plan =
-      PlanToGoal(start, *goal_, state.yaw_rad, &release_local_s, &note);
+      PlanToGoal(start, *goal_, state.yaw_rad, &release_local_s, &note,
+                 along_flown ? &active_->trajectory : nullptr, t_cur);
   ego_replan_pending_ = ego_planner_ != nullptr && !plan.ok();
   if (plan.ok()) {
     ++counters_.replans;

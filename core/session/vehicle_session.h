@@ -443,7 +443,8 @@ class VehicleSession {
   absl::StatusOr<initial::InitialPlan> PlanToGoal(
       const trajectory::BoundaryState& start, const Eigen::Vector3d& goal,
       std::optional<double> yaw_rad, std::optional<double>* release_local_s,
-      std::string* note);
+      std::string* note, const trajectory::Trajectory* flown = nullptr,
+      double flown_t_s = 0.0);
   ClassifyResult Classify(const VehicleState& state,
                           std::vector<DecisionRecord>* step_log);
   CandidateDecision Decide(const VehicleState& state,

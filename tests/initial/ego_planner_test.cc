@@ -283,6 +283,60 @@ TEST(EgoPlannerTest, PreviousTrajectoryGuessStartsAtTheGivenState) {
   ExpectCollisionFree(m, plan->trajectory);
 }
 
+// PlanAlong is Plan with the first guess taken from the trajectory being
+// flown (EGO's planFromCurrentTraj, spec 1.5, 2.2(B)), not from the last
+// plan returned: for a client that flies trajectories EGO did not plan.
+TEST(EgoPlannerTest, PlanAlongTakesItsFirstGuessFromTheFlownTrajectory) {
+  const AlignedBox3d bounds(Vector3d(-3, -6, 0), Vector3d(23, 6, 3));
+  map::OccupancyMap m = MakeKnownWorld(bounds, {}, Vector3d(4, 0, 1.5));
+  EgoPlannerConfig config;
+  const Vector3d goal(20, 0, 1);
+  const BoundaryState start = AtRest(Vector3d(0, 0, 1));
+  EgoPlanner planner(config);
+  ASSERT_TRUE(planner.Plan(m, start, goal).ok());
+  // A trajectory EGO did not plan as its own: towards (6, 3, 1).
+  EgoPlanner other(config);
+  ASSERT_TRUE(other.SetGlobalReference(start, goal).ok());
+  absl::StatusOr<InitialPlan> flown = other.PlanOnce(
+      m, start, EgoLocalTarget{Vector3d(6, 3, 1), Vector3d::Zero()},
+      EgoInitialGuess::kPolynomial, nullptr, 0.0);
+  ASSERT_TRUE(flown.ok()) << flown.status();
+  const double t = 0.6;
+  const BoundaryState later = flown->trajectory.StateAt(t);
+
+  // Three planners in the same state.
+  EgoPlanner along(config), reference(config), own(config);
+  for (EgoPlanner* p : {&along, &reference, &own}) {
+    ASSERT_TRUE(p->RestoreState(planner.State()).ok());
+  }
+  absl::StatusOr<InitialPlan> a =
+      along.PlanAlong(m, later, goal, flown->trajectory, t);
+  ASSERT_TRUE(a.ok()) << a.status();
+  // The same as the previous-trajectory guess along `flown` from t.
+  const EgoLocalTarget target = reference.LocalTarget(later.p);
+  absl::StatusOr<InitialPlan> r =
+      reference.PlanOnce(m, later, target, EgoInitialGuess::kPreviousTrajectory,
+                         &flown->trajectory, t);
+  ASSERT_TRUE(r.ok()) << r.status();
+  ASSERT_EQ(a->trajectory.Duration(), r->trajectory.Duration());
+  for (double s = 0.0; s <= a->trajectory.Duration(); s += 0.05) {
+    EXPECT_EQ(a->trajectory.Position(s), r->trajectory.Position(s)) << s;
+  }
+  // Plan from the same state follows the last plan instead: another path.
+  absl::StatusOr<InitialPlan> o = own.Plan(m, later, goal);
+  ASSERT_TRUE(o.ok()) << o.status();
+  double apart = 0.0;
+  for (double s = 0.0;
+       s <= std::min(a->trajectory.Duration(), o->trajectory.Duration());
+       s += 0.05) {
+    apart = std::max(
+        apart, (a->trajectory.Position(s) - o->trajectory.Position(s)).norm());
+  }
+  EXPECT_GT(apart, 0.01);
+  ExpectFlyable(*a, later, target.p, target.v, config);
+  ExpectCollisionFree(m, a->trajectory);
+}
+
 // A wall across the straight line with a gap beside it: the plan goes
 // through the gap.
 TEST(EgoPlannerTest, WallWithAGapIsPassedThroughTheGap) {

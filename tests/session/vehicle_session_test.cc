@@ -339,6 +339,63 @@ TEST(VehicleSessionTest, FrameworkSwitchesWhenTheWayRoundTheWallIsBlocked) {
   }
 }
 
+// On the ego initial planner the connectors of a switch decision are
+// planned with EGO from the candidates' ends, where the vehicle is not: they
+// leave what EGO remembers of its own replans (progress along the
+// reference, failure count, previous plan, generator) as it was
+// (docs/ALGORITHM-NOTES.md, "EGO's memory after a switch").
+TEST(VehicleSessionTest, ConnectorsLeaveEgosMemoryAsItWas) {
+  SessionConfig config = WallWorldConfig(PlannerMode::kFramework);
+  config.initial_planner = InitialPlannerKind::kEgo;
+  // EGO's launch limits: at 5 m/s and 4 m/s^2 its rebound cannot leave
+  // this wall (docs/ALGORITHM-NOTES.md, the ego initial planner).
+  config.planner.max_speed_mps = config.occlusion.max_speed_mps = 2.0;
+  config.planner.max_accel_mps2 = config.occlusion.max_accel_mps2 = 3.0;
+  auto created = VehicleSession::Create(config);
+  ASSERT_TRUE(created.ok()) << created.status();
+  VehicleSession& session = **created;
+  SeedWallWorld(&session);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  ASSERT_TRUE(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+  ASSERT_TRUE(session.candidates().has_value());
+  const trajectory::PiecewiseTrajectory old = *session.active_trajectory();
+  const double t_e = session.candidates()->t_e;
+  // A box across the active trajectory where it passes the wall's edge.
+  double t_edge = old.Duration();
+  for (double t = 0; t <= old.Duration(); t += 0.01) {
+    if (old.Position(t).x() >= 3.1) {
+      t_edge = t;
+      break;
+    }
+  }
+  const Vector3d edge = old.Position(t_edge);
+  const AlignedBox3d hidden(Vector3d(3.6, edge.y() - 1.0, 0.0),
+                            Vector3d(3.8, edge.y() + 1.0, 3.0));
+  std::vector<Eigen::Vector3f> points = FacePoints(hidden, 0.05);
+  const double stamp = 0.5 * t_e;
+  const VehicleState st = On(old, stamp, stamp);
+  SensorFrame frame = PointCloudFrame{&points, st.p};
+  const SessionSnapshot before = session.Snapshot();
+  ASSERT_TRUE(before.ego_planner.has_value());
+  absl::StatusOr<StepResult> step = session.Step(&frame, st);
+  ASSERT_TRUE(step.ok()) << step.status();
+  ASSERT_TRUE(step->candidate_decision.has_value());
+  ASSERT_EQ(step->candidate_decision->kind, occlusion::SwitchKind::kSwitch);
+  const SessionSnapshot after = session.Snapshot();
+  ASSERT_TRUE(after.ego_planner.has_value());
+  const initial::EgoPlannerState& a = *before.ego_planner;
+  const initial::EgoPlannerState& b = *after.ego_planner;
+  EXPECT_EQ(b.last_progress_time_s, a.last_progress_time_s);
+  EXPECT_EQ(b.local_target.p, a.local_target.p);
+  EXPECT_EQ(b.continuous_failures, a.continuous_failures);
+  EXPECT_EQ(b.rng_state, a.rng_state);
+  ASSERT_EQ(b.previous.has_value(), a.previous.has_value());
+  if (a.previous) {
+    EXPECT_EQ(b.previous->control_points(), a.previous->control_points());
+  }
+}
+
 // A live candidate set does not hold back the replanning cycle: once the
 // vehicle has flown replan_distance_m along the trajectory the session
 // replans though the set is live and p_e not yet reached, and the set goes
