@@ -44,8 +44,28 @@ std::vector<Op> Ops() {
   };
   box(32760, 32764, 32766, 12, 6, 4);  // across 32768 on every axis
   box(1000, 2000, 3000, 5, 5, 5);
-  box(32800, 32800, 32800, 9, 3, 2);  // into the pruned block below
-  ops.push_back(ops[17]);             // the same key again
+  box(32800, 32800, 32800, 9, 3, 2);       // into the pruned block below
+  ops.push_back(ops[17]);                  // a key again, later
+  ops.push_back({ops.back().key, 0.25f});  // and at once
+  // Deletions of written cells (the pruned block's too), followed by
+  // writes of the same cell at once (every other one) and of a neighbour.
+  for (size_t i = 0; i < 60; i += 7) {
+    const octomap::OcTreeKey k = ops[i].key;
+    ops.push_back({k, std::numeric_limits<float>::quiet_NaN()});
+    if (i % 2 == 0) ops.push_back({k, 1.0f});
+    ops.push_back({octomap::OcTreeKey(k[0] + 1, k[1], k[2]), -0.5f});
+  }
+  // Written, deleted and written again: the writer must not resume on the
+  // deleted leaf.
+  const octomap::OcTreeKey again(32770, 32771, 32772);
+  ops.push_back({again, 0.7f});
+  ops.push_back({again, std::numeric_limits<float>::quiet_NaN()});
+  ops.push_back({again, 0.9f});
+  for (int x = 32801; x < 32805; ++x) {
+    ops.push_back({octomap::OcTreeKey(x, 32803, 32803),
+                   std::numeric_limits<float>::quiet_NaN()});
+  }
+  box(32800, 32802, 32803, 6, 2, 1);
   std::uniform_int_distribution<int> key(32700, 32900);
   for (int i = 0; i < 200; ++i) {
     const octomap::OcTreeKey k(key(rng), key(rng), key(rng));
@@ -53,7 +73,7 @@ std::vector<Op> Ops() {
     ops.push_back({k, erase ? std::numeric_limits<float>::quiet_NaN()
                             : value(rng) * 10.0f});  // some beyond the clamp
   }
-  box(32760, 32764, 32766, 3, 2, 2);  // back over cells some deletes left
+  box(32760, 32764, 32766, 3, 2, 2);  // back over cells deleted above
   return ops;
 }
 
@@ -80,8 +100,10 @@ TEST(OctreeLeafWriterTest, GivesTheTreeSetNodeValueGives) {
   const size_t start_size = reference.size();
   ASSERT_LT(start_size, 8u * 8u * 8u);  // the block is pruned
   OctreeLeafWriter writer(&written);
+  int deleted = 0;  // deletions of a cell that was known
   for (const Op& op : ops) {
     if (std::isnan(op.value)) {
+      deleted += reference.search(op.key) != nullptr;
       DeleteCell(&reference, op.key);
       DeleteCell(&written, op.key);
       writer.Invalidate();
@@ -90,6 +112,7 @@ TEST(OctreeLeafWriterTest, GivesTheTreeSetNodeValueGives) {
       writer.Set(op.key, op.value);
     }
   }
+  EXPECT_GE(deleted, 10);
   EXPECT_GT(reference.size(), start_size);
   EXPECT_EQ(written.size(), reference.size());
   EXPECT_EQ(Stream(written), Stream(reference));  // inner nodes stale alike
@@ -106,6 +129,32 @@ TEST(OctreeLeafWriterTest, GivesTheTreeSetNodeValueGives) {
   }
   ASSERT_NE(big, nullptr);
   EXPECT_FLOAT_EQ(big->getLogOdds(), written.getClampingThresMaxLog());
+}
+
+// Deleting every cell empties the tree (DeleteCell clears it); the writer,
+// invalidated, starts it again.
+TEST(OctreeLeafWriterTest, WritesAfterTheTreeWasEmptied) {
+  octomap::OcTree reference(0.1), written(0.1);
+  OctreeLeafWriter writer(&written);
+  std::vector<octomap::OcTreeKey> keys;
+  for (int x = 32766; x < 32771; ++x) keys.emplace_back(x, 32768, 32767);
+  for (const octomap::OcTreeKey& k : keys) {
+    reference.setNodeValue(k, 0.5f, true);
+    writer.Set(k, 0.5f);
+  }
+  for (const octomap::OcTreeKey& k : keys) {
+    DeleteCell(&reference, k);
+    DeleteCell(&written, k);
+    writer.Invalidate();
+  }
+  ASSERT_EQ(written.getRoot(), nullptr);
+  ASSERT_EQ(reference.getRoot(), nullptr);
+  for (const octomap::OcTreeKey& k : keys) {
+    reference.setNodeValue(k, -1.0f, true);
+    writer.Set(k, -1.0f);
+  }
+  EXPECT_EQ(written.size(), reference.size());
+  EXPECT_EQ(Stream(written), Stream(reference));
 }
 
 TEST(OctreeLeafWriterTest, StartsAnEmptyTree) {
