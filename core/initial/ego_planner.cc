@@ -1163,10 +1163,6 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanOnce(const map::OccupancyMap& map,
                                                  EgoInitialGuess guess,
                                                  const UniformBspline* previous,
                                                  double previous_t_s) {
-  if (guess == EgoInitialGuess::kPreviousTrajectory && previous != nullptr &&
-      previous->empty()) {
-    previous = nullptr;  // refused below
-  }
   return PlanOnceAlong(map, start, target, guess, previous, previous_t_s);
 }
 
@@ -1426,17 +1422,17 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanOnceAlong(
 absl::StatusOr<InitialPlan> EgoPlanner::Plan(const map::OccupancyMap& map,
                                              const BoundaryState& start,
                                              const Vector3d& goal_world) {
-  return PlanGuided(map, start, goal_world, nullptr, 0.0);
+  return PlanWithFirstGuess(map, start, goal_world, nullptr, 0.0);
 }
 
 absl::StatusOr<InitialPlan> EgoPlanner::PlanAlong(
     const map::OccupancyMap& map, const BoundaryState& start,
     const Vector3d& goal_world, const trajectory::Trajectory& flown,
     double flown_t_s) {
-  return PlanGuided(map, start, goal_world, &flown, flown_t_s);
+  return PlanWithFirstGuess(map, start, goal_world, &flown, flown_t_s);
 }
 
-absl::StatusOr<InitialPlan> EgoPlanner::PlanGuided(
+absl::StatusOr<InitialPlan> EgoPlanner::PlanWithFirstGuess(
     const map::OccupancyMap& map, const BoundaryState& start,
     const Vector3d& goal_world, const trajectory::Trajectory* flown,
     double flown_t_s) {

@@ -295,12 +295,18 @@ class EgoPlanner : public InitialPlanner {
   const EgoPlannerConfig& config() const { return config_; }
   int continuous_failures() const { return continuous_failures_; }
 
-  // What Plan changes besides its result: the progress along the
-  // reference, the local target, the pending new target, the failure count,
-  // the previous plan and the generator. For plans made from states the
-  // vehicle may never be in (the framework's connectors from candidate
-  // ends), which must leave EGO's memory of its own replans as it was.
+  // Everything Plan may change besides its result: the global reference
+  // (set when there is none or the goal moved), the progress along it, the
+  // local target, the pending new target, the failure count, the previous
+  // plan and the generator. For plans made from states the vehicle is not
+  // in (HypotheticalEgoPlanner below), which must leave EGO's memory of its
+  // own replans as it was. (A*'s scratch is not memory: each search starts
+  // afresh.)
   struct Memory {
+    bool has_reference = false;
+    trajectory::BoundaryState reference_start;
+    EgoPolynomial reference;
+    Eigen::Vector3d goal = Eigen::Vector3d::Zero();
     double last_progress_time_s = 0.0;
     EgoLocalTarget local_target;
     bool have_new_target = false;
@@ -309,10 +315,22 @@ class EgoPlanner : public InitialPlanner {
     std::mt19937_64 rng;
   };
   Memory memory() const {
-    return {last_progress_time_s_, local_target_, have_new_target_,
-            continuous_failures_,  previous_,     rng_};
+    return {has_reference_,
+            reference_start_,
+            reference_,
+            goal_,
+            last_progress_time_s_,
+            local_target_,
+            have_new_target_,
+            continuous_failures_,
+            previous_,
+            rng_};
   }
   void set_memory(Memory m) {
+    has_reference_ = m.has_reference;
+    reference_start_ = m.reference_start;
+    reference_ = std::move(m.reference);
+    goal_ = m.goal;
     last_progress_time_s_ = m.last_progress_time_s;
     local_target_ = m.local_target;
     have_new_target_ = m.have_new_target;
@@ -328,11 +346,10 @@ class EgoPlanner : public InitialPlanner {
   absl::Status RestoreState(const EgoPlannerState& state);
 
  private:
-  absl::StatusOr<InitialPlan> PlanGuided(const map::OccupancyMap& map,
-                                         const trajectory::BoundaryState& start,
-                                         const Eigen::Vector3d& goal_world,
-                                         const trajectory::Trajectory* flown,
-                                         double flown_t_s);
+  absl::StatusOr<InitialPlan> PlanWithFirstGuess(
+      const map::OccupancyMap& map, const trajectory::BoundaryState& start,
+      const Eigen::Vector3d& goal_world, const trajectory::Trajectory* flown,
+      double flown_t_s);
   absl::StatusOr<InitialPlan> PlanOnceAlong(
       const map::OccupancyMap& map, const trajectory::BoundaryState& start,
       const EgoLocalTarget& target, EgoInitialGuess guess,
@@ -351,6 +368,27 @@ class EgoPlanner : public InitialPlanner {
   bool have_new_target_ = false;
   int continuous_failures_ = 0;
   std::optional<trajectory::UniformBspline> previous_;
+};
+
+// An EgoPlanner's Plan for trajectories from states the vehicle is not in
+// (the framework's connectors, from the candidates' ends): every call
+// leaves the planner's memory as it found it, so one such plan changes
+// neither the next (the other candidates' connectors) nor EGO's own
+// replans (docs/ALGORITHM-NOTES.md, "EGO's memory after a switch").
+class HypotheticalEgoPlanner : public InitialPlanner {
+ public:
+  explicit HypotheticalEgoPlanner(EgoPlanner* ego) : ego_(ego) {}
+  absl::StatusOr<InitialPlan> Plan(const map::OccupancyMap& map,
+                                   const trajectory::BoundaryState& start,
+                                   const Eigen::Vector3d& goal_world) override {
+    EgoPlanner::Memory memory = ego_->memory();
+    absl::StatusOr<InitialPlan> plan = ego_->Plan(map, start, goal_world);
+    ego_->set_memory(std::move(memory));
+    return plan;
+  }
+
+ private:
+  EgoPlanner* ego_;
 };
 
 }  // namespace blindspot::initial

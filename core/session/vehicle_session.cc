@@ -687,14 +687,15 @@ CandidateDecision VehicleSession::Decide(const VehicleState& state,
   out.candidates = *candidates_;
   const double t_cur = LocalTime(state.stamp_s);
   // The connectors are planned from the candidates' ends, states the
-  // vehicle is not in: on EGO they leave its memory (progress along the
-  // reference, failure count, previous plan) as its own replans left it.
-  std::optional<initial::EgoPlanner::Memory> ego_memory;
-  if (ego_planner_) ego_memory = ego_planner_->memory();
+  // vehicle is not in: on EGO each leaves its memory (reference, progress
+  // along it, failure count, previous plan, generator) as its own replans
+  // left it.
+  initial::HypotheticalEgoPlanner hypothetical_ego(ego_planner_);
+  initial::InitialPlanner& connector_planner =
+      ego_planner_ != nullptr ? hypothetical_ego : *planner_;
   occlusion::SwitchDecision d =
       occlusion::DecideSwitch(map_, active_->trajectory, t_cur, *candidates_,
-                              *goal_, *planner_, config_.occlusion);
-  if (ego_memory) ego_planner_->set_memory(*std::move(ego_memory));
+                              *goal_, connector_planner, config_.occlusion);
   out.kind = d.kind;
   switch (d.kind) {
     case occlusion::SwitchKind::kKeep:
@@ -780,10 +781,10 @@ bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
   // connector (planned from the candidate's end) is not where the vehicle
   // is. Only a switch makes an active trajectory of several segments (the
   // prefix to t_e, the candidate, the connector); EGO's own plans and its
-  // position hold are one.
+  // position hold are one. Past the trajectory's end t_cur is its end (EGO
+  // clamps the same way, UB:64).
   const bool along_flown = ego_planner_ != nullptr && !from &&
-                           active_->trajectory.num_segments() > 1 &&
-                           t_cur <= active_->trajectory.Duration();
+                           active_->trajectory.num_segments() > 1;
   absl::StatusOr<initial::InitialPlan> plan =
       PlanToGoal(start, *goal_, state.yaw_rad, &release_local_s, &note,
                  along_flown ? &active_->trajectory : nullptr, t_cur);

@@ -337,6 +337,54 @@ TEST(EgoPlannerTest, PlanAlongTakesItsFirstGuessFromTheFlownTrajectory) {
   ExpectCollisionFree(m, a->trajectory);
 }
 
+// A hypothetical plan (the framework's connectors, from states the vehicle
+// is not in) leaves everything the planner remembers as it was: the next
+// own plan is the one it would have made without it.
+TEST(EgoPlannerTest, HypotheticalPlansLeaveTheMemoryAsItWas) {
+  const AlignedBox3d bounds(Vector3d(-3, -6, 0), Vector3d(23, 6, 3));
+  map::OccupancyMap m = MakeKnownWorld(bounds, {}, Vector3d(4, 0, 1.5));
+  EgoPlannerConfig config;
+  const Vector3d goal(20, 0, 1);
+  EgoPlanner planner(config), twin(config);
+  for (EgoPlanner* p : {&planner, &twin}) {
+    ASSERT_TRUE(p->Plan(m, AtRest(Vector3d(0, 0, 1)), goal).ok());
+  }
+  const EgoPlannerState before = planner.State();
+  HypotheticalEgoPlanner hypothetical(&planner);
+  // From far along the way, and once toward another goal (a new reference).
+  const BoundaryState far{Vector3d(9, 2, 1), Vector3d(3, 0, 0),
+                          Vector3d::Zero()};
+  ASSERT_TRUE(hypothetical.Plan(m, far, goal).ok());
+  ASSERT_TRUE(hypothetical.Plan(m, far, Vector3d(18, -4, 1)).ok());
+  // Plan itself would have moved the progress and the reference.
+  EgoPlanner moved(config);
+  ASSERT_TRUE(moved.RestoreState(before).ok());
+  ASSERT_TRUE(moved.Plan(m, far, Vector3d(18, -4, 1)).ok());
+  EXPECT_NE(moved.State().goal, before.goal);
+  const EgoPlannerState after = planner.State();
+  EXPECT_EQ(after.has_reference, before.has_reference);
+  EXPECT_EQ(after.goal, before.goal);
+  EXPECT_EQ(after.reference_start.p, before.reference_start.p);
+  EXPECT_EQ(after.last_progress_time_s, before.last_progress_time_s);
+  EXPECT_EQ(after.local_target.p, before.local_target.p);
+  EXPECT_EQ(after.continuous_failures, before.continuous_failures);
+  EXPECT_EQ(after.rng_state, before.rng_state);
+  ASSERT_TRUE(after.previous.has_value());
+  EXPECT_EQ(after.previous->control_points(),
+            before.previous->control_points());
+  // The next own plan equals the twin's, which made no hypothetical plan.
+  const BoundaryState next{Vector3d(1.5, 0.1, 1), Vector3d(3, 0, 0),
+                           Vector3d::Zero()};
+  absl::StatusOr<InitialPlan> a = planner.Plan(m, next, goal);
+  absl::StatusOr<InitialPlan> b = twin.Plan(m, next, goal);
+  ASSERT_TRUE(a.ok()) << a.status();
+  ASSERT_TRUE(b.ok()) << b.status();
+  ASSERT_EQ(a->trajectory.Duration(), b->trajectory.Duration());
+  for (double t = 0.0; t <= a->trajectory.Duration(); t += 0.05) {
+    EXPECT_EQ(a->trajectory.Position(t), b->trajectory.Position(t)) << t;
+  }
+}
+
 // A wall across the straight line with a gap beside it: the plan goes
 // through the gap.
 TEST(EgoPlannerTest, WallWithAGapIsPassedThroughTheGap) {

@@ -386,6 +386,9 @@ TEST(VehicleSessionTest, ConnectorsLeaveEgosMemoryAsItWas) {
   ASSERT_TRUE(after.ego_planner.has_value());
   const initial::EgoPlannerState& a = *before.ego_planner;
   const initial::EgoPlannerState& b = *after.ego_planner;
+  EXPECT_EQ(b.has_reference, a.has_reference);
+  EXPECT_EQ(b.reference_start.p, a.reference_start.p);
+  EXPECT_EQ(b.goal, a.goal);
   EXPECT_EQ(b.last_progress_time_s, a.last_progress_time_s);
   EXPECT_EQ(b.local_target.p, a.local_target.p);
   EXPECT_EQ(b.continuous_failures, a.continuous_failures);
