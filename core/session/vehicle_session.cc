@@ -378,6 +378,7 @@ VehicleSession::VehicleSession(const SessionConfig& config,
 
 void VehicleSession::MakePlanner() {
   ego_planner_ = nullptr;
+  guided_planner_ = nullptr;  // planner_ is replaced below
   last_collision_check_stamp_s_.reset();
   ego_replan_pending_ = false;
   if (config_.initial_planner == InitialPlannerKind::kEgo) {

@@ -735,6 +735,27 @@ TEST(VehicleSessionTest, BlindMotionNeedsTheYawTheRuleAndTheGuidedPlanner) {
         s->PlanInitial(Facing(kBlindStart, kBlindPi, 0.0), kBlindGoal).ok());
     EXPECT_GT(PeakSpeed(*s->active_trajectory()), 2.0);
   }
+  {
+    // Reconfigured from guided to EGO: the EGO plan, uncapped, as a session
+    // created on EGO makes it (the guided planner it had is gone).
+    SessionConfig ego = c;
+    ego.initial_planner = InitialPlannerKind::kEgo;
+    std::unique_ptr<VehicleSession> s = BlindSession(c);
+    ego.map = s->config().map;  // the map section is fixed
+    ASSERT_TRUE(s->Reconfigure(ego).ok());
+    std::unique_ptr<VehicleSession> fresh = BlindSession(ego);
+    ASSERT_TRUE(s->PlanInitial(Facing(kBlindStart, 0.0, 0.0), kBlindGoal).ok());
+    ASSERT_TRUE(
+        fresh->PlanInitial(Facing(kBlindStart, 0.0, 0.0), kBlindGoal).ok());
+    EXPECT_EQ(s->history().back().detail.find("blind space"), std::string::npos)
+        << s->history().back().detail;
+    const trajectory::Trajectory& a = *s->active_trajectory();
+    const trajectory::Trajectory& b = *fresh->active_trajectory();
+    ASSERT_EQ(a.Duration(), b.Duration());
+    for (double t = 0.0; t <= a.Duration(); t += 0.05) {
+      EXPECT_EQ(a.Position(t), b.Position(t)) << t;
+    }
+  }
 }
 
 // An optimistic session on the guided planner whose map bounds are `bounds`,
