@@ -1470,6 +1470,18 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanWithFirstGuess(
     absl::StatusOr<InitialPlan> plan =
         PlanOnceAlong(map, start, target, guess, previous, previous_t);
     if (plan.ok()) {
+      switch (guess) {
+        case EgoInitialGuess::kPreviousTrajectory:
+          plan->initial_guess =
+              flown != nullptr ? "the flown trajectory" : "the last plan";
+          break;
+        case EgoInitialGuess::kPolynomial:
+          plan->initial_guess = "polynomial";
+          break;
+        case EgoInitialGuess::kRandomPolynomial:
+          plan->initial_guess = "random polynomial";
+          break;
+      }
       previous_ = plan->trajectory;
       return plan;
     }

@@ -43,6 +43,7 @@
 #define BLINDSPOT_CORE_INITIAL_INITIAL_PLANNER_H_
 
 #include <Eigen/Core>
+#include <string>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -121,6 +122,10 @@ struct InitialPlan {
   // ... and rounds in which a collision-free seed (that round's seed, or a
   // slow seed whose own optimization collided) was kept unoptimized.
   int unoptimized_fallbacks = 0;
+  // The ego planner: the initial guess the plan was optimized from ("the
+  // last plan", "the flown trajectory", "polynomial", "random polynomial";
+  // docs/EGO-PLANNER.md 1.5). Empty for the guided planner.
+  std::string initial_guess;
 };
 
 class InitialPlanner {

@@ -795,7 +795,9 @@ bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
     ++counters_.plans;
     Record(state.stamp_s, why,
            absl::StrCat("from ", Fmt(start.p), " to local goal ",
-                        Fmt(plan->local_goal), note),
+                        Fmt(plan->local_goal), note,
+                        plan->initial_guess.empty() ? "" : "; first guess: ",
+                        plan->initial_guess),
            log);
     SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal,
               start.p);

@@ -397,6 +397,25 @@ TEST(VehicleSessionTest, ConnectorsLeaveEgosMemoryAsItWas) {
   if (a.previous) {
     EXPECT_EQ(b.previous->control_points(), a.previous->control_points());
   }
+  // EGO's next replan, on the switched trajectory, takes its first guess
+  // from that trajectory (planFromCurrentTraj), not from EGO's last plan.
+  const trajectory::PiecewiseTrajectory switched = *session.active_trajectory();
+  std::string replan;
+  for (double t = stamp + 0.05; t < switched.Duration() && replan.empty();
+       t += 0.05) {
+    absl::StatusOr<StepResult> next = session.Step(nullptr, On(switched, t, t));
+    ASSERT_TRUE(next.ok()) << next.status();
+    if (session.active_id() == step->trajectory_id) continue;
+    for (const DecisionRecord& r : next->decisions) {
+      if (r.kind == DecisionKind::kReplanPeriodic ||
+          r.kind == DecisionKind::kReplanCollision) {
+        replan = r.detail;
+      }
+    }
+    break;
+  }
+  EXPECT_NE(replan.find("first guess: the flown trajectory"), std::string::npos)
+      << replan;
 }
 
 // A live candidate set does not hold back the replanning cycle: once the
