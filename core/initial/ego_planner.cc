@@ -1004,9 +1004,9 @@ AstarConfig EgoAstarConfig(const EgoPlannerConfig& c) {
 }  // namespace
 
 EgoPlanner::EgoPlanner(const EgoPlannerConfig& config)
-    : config_(config),
-      astar_(EgoAstarConfig(config)),
-      rng_(config.random_seed) {}
+    : config_(config), astar_(EgoAstarConfig(config)) {
+  memory_.rng.seed(config.random_seed);
+}
 
 absl::Status EgoPlanner::SetGlobalReference(const BoundaryState& start,
                                             const Vector3d& goal) {
@@ -1045,28 +1045,28 @@ absl::Status EgoPlanner::SetGlobalReference(const BoundaryState& start,
       EgoPolynomial::MinimumJerk(points, times, start.v, Vector3d::Zero(),
                                  Vector3d::Zero(), Vector3d::Zero());
   if (!poly.ok()) return poly.status();
-  reference_ = *std::move(poly);
-  reference_start_ = start;
-  goal_ = goal;
-  has_reference_ = true;
-  last_progress_time_s_ = 0.0;  // setGlobalTraj (PC:36-49)
-  local_target_ = EgoLocalTarget{start.p, Vector3d::Zero(), false};
-  have_new_target_ = true;  // FSM:136-138
+  memory_.reference = *std::move(poly);
+  memory_.reference_start = start;
+  memory_.goal = goal;
+  memory_.has_reference = true;
+  memory_.last_progress_time_s = 0.0;  // setGlobalTraj (PC:36-49)
+  memory_.local_target = EgoLocalTarget{start.p, Vector3d::Zero(), false};
+  memory_.have_new_target = true;  // FSM:136-138
   return absl::OkStatus();
 }
 
 EgoPlannerState EgoPlanner::State() const {
   EgoPlannerState s;
-  s.has_reference = has_reference_;
-  s.reference_start = reference_start_;
-  s.goal = goal_;
-  s.last_progress_time_s = last_progress_time_s_;
-  s.local_target = local_target_;
-  s.have_new_target = have_new_target_;
-  s.continuous_failures = continuous_failures_;
-  s.previous = previous_;
+  s.has_reference = memory_.has_reference;
+  s.reference_start = memory_.reference_start;
+  s.goal = memory_.goal;
+  s.last_progress_time_s = memory_.last_progress_time_s;
+  s.local_target = memory_.local_target;
+  s.have_new_target = memory_.have_new_target;
+  s.continuous_failures = memory_.continuous_failures;
+  s.previous = memory_.previous;
   std::ostringstream rng;
-  rng << rng_;
+  rng << memory_.rng;
   s.rng_state = rng.str();
   return s;
 }
@@ -1102,71 +1102,65 @@ absl::Status EgoPlanner::RestoreState(const EgoPlannerState& s) {
           absl::StrCat("reference: ", st.message()));
     }
   }
-  has_reference_ = restored.has_reference_;
-  reference_start_ = restored.reference_start_;
-  reference_ = std::move(restored.reference_);
-  goal_ = s.has_reference ? s.goal : Vector3d::Zero();
-  last_progress_time_s_ = s.last_progress_time_s;
-  local_target_ = s.local_target;
-  have_new_target_ = s.have_new_target;
-  continuous_failures_ = s.continuous_failures;
-  previous_ = s.previous;
-  rng_ = rng;
+  memory_.has_reference = restored.memory_.has_reference;
+  memory_.reference_start = restored.memory_.reference_start;
+  memory_.reference = std::move(restored.memory_.reference);
+  memory_.goal = s.has_reference ? s.goal : Vector3d::Zero();
+  memory_.last_progress_time_s = s.last_progress_time_s;
+  memory_.local_target = s.local_target;
+  memory_.have_new_target = s.have_new_target;
+  memory_.continuous_failures = s.continuous_failures;
+  memory_.previous = s.previous;
+  memory_.rng = rng;
   return absl::OkStatus();
 }
 
 EgoLocalTarget EgoPlanner::LocalTarget(const Vector3d& replan_start_p) {
-  if (!has_reference_) return local_target_;  // precondition violated
-  const double duration = reference_.Duration();
+  // Precondition violated: no reference.
+  if (!memory_.has_reference) return memory_.local_target;
+  const double duration = memory_.reference.Duration();
   const double t_step =
       config_.planning_horizon_m / 20.0 / config_.max_speed_mps;  // FSM:508
   double dist_min = std::numeric_limits<double>::infinity();
   double dist_min_t = 0.0;
-  double t = last_progress_time_s_;
+  double t = memory_.last_progress_time_s;
   for (; t < duration; t += t_step) {
-    const Vector3d pos = reference_.Position(t);
+    const Vector3d pos = memory_.reference.Position(t);
     const double dist = (pos - replan_start_p).norm();
     // Guard (FSM:515-524): the first sample is already beyond the horizon.
-    if (t < last_progress_time_s_ + 1e-5 && dist > config_.planning_horizon_m) {
-      return local_target_;
+    if (t < memory_.last_progress_time_s + 1e-5 &&
+        dist > config_.planning_horizon_m) {
+      return memory_.local_target;
     }
     if (dist < dist_min) {
       dist_min = dist;
       dist_min_t = t;
     }
     if (dist >= config_.planning_horizon_m) {
-      local_target_.p = pos;
-      local_target_.is_final_goal = false;
-      last_progress_time_s_ = dist_min_t;  // the closest sample (FSM:533)
+      memory_.local_target.p = pos;
+      memory_.local_target.is_final_goal = false;
+      // The closest sample (FSM:533).
+      memory_.last_progress_time_s = dist_min_t;
       break;
     }
   }
   if (t > duration) {  // the last global point (FSM:537-540)
-    local_target_.p = goal_;
-    local_target_.is_final_goal = true;
+    memory_.local_target.p = memory_.goal;
+    memory_.local_target.is_final_goal = true;
   }
   // FSM:542-552: zero within the braking distance of the goal, else the
   // reference's velocity at the final scan time (no scaling).
   const double braking = config_.max_speed_mps * config_.max_speed_mps /
                          (2.0 * config_.max_accel_mps2);
-  if ((goal_ - local_target_.p).norm() < braking) {
-    local_target_.v = Vector3d::Zero();
+  if ((memory_.goal - memory_.local_target.p).norm() < braking) {
+    memory_.local_target.v = Vector3d::Zero();
   } else {
-    local_target_.v = reference_.Velocity(t);
+    memory_.local_target.v = memory_.reference.Velocity(t);
   }
-  return local_target_;
+  return memory_.local_target;
 }
 
-absl::StatusOr<InitialPlan> EgoPlanner::PlanOnce(const map::OccupancyMap& map,
-                                                 const BoundaryState& start,
-                                                 const EgoLocalTarget& target,
-                                                 EgoInitialGuess guess,
-                                                 const UniformBspline* previous,
-                                                 double previous_t_s) {
-  return PlanOnceAlong(map, start, target, guess, previous, previous_t_s);
-}
-
-absl::StatusOr<InitialPlan> EgoPlanner::PlanOnceAlong(
+absl::StatusOr<InitialPlan> EgoPlanner::PlanOnce(
     const map::OccupancyMap& map, const BoundaryState& start,
     const EgoLocalTarget& target, EgoInitialGuess guess,
     const trajectory::Trajectory* previous, double previous_t_s) {
@@ -1182,7 +1176,7 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanOnceAlong(
                          "trajectory and a finite time on it");
   }
   auto fail = [this](PlanError error, const std::string& message) {
-    ++continuous_failures_;  // MGR:57, 169, 231, 258
+    ++memory_.continuous_failures;  // MGR:57, 169, 231, 258
     return MakePlanError(error, message);
   };
   const double v_max = config_.max_speed_mps;
@@ -1225,9 +1219,10 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanOnceAlong(
         Vector3d h = d.cross(Vector3d::UnitZ());
         h = h.norm() > 1e-9 ? Vector3d(h.normalized()) : Vector3d::UnitX();
         const Vector3d w = d.cross(h).normalized();
-        const double gain = -0.978 / (continuous_failures_ + 0.989) + 0.989;
-        const double u1 = Uniform01(rng_);
-        const double u2 = Uniform01(rng_);
+        const double gain =
+            -0.978 / (memory_.continuous_failures + 0.989) + 0.989;
+        const double u1 = Uniform01(memory_.rng);
+        const double u2 = Uniform01(memory_.rng);
         const Vector3d mid = (start.p + target.p) / 2 +
                              (u1 - 0.5) * dist * h * 0.8 * gain +
                              (u2 - 0.5) * dist * w * 0.4 * gain;
@@ -1415,7 +1410,7 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanOnceAlong(
 
   // Step 7 (MGR:265-271).
   plan.trajectory = UniformBspline(std::move(q), ts, kOrder);
-  continuous_failures_ = 0;
+  memory_.continuous_failures = 0;
   return plan;
 }
 
@@ -1444,7 +1439,7 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanWithFirstGuess(
   // the same typed error whichever plans; EGO itself would fail in the
   // optimiser ("first 3 control points in obstacles").
   if (absl::Status s = CheckPlanStart(map, start.p); !s.ok()) return s;
-  if (!has_reference_ || (goal_world - goal_).norm() > 1e-9) {
+  if (!memory_.has_reference || (goal_world - memory_.goal).norm() > 1e-9) {
     if (absl::Status s = SetGlobalReference(start, goal_world); !s.ok()) {
       return MakePlanError(PlanError::kInvalidRequest, s.message());
     }
@@ -1456,19 +1451,20 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanWithFirstGuess(
   std::vector<EgoInitialGuess> guesses;
   double previous_t = 0.0;
   const trajectory::Trajectory* previous =
-      flown != nullptr ? flown : (previous_ ? &*previous_ : nullptr);
-  if (previous != nullptr && !have_new_target_) {
+      flown != nullptr ? flown
+                       : (memory_.previous ? &*memory_.previous : nullptr);
+  if (previous != nullptr && !memory_.have_new_target) {
     previous_t =
-        flown != nullptr ? flown_t_s : NearestTime(*previous_, start.p);
+        flown != nullptr ? flown_t_s : NearestTime(*memory_.previous, start.p);
     guesses.push_back(EgoInitialGuess::kPreviousTrajectory);
   }
   guesses.push_back(EgoInitialGuess::kPolynomial);
   guesses.push_back(EgoInitialGuess::kRandomPolynomial);
-  have_new_target_ = false;  // FSM:427
+  memory_.have_new_target = false;  // FSM:427
   absl::Status last;
   for (EgoInitialGuess guess : guesses) {
     absl::StatusOr<InitialPlan> plan =
-        PlanOnceAlong(map, start, target, guess, previous, previous_t);
+        PlanOnce(map, start, target, guess, previous, previous_t);
     if (plan.ok()) {
       switch (guess) {
         case EgoInitialGuess::kPreviousTrajectory:
@@ -1482,7 +1478,7 @@ absl::StatusOr<InitialPlan> EgoPlanner::PlanWithFirstGuess(
           plan->initial_guess = "random polynomial";
           break;
       }
-      previous_ = plan->trajectory;
+      memory_.previous = plan->trajectory;
       return plan;
     }
     last = plan.status();

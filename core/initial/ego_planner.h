@@ -230,10 +230,10 @@ class EgoPlanner : public InitialPlanner {
   // a goal at the start.
   absl::Status SetGlobalReference(const trajectory::BoundaryState& start,
                                   const Eigen::Vector3d& goal);
-  bool has_global_reference() const { return has_reference_; }
+  bool has_global_reference() const { return memory_.has_reference; }
   // Precondition: has_global_reference().
-  const EgoPolynomial& global_reference() const { return reference_; }
-  const Eigen::Vector3d& global_goal() const { return goal_; }
+  const EgoPolynomial& global_reference() const { return memory_.reference; }
+  const Eigen::Vector3d& global_goal() const { return memory_.goal; }
 
   // getLocalTarget (spec 1.7, FSM:504-553): scans the reference from the
   // progress time in steps of planning_horizon_m / 20 / max_speed_mps;
@@ -246,7 +246,7 @@ class EgoPlanner : public InitialPlanner {
   // returned unchanged (initially the reference's start, at rest).
   // Precondition: has_global_reference().
   EgoLocalTarget LocalTarget(const Eigen::Vector3d& replan_start_p);
-  double last_progress_time_s() const { return last_progress_time_s_; }
+  double last_progress_time_s() const { return memory_.last_progress_time_s; }
 
   // One reboundReplan call (spec 2.2) from `start` toward `target` with
   // the given initial guess. `previous` (may be null; required for
@@ -260,10 +260,12 @@ class EgoPlanner : public InitialPlanner {
   // hits an obstacle. Every failure but non-finite input / a missing
   // previous trajectory counts in continuous_failures() (MGR:57, 231,
   // 258), which widens the random mid point; success resets it (MGR:270).
-  absl::StatusOr<InitialPlan> PlanOnce(
-      const map::OccupancyMap& map, const trajectory::BoundaryState& start,
-      const EgoLocalTarget& target, EgoInitialGuess guess,
-      const trajectory::UniformBspline* previous, double previous_t_s);
+  absl::StatusOr<InitialPlan> PlanOnce(const map::OccupancyMap& map,
+                                       const trajectory::BoundaryState& start,
+                                       const EgoLocalTarget& target,
+                                       EgoInitialGuess guess,
+                                       const trajectory::Trajectory* previous,
+                                       double previous_t_s);
 
   // InitialPlanner: when no reference is set or goal_world differs from its
   // goal, SetGlobalReference(start, goal_world) (a new target: EGO's
@@ -293,7 +295,7 @@ class EgoPlanner : public InitialPlanner {
                                         double flown_t_s);
 
   const EgoPlannerConfig& config() const { return config_; }
-  int continuous_failures() const { return continuous_failures_; }
+  int continuous_failures() const { return memory_.continuous_failures; }
 
   // Everything Plan may change besides its result: the global reference
   // (set when there is none or the goal moved), the progress along it, the
@@ -314,30 +316,8 @@ class EgoPlanner : public InitialPlanner {
     std::optional<trajectory::UniformBspline> previous;
     std::mt19937_64 rng;
   };
-  Memory memory() const {
-    return {has_reference_,
-            reference_start_,
-            reference_,
-            goal_,
-            last_progress_time_s_,
-            local_target_,
-            have_new_target_,
-            continuous_failures_,
-            previous_,
-            rng_};
-  }
-  void set_memory(Memory m) {
-    has_reference_ = m.has_reference;
-    reference_start_ = m.reference_start;
-    reference_ = std::move(m.reference);
-    goal_ = m.goal;
-    last_progress_time_s_ = m.last_progress_time_s;
-    local_target_ = m.local_target;
-    have_new_target_ = m.have_new_target;
-    continuous_failures_ = m.continuous_failures;
-    previous_ = std::move(m.previous);
-    rng_ = m.rng;
-  }
+  Memory memory() const { return memory_; }
+  void set_memory(Memory m) { memory_ = std::move(m); }
 
   EgoPlannerState State() const;
   // InvalidArgument naming the field for a state no planner can be in (a
@@ -350,24 +330,10 @@ class EgoPlanner : public InitialPlanner {
       const map::OccupancyMap& map, const trajectory::BoundaryState& start,
       const Eigen::Vector3d& goal_world, const trajectory::Trajectory* flown,
       double flown_t_s);
-  absl::StatusOr<InitialPlan> PlanOnceAlong(
-      const map::OccupancyMap& map, const trajectory::BoundaryState& start,
-      const EgoLocalTarget& target, EgoInitialGuess guess,
-      const trajectory::Trajectory* previous, double previous_t_s);
 
   EgoPlannerConfig config_;
   AstarSearch astar_;
-  std::mt19937_64 rng_;
-
-  bool has_reference_ = false;
-  trajectory::BoundaryState reference_start_;
-  EgoPolynomial reference_;
-  Eigen::Vector3d goal_ = Eigen::Vector3d::Zero();
-  double last_progress_time_s_ = 0.0;
-  EgoLocalTarget local_target_;
-  bool have_new_target_ = false;
-  int continuous_failures_ = 0;
-  std::optional<trajectory::UniformBspline> previous_;
+  Memory memory_;  // everything a plan changes (see Memory)
 };
 
 // An EgoPlanner's Plan for trajectories from states the vehicle is not in

@@ -48,6 +48,15 @@ void ExpectCollisionFree(const map::OccupancyMap& m,
   ASSERT_FALSE(Blocked(m, traj.Position(traj.Duration())));
 }
 
+// The same trajectory: the same duration and positions every 0.05 s.
+void ExpectSameTrajectory(const trajectory::Trajectory& a,
+                          const trajectory::Trajectory& b) {
+  ASSERT_EQ(a.Duration(), b.Duration());
+  for (double t = 0.0; t <= a.Duration(); t += 0.05) {
+    EXPECT_EQ(a.Position(t), b.Position(t)) << t;
+  }
+}
+
 // Starts exactly at `start`, ends exactly at (p, v) of the target, and
 // stays within the per-axis limits with EGO's 5 % tolerance.
 void ExpectFlyable(const InitialPlan& plan, const BoundaryState& start,
@@ -318,10 +327,7 @@ TEST(EgoPlannerTest, PlanAlongTakesItsFirstGuessFromTheFlownTrajectory) {
       reference.PlanOnce(m, later, target, EgoInitialGuess::kPreviousTrajectory,
                          &flown->trajectory, t);
   ASSERT_TRUE(r.ok()) << r.status();
-  ASSERT_EQ(a->trajectory.Duration(), r->trajectory.Duration());
-  for (double s = 0.0; s <= a->trajectory.Duration(); s += 0.05) {
-    EXPECT_EQ(a->trajectory.Position(s), r->trajectory.Position(s)) << s;
-  }
+  ExpectSameTrajectory(a->trajectory, r->trajectory);
   // Plan from the same state follows the last plan instead: another path.
   absl::StatusOr<InitialPlan> o = own.Plan(m, later, goal);
   ASSERT_TRUE(o.ok()) << o.status();
@@ -379,10 +385,7 @@ TEST(EgoPlannerTest, HypotheticalPlansLeaveTheMemoryAsItWas) {
   absl::StatusOr<InitialPlan> b = twin.Plan(m, next, goal);
   ASSERT_TRUE(a.ok()) << a.status();
   ASSERT_TRUE(b.ok()) << b.status();
-  ASSERT_EQ(a->trajectory.Duration(), b->trajectory.Duration());
-  for (double t = 0.0; t <= a->trajectory.Duration(); t += 0.05) {
-    EXPECT_EQ(a->trajectory.Position(t), b->trajectory.Position(t)) << t;
-  }
+  ExpectSameTrajectory(a->trajectory, b->trajectory);
 }
 
 // A wall across the straight line with a gap beside it: the plan goes
@@ -719,10 +722,7 @@ TEST(EgoPlannerTest, RestoredStateContinuesExactly) {
   absl::StatusOr<InitialPlan> b = restored.Plan(m, next, goal);
   ASSERT_TRUE(a.ok()) << a.status();
   ASSERT_TRUE(b.ok()) << b.status();
-  ASSERT_EQ(a->trajectory.Duration(), b->trajectory.Duration());
-  for (double t = 0.0; t <= a->trajectory.Duration(); t += 0.05) {
-    EXPECT_EQ(a->trajectory.Position(t), b->trajectory.Position(t)) << t;
-  }
+  ExpectSameTrajectory(a->trajectory, b->trajectory);
   // A state no planner can be in changes nothing.
   EgoPlannerState bad = original.State();
   bad.rng_state = "not a generator";
