@@ -379,6 +379,9 @@ void PrintDecision(const v1::SwitchDecision& d) {
   if (d.rejected_size() > 0) {
     absl::StrAppend(&line, ", ", d.rejected_size(), " rejected");
   }
+  if (d.untried_candidates() > 0) {
+    absl::StrAppend(&line, ", ", d.untried_candidates(), " untried");
+  }
   if (d.replanned()) absl::StrAppend(&line, ", replanned");
   absl::PrintF("%s\n", line);
 }

@@ -707,6 +707,8 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
     BLINDSPOT_APPLY(a, o, "occlusion", full_w_t, &oc.full_w_t);
     BLINDSPOT_APPLY(a, o, "occlusion", full_w_e, &oc.full_w_e);
     BLINDSPOT_APPLY(a, o, "occlusion", full_w_s, &oc.full_w_s);
+    BLINDSPOT_APPLY(a, o, "occlusion", max_failed_connectors,
+                    &oc.max_failed_connectors);
   }
 
   if (config.has_replan()) {
@@ -836,6 +838,7 @@ v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   o->set_full_w_t(oc.full_w_t);
   o->set_full_w_e(oc.full_w_e);
   o->set_full_w_s(oc.full_w_s);
+  o->set_max_failed_connectors(oc.max_failed_connectors);
 
   v1::ReplanConfig* r = out.mutable_replan();
   r->set_replan_distance_m(c.replan_distance_m);
@@ -1586,6 +1589,7 @@ v1::SwitchDecision ToProto(const session::CandidateDecision& decision) {
       r->set_code(static_cast<int32_t>(status.code()));
       r->set_message(std::string(status.message()));
     }
+    out.set_untried_candidates(d.untried_candidates);
   }
   out.set_replanned(decision.replanned);
   return out;

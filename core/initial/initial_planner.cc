@@ -339,7 +339,7 @@ absl::Status AstarBsplinePlanner::CheckStartCanAvoid(
           CollisionSampleDt(map));
       t_hit >= 0.0) {
     return MakePlanError(
-        PlanError::kOptimizerFailed,
+        PlanError::kStartCannotAvoid,
         absl::StrCat("every trajectory from the start ", Fmt(start.p),
                      " at velocity ", Fmt(start.v),
                      " collides: within max_accel_mps2 it reaches only "

@@ -167,7 +167,7 @@ class AstarBsplinePlanner : public InitialPlanner {
                               const Eigen::Vector3d& start_p,
                               const Eigen::Vector3d& goal_world,
                               InitialPlan* plan) const;
-  // kOptimizerFailed when every trajectory from `start` within the limits
+  // kStartCannotAvoid when every trajectory from `start` within the limits
   // runs into blocked cells within the first knot spans.
   absl::Status CheckStartCanAvoid(const map::OccupancyMap& map,
                                   const trajectory::BoundaryState& start) const;

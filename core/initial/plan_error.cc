@@ -16,7 +16,7 @@ struct ErrorInfo {
   absl::StatusCode code;
 };
 
-constexpr std::array<ErrorInfo, 8> kErrors = {{
+constexpr std::array<ErrorInfo, 9> kErrors = {{
     {PlanError::kInvalidRequest, "INVALID_REQUEST",
      absl::StatusCode::kInvalidArgument},
     {PlanError::kStartInObstacle, "START_IN_OBSTACLE",
@@ -31,6 +31,8 @@ constexpr std::array<ErrorInfo, 8> kErrors = {{
     {PlanError::kOptimizerFailed, "OPTIMIZER_FAILED",
      absl::StatusCode::kAborted},
     {PlanError::kInfeasible, "INFEASIBLE", absl::StatusCode::kOutOfRange},
+    {PlanError::kStartCannotAvoid, "START_CANNOT_AVOID",
+     absl::StatusCode::kAborted},
 }};
 
 const ErrorInfo& Info(PlanError error) {
@@ -43,6 +45,23 @@ const ErrorInfo& Info(PlanError error) {
 }  // namespace
 
 const char* PlanErrorName(PlanError error) { return Info(error).name; }
+
+bool IsStartRejection(PlanError error) {
+  switch (error) {
+    case PlanError::kInvalidRequest:
+    case PlanError::kStartInObstacle:
+    case PlanError::kStartOutsideMap:
+    case PlanError::kStartCannotAvoid:
+      return true;
+    case PlanError::kGoalUnreachable:
+    case PlanError::kNoPath:
+    case PlanError::kSearchLimit:
+    case PlanError::kOptimizerFailed:
+    case PlanError::kInfeasible:
+      return false;
+  }
+  return false;
+}
 
 absl::Status MakePlanError(PlanError error, absl::string_view message) {
   const ErrorInfo& info = Info(error);

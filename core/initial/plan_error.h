@@ -24,10 +24,20 @@ enum class PlanError {
   kNoPath,           // A* exhausted the search volume (NotFound)
   kSearchLimit,      // A* hit max_expansions (ResourceExhausted)
   kOptimizerFailed,  // optimized spline still collides (Aborted)
-  kInfeasible,       // limits cannot be met by re-timing (OutOfRange)
+  // Every trajectory from the start within the acceleration limit runs
+  // into blocked cells (its velocity carries it there): found before any
+  // search or optimization (Aborted).
+  kStartCannotAvoid,
+  kInfeasible,  // limits cannot be met by re-timing (OutOfRange)
 };
 
 const char* PlanErrorName(PlanError error);
+
+// Whether `error` rejects the request itself or its start state (invalid
+// input, a start outside the map, in an obstacle or unable to avoid one):
+// found before the planner searches or optimizes, so it costs next to no
+// compute.
+bool IsStartRejection(PlanError error);
 
 // A status with the canonical code listed above, `message`, and the
 // reason as payload.

@@ -63,6 +63,10 @@ absl::Status ValidateOcclusionConfig(const OcclusionConfig& c) {
     return absl::InvalidArgumentError(absl::StrCat(
         "candidates_horizontal must be >= 1, got ", c.candidates_horizontal));
   }
+  if (c.max_failed_connectors < 1) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "max_failed_connectors must be >= 1, got ", c.max_failed_connectors));
+  }
   if (c.candidates_vertical < 1) {
     return absl::InvalidArgumentError(absl::StrCat(
         "candidates_vertical must be >= 1, got ", c.candidates_vertical));

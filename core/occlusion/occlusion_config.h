@@ -39,6 +39,19 @@ struct OcclusionConfig {
   double half_angle_horizontal_deg = 45.0;  // theta_h *
   double half_angle_vertical_deg = 20.0;    // theta_v *
 
+  // --- Switching (section 5)
+  // ----------------------------------------------------------
+  // A switch tries the candidates' connectors in order of preference; it
+  // stops after this many connectors failed in the planner proper (any
+  // failure but a rejected start, initial::IsStartRejection, which the
+  // planner finds before it searches or optimizes) and falls back to the
+  // initial planner's replan
+  // from the current state. Three is what EGO-Planner spends on one failed
+  // replan (three initial guesses, ego_replan_fsm.cpp 358-372) before it
+  // gives up on it. Bounds a switch's compute (docs/ALGORITHM-NOTES.md,
+  // "Switching order") *.
+  int max_failed_connectors = 3;
+
   // --- Evaluation (section 4)
   // ------------------------------------------------------------
   double evaluation_dt_s = 0.02;  // step between candidate samples *

@@ -5,6 +5,7 @@
 #include <numeric>
 
 #include "absl/strings/str_cat.h"
+#include "core/initial/plan_error.h"
 
 namespace blindspot::occlusion {
 
@@ -122,7 +123,13 @@ SwitchDecision DecideSwitch(const map::OccupancyMap& map,
   });
 
   const trajectory::PiecewiseTrajectory prefix = active.Truncated(set.t_e);
-  for (int k : order) {
+  int failed_plans = 0;
+  for (size_t rank = 0; rank < order.size(); ++rank) {
+    if (failed_plans >= config.max_failed_connectors) {
+      decision.untried_candidates = static_cast<int>(order.size() - rank);
+      break;
+    }
+    const int k = order[rank];
     const Candidate& c = set.candidates[k];
     const bool secondary = c.state == CandidateState::kSecondary;
     // A secondary is flown up to its effective end t_m,ij = t_c,ij - t_q.
@@ -142,6 +149,11 @@ SwitchDecision DecideSwitch(const map::OccupancyMap& map,
     absl::StatusOr<initial::InitialPlan> connector =
         planner.Plan(map, end, p_goal);
     if (!connector.ok()) {
+      // Only a plan that was searched and optimized counts (a rejected
+      // start costs microseconds).
+      const std::optional<initial::PlanError> error =
+          initial::GetPlanError(connector.status());
+      if (!error || !initial::IsStartRejection(*error)) ++failed_plans;
       decision.rejected.push_back({k, connector.status()});
       continue;
     }

@@ -82,6 +82,9 @@ struct SwitchDecision {
   // Candidates tried in score order whose connector could not be planned,
   // with the planner's error.
   std::vector<std::pair<int, absl::Status>> rejected;
+  // kNoCandidate after config.max_failed_connectors connectors failed in
+  // the planner proper: the primaries and secondaries left untried.
+  int untried_candidates = 0;
 };
 
 // The decision of section 5 for a vehicle at local time t_cur on `active`,
@@ -89,7 +92,10 @@ struct SwitchDecision {
 // the current map). `planner` plans the connector from the candidate's end
 // state to p_goal on `map`. Candidates are tried in order of score
 // (primaries first, then secondaries); the first whose connector plans is
-// taken.
+// taken. The search stops after config.max_failed_connectors connectors
+// failed in the planner proper (a rejected start, initial::IsStartRejection,
+// does not count: the planner finds it before any search), so a switch
+// costs at most that many full plans.
 SwitchDecision DecideSwitch(const map::OccupancyMap& map,
                             const trajectory::PiecewiseTrajectory& active,
                             double t_cur, const CandidateSet& set,

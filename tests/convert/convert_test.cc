@@ -223,6 +223,8 @@ const std::vector<Field>& Fields() {
       FIELD("occlusion.full_w_t", occlusion.full_w_t, 0.95),
       FIELD("occlusion.full_w_e", occlusion.full_w_e, 0.65),
       FIELD("occlusion.full_w_s", occlusion.full_w_s, 0.35),
+      FIELD("occlusion.max_failed_connectors", occlusion.max_failed_connectors,
+            2),
       FIELD("replan.replan_distance_m", replan_distance_m, 2.0),
       FIELD("replan.no_replan_goal_distance_m", no_replan_goal_distance_m, 1.0),
       FIELD("replan.emergency_horizon_s", emergency_horizon_s, 0.8),
@@ -459,6 +461,7 @@ TEST(ConfigTest, MaxSpeedSetsPlannerAndOcclusion) {
 TEST(ConfigTest, OutOfRangeValueIsInvalidArgumentNamingTheWirePath) {
   const std::pair<const char*, double> cases[] = {
       {"occlusion.t_m_s", -0.1},
+      {"occlusion.max_failed_connectors", 0},
       {"limits.max_speed_mps", 0.0},
       {"sensor.hfov_deg", -5.0},
       {"replan.goal_tolerance_m", 0.0},

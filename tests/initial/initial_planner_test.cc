@@ -171,7 +171,7 @@ TEST(InitialPlannerTest, GoalInsideObstacleMovesBackAlongTheLine) {
 
 // A start 0.4 m before a block's inflated face, at 4 m/s toward it: within
 // the acceleration limit no spline turns in time, so the planner fails at
-// once with kOptimizerFailed; at rest, or slowly, the same start is fine.
+// once with kStartCannotAvoid; at rest, or slowly, the same start is fine.
 TEST(InitialPlannerTest, StartRunningIntoAnObstacleFailsAtOnce) {
   const AlignedBox3d room(Vector3d(-4, -4, 0), Vector3d(4, 4, 3));
   const AlignedBox3d block(Vector3d(2, -1, 0), Vector3d(3, 1, 3));
@@ -191,7 +191,7 @@ TEST(InitialPlannerTest, StartRunningIntoAnObstacleFailsAtOnce) {
   EXPECT_LE(t_hit, min_duration);
   absl::StatusOr<InitialPlan> plan = planner.Plan(
       m, BoundaryState{p, fast, Vector3d::Zero()}, Vector3d(-2, 2, 1));
-  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kOptimizerFailed)
+  EXPECT_EQ(GetPlanError(plan.status()), PlanError::kStartCannotAvoid)
       << plan.status();
 
   EXPECT_LT(BsplineOptimizer::UnavoidableCollision(

@@ -4,8 +4,11 @@
 
 #include <cmath>
 #include <optional>
+#include <utility>
+#include <vector>
 
 #include "core/initial/initial_planner.h"
+#include "core/initial/plan_error.h"
 #include "tests/initial/test_worlds.h"
 
 namespace blindspot::occlusion {
@@ -231,6 +234,92 @@ TEST(SwitchingTest, CollisionBeforeTheBranchPointIsNoCandidate) {
       EXPECT_EQ(d.kind, SwitchKind::kSwitch);
       EXPECT_FALSE(d.collision_before_branch);
     }
+  }
+}
+
+// A connector planner whose first calls fail as scripted (then it plans
+// with the guided planner), counting its calls.
+class ScriptedPlanner : public initial::InitialPlanner {
+ public:
+  explicit ScriptedPlanner(std::vector<initial::PlanError> failures)
+      : failures_(std::move(failures)) {}
+  absl::StatusOr<initial::InitialPlan> Plan(
+      const map::OccupancyMap& map, const BoundaryState& start,
+      const Vector3d& goal_world) override {
+    const size_t call = calls_++;
+    if (call < failures_.size()) {
+      return initial::MakePlanError(failures_[call], "scripted");
+    }
+    return real_.Plan(map, start, goal_world);
+  }
+  int calls() const { return static_cast<int>(calls_); }
+
+ private:
+  std::vector<initial::PlanError> failures_;
+  size_t calls_ = 0;
+  initial::AstarBsplinePlanner real_{initial::InitialPlannerConfig{}};
+};
+
+// A switch plans at most max_failed_connectors connectors that fail in the
+// planner proper, then gives up (the session replans); rejected starts
+// (found before any search) do not count.
+TEST(SwitchingTest, FailedConnectorsAreBoundedByMaxFailedConnectors) {
+  using initial::PlanError;
+  Fixture f;
+  f.map.SetRegion(AlignedBox3d(Vector3d(4, -1.5, 0), Vector3d(4.3, 1.5, 3)),
+                  map::CellState::kOccupied);
+  const double t_e = 0.6;
+  CandidateSet set = f.MakeSet(t_e);
+  // Five primaries to one clear end, tried in score order 0, 1, .., 4.
+  for (int k = 0; k < 5; ++k) {
+    set.candidates.push_back(
+        f.MakeCandidate(t_e, Vector3d(1.5, -1.0, 0), Vector3d(1, -1, 0),
+                        CandidateState::kPrimary, 1.0 - 0.1 * k));
+  }
+  ASSERT_EQ(f.config.max_failed_connectors, 3);
+  {
+    // Every connector fails: three are planned, two left untried.
+    ScriptedPlanner planner(std::vector<PlanError>(5, PlanError::kNoPath));
+    SwitchDecision d =
+        DecideSwitch(f.map, f.active, 0.1, set, kGoal, planner, f.config);
+    EXPECT_EQ(d.kind, SwitchKind::kNoCandidate);
+    EXPECT_EQ(planner.calls(), 3);
+    ASSERT_EQ(d.rejected.size(), 3u);
+    EXPECT_EQ(d.rejected[2].first, 2);
+    EXPECT_EQ(d.untried_candidates, 2);
+  }
+  {
+    // Two failures leave the budget one: the third connector is taken.
+    ScriptedPlanner planner(
+        {PlanError::kOptimizerFailed, PlanError::kInfeasible});
+    SwitchDecision d =
+        DecideSwitch(f.map, f.active, 0.1, set, kGoal, planner, f.config);
+    ASSERT_EQ(d.kind, SwitchKind::kSwitch);
+    EXPECT_EQ(d.candidate_index, 2);
+    EXPECT_EQ(d.untried_candidates, 0);
+  }
+  {
+    // Rejected starts are not counted: the fifth candidate's connector is
+    // planned after four of them.
+    ScriptedPlanner planner(
+        {PlanError::kStartCannotAvoid, PlanError::kStartOutsideMap,
+         PlanError::kStartInObstacle, PlanError::kStartCannotAvoid});
+    SwitchDecision d =
+        DecideSwitch(f.map, f.active, 0.1, set, kGoal, planner, f.config);
+    ASSERT_EQ(d.kind, SwitchKind::kSwitch);
+    EXPECT_EQ(d.candidate_index, 4);
+    EXPECT_EQ(planner.calls(), 5);
+  }
+  {
+    // A budget of one.
+    OcclusionConfig one = f.config;
+    one.max_failed_connectors = 1;
+    ScriptedPlanner planner({PlanError::kOptimizerFailed});
+    SwitchDecision d =
+        DecideSwitch(f.map, f.active, 0.1, set, kGoal, planner, one);
+    EXPECT_EQ(d.kind, SwitchKind::kNoCandidate);
+    EXPECT_EQ(planner.calls(), 1);
+    EXPECT_EQ(d.untried_candidates, 4);
   }
 }
 
