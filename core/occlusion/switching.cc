@@ -80,7 +80,7 @@ SwitchDecision DecideSwitch(const map::OccupancyMap& map,
                             double t_cur, const CandidateSet& set,
                             const Vector3d& p_goal,
                             initial::InitialPlanner& planner,
-                            const OcclusionConfig& config) {
+                            const OcclusionConfig& config, double check_end) {
   SwitchDecision decision;
   if (t_cur >= set.t_e) {
     // Section 5: the vehicle reached p_e. Whatever the map says now, the
@@ -92,7 +92,7 @@ SwitchDecision DecideSwitch(const map::OccupancyMap& map,
   }
   decision.collision_time =
       FirstCollisionAhead(map, active, t_cur, config.evaluation_dt_s);
-  if (!decision.collision_time) {
+  if (!decision.collision_time || *decision.collision_time > check_end) {
     decision.kind = SwitchKind::kKeep;
     return decision;
   }

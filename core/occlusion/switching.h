@@ -17,6 +17,7 @@
 #define BLINDSPOT_CORE_OCCLUSION_SWITCHING_H_
 
 #include <Eigen/Core>
+#include <limits>
 #include <optional>
 #include <vector>
 
@@ -51,7 +52,8 @@ std::optional<double> FirstCollisionAhead(
     InflatedStart inflated_start = InflatedStart::kMayLeave);
 
 enum class SwitchKind {
-  kKeep = 0,         // no collision ahead before t_e: keep flying T
+  kKeep = 0,         // no collision ahead (or only beyond check_end): keep
+                     // flying T
   kSwitch = 1,       // T collides: switched to a candidate + connector
   kDiscard = 2,      // the vehicle passed t_e with no collision: candidates
                      // are discarded, T is kept
@@ -95,13 +97,17 @@ struct SwitchDecision {
 // taken. The search stops after config.max_failed_connectors connectors
 // failed in the planner proper (a rejected start, initial::IsStartRejection,
 // does not count: the planner finds it before any search), so a switch
-// costs at most that many full plans.
-SwitchDecision DecideSwitch(const map::OccupancyMap& map,
-                            const trajectory::PiecewiseTrajectory& active,
-                            double t_cur, const CandidateSet& set,
-                            const Eigen::Vector3d& p_goal,
-                            initial::InitialPlanner& planner,
-                            const OcclusionConfig& config);
+// costs at most that many full plans. A collision after local time
+// check_end is not acted on (kKeep, collision_time set): on the ego initial
+// planner check_end is the end of EGO's collision check window, so the
+// framework switches only on what EGO itself would replan for
+// (docs/ALGORITHM-NOTES.md, "On EGO a switch waits for EGO's collision
+// check").
+SwitchDecision DecideSwitch(
+    const map::OccupancyMap& map, const trajectory::PiecewiseTrajectory& active,
+    double t_cur, const CandidateSet& set, const Eigen::Vector3d& p_goal,
+    initial::InitialPlanner& planner, const OcclusionConfig& config,
+    double check_end = std::numeric_limits<double>::infinity());
 
 }  // namespace blindspot::occlusion
 

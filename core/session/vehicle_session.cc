@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -694,9 +695,16 @@ CandidateDecision VehicleSession::Decide(const VehicleState& state,
   initial::HypotheticalEgoPlanner hypothetical_ego(ego_planner_);
   initial::InitialPlanner& connector_planner =
       ego_planner_ != nullptr ? hypothetical_ego : *planner_;
-  occlusion::SwitchDecision d =
-      occlusion::DecideSwitch(map_, active_->trajectory, t_cur, *candidates_,
-                              *goal_, connector_planner, config_.occlusion);
+  // On EGO a collision beyond what its check covers does not switch: EGO
+  // alone flies on there and its periodic replan replaces the trajectory,
+  // and the candidates with it (docs/ALGORITHM-NOTES.md, "On EGO a switch
+  // waits for EGO's collision check"). The guided cycle checks the whole.
+  const double check_end = ego_planner_ != nullptr
+                               ? EgoCheckEnd(t_cur)
+                               : std::numeric_limits<double>::infinity();
+  occlusion::SwitchDecision d = occlusion::DecideSwitch(
+      map_, active_->trajectory, t_cur, *candidates_, *goal_, connector_planner,
+      config_.occlusion, check_end);
   out.kind = d.kind;
   switch (d.kind) {
     case occlusion::SwitchKind::kKeep:
@@ -844,6 +852,12 @@ void VehicleSession::EgoEmergencyHold(const VehicleState& state,
             /*emergency_hold=*/true);
 }
 
+double VehicleSession::EgoCheckEnd(double t_cur) const {
+  const double duration = active_->trajectory.Duration();
+  const double t_part = config_.ego.collision_check_fraction * duration;
+  return t_cur < t_part ? t_part : duration;
+}
+
 void VehicleSession::EgoCycle(const VehicleState& state,
                               std::vector<DecisionRecord>* log) {
   const EgoFsmConfig& fsm = config_.ego;
@@ -865,8 +879,7 @@ void VehicleSession::EgoCycle(const VehicleState& state,
       state.stamp_s - *last_collision_check_stamp_s_ >=
           fsm.collision_check_period_s - 1e-9) {
     last_collision_check_stamp_s_ = state.stamp_s;
-    const double t_part = fsm.collision_check_fraction * duration;
-    const double t_end = t_cur < t_part ? t_part : duration;
+    const double t_end = EgoCheckEnd(t_cur);
     const std::optional<double> hit = occlusion::FirstCollisionAhead(
         map_, active_->trajectory, t_cur, config_.occlusion.evaluation_dt_s,
         occlusion::InflatedStart::kCollides);

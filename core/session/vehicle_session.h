@@ -26,7 +26,9 @@
 // EGO-Planner's FSM instead (EgoFsmConfig, EgoCycle): the collision check
 // covers the first 2/3 of the trajectory at 20 Hz, a failed replan keeps
 // the old trajectory and retries every cycle, and with the collision less
-// than 1 s ahead the vehicle holds its position until it has stopped.
+// than 1 s ahead the vehicle holds its position until it has stopped; the
+// framework switches only for a collision within that first 2/3 (the whole
+// once past it), as EGO replans only for one there.
 //
 // Usage:
 //   auto session = VehicleSession::Create(SessionConfig{});
@@ -433,6 +435,9 @@ class VehicleSession {
   // EGO's cycle (EgoFsmConfig) after the framework's decision.
   void EgoCycle(const VehicleState& state,
                 std::vector<DecisionRecord>* step_log);
+  // The end (local time) of the part of the active trajectory EGO's
+  // collision check covers at local time t_cur (FSM:386-392).
+  double EgoCheckEnd(double t_cur) const;
   // The planner for config_ (planner_, ego_planner_).
   void MakePlanner();
   // The initial planner's plan from `start` to `goal`. With the guided

@@ -418,6 +418,66 @@ TEST(VehicleSessionTest, ConnectorsLeaveEgosMemoryAsItWas) {
       << replan;
 }
 
+// On the ego initial planner the framework switches only for a collision
+// EGO's own collision check would act on: one on the active trajectory
+// within [t_cur, 2/3 of its duration] (to its end once past 2/3;
+// ego_replan_fsm.cpp checkCollisionCallback, FSM:386-392). A collision
+// beyond that is kept, as EGO alone flies on there (its periodic replan
+// replaces the trajectory and the candidates with it); one inside it
+// switches (docs/ALGORITHM-NOTES.md, "On EGO a switch waits for EGO's
+// collision check").
+TEST(VehicleSessionTest, OnEgoOnlyACollisionWithinEgosCheckSwitches) {
+  SessionConfig config = WallWorldConfig(PlannerMode::kFramework);
+  config.initial_planner = InitialPlannerKind::kEgo;
+  // EGO's launch limits (as in ConnectorsLeaveEgosMemoryAsItWas).
+  config.planner.max_speed_mps = config.occlusion.max_speed_mps = 2.0;
+  config.planner.max_accel_mps2 = config.occlusion.max_accel_mps2 = 3.0;
+  constexpr double kCheckFraction = 2.0 / 3.0;  // FSM:386-392
+  ASSERT_EQ(config.ego.collision_check_fraction, kCheckFraction);
+  // A cube on the active trajectory at the fraction `at` of its duration;
+  // the decision at half way to p_e (kDiscard if the setup failed).
+  const auto decide = [&](double at, double* collision, double* check_end) {
+    constexpr occlusion::SwitchKind kFailed = occlusion::SwitchKind::kDiscard;
+    auto created = VehicleSession::Create(config);
+    EXPECT_TRUE(created.ok()) << created.status();
+    if (!created.ok()) return kFailed;
+    VehicleSession& session = **created;
+    SeedWallWorld(&session);
+    EXPECT_TRUE(
+        session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+    EXPECT_TRUE(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
+    EXPECT_TRUE(session.candidates().has_value());
+    if (!session.candidates()) return kFailed;
+    const trajectory::PiecewiseTrajectory old = *session.active_trajectory();
+    const double t_e = session.candidates()->t_e;
+    const double stamp = 0.5 * t_e;
+    *check_end = kCheckFraction * old.Duration();
+    EXPECT_LT(stamp, *check_end);
+    const Vector3d p = old.Position(at * old.Duration());
+    session.mutable_map().SetRegion(
+        AlignedBox3d(p - Vector3d::Constant(0.1), p + Vector3d::Constant(0.1)),
+        map::CellState::kOccupied);
+    const uint64_t id = session.active_id();
+    absl::StatusOr<CandidateDecision> d =
+        session.GetBestCandidate(On(old, stamp, stamp));
+    EXPECT_TRUE(d.ok()) << d.status();
+    if (!d.ok() || !d->decision) return kFailed;
+    *collision = d->decision->collision_time.value_or(-1.0);
+    EXPECT_GT(*collision, t_e);  // beyond the branch: a candidate could
+    EXPECT_EQ(session.active_id() != id,
+              d->kind == occlusion::SwitchKind::kSwitch);
+    return d->kind;
+  };
+  double collision = 0.0, check_end = 0.0;
+  // Beyond the checked part: kept, the trajectory flown on.
+  EXPECT_EQ(decide(0.85, &collision, &check_end), occlusion::SwitchKind::kKeep);
+  EXPECT_GT(collision, check_end);
+  // Within it: switched.
+  EXPECT_EQ(decide(0.55, &collision, &check_end),
+            occlusion::SwitchKind::kSwitch);
+  EXPECT_LT(collision, check_end);
+}
+
 // A live candidate set does not hold back the replanning cycle: once the
 // vehicle has flown replan_distance_m along the trajectory the session
 // replans though the set is live and p_e not yet reached, and the set goes
