@@ -712,14 +712,16 @@ CandidateDecision VehicleSession::Decide(const VehicleState& state,
     case occlusion::SwitchKind::kSwitch: {
       const occlusion::Candidate& c =
           candidates_->candidates[d.candidate_index];
-      Record(
-          state.stamp_s, DecisionKind::kSwitch,
-          absl::StrFormat("collision at t=%.2f s ahead; candidate %d (%s, "
-                          "F=%.3f) flown %.2f s, then a connector to %s",
-                          d.collision_time.value_or(0.0), d.candidate_index,
-                          d.secondary ? "secondary" : "primary", c.score.total,
-                          d.candidate_flown_s, Fmt(d.connector->local_goal)),
-          log);
+      Record(state.stamp_s, DecisionKind::kSwitch,
+             absl::StrFormat(
+                 "collision at t=%.2f s on the trajectory (%.2f s "
+                 "ahead); candidate %d (%s, F=%.3f) flown %.2f s, "
+                 "then a connector to %s",
+                 d.collision_time.value_or(0.0),
+                 d.collision_time.value_or(t_cur) - t_cur, d.candidate_index,
+                 d.secondary ? "secondary" : "primary", c.score.total,
+                 d.candidate_flown_s, Fmt(d.connector->local_goal)),
+             log);
       ++counters_.switches;
       ++counters_.plans;
       // Same time axis: the switched trajectory keeps T[0, t_e] as prefix.
