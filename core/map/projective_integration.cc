@@ -152,13 +152,25 @@ class DepthMinTable {
   // the image) sees beyond `near` (depth > near, no return counting as
   // +inf): the minimum over the box, exactly, read as overlapping squares
   // of the level whose edge is the largest power of two not above the
-  // box's shorter side, stopping at the first square that does not.
+  // box's shorter side: the four corners' squares when two a side cover
+  // it, else row by row, stopping at the first square that does not.
   bool AllBeyond(int u0, int u1, int v0, int v1, float near) const {
     const int side = std::min(u1 - u0, v1 - v0) + 1;
     int level = 31 - __builtin_clz(static_cast<unsigned>(side));
     if (level >= levels_) level = levels_ - 1;
     const int s = 1 << level;
     const float* texels = data_.data() + plane_ * level;
+    if (std::max(u1 - u0, v1 - v0) < 2 * s) {
+      // Two squares a side cover the box (the usual case: a cell's
+      // footprint is nearly square): the four corners' squares, read
+      // without branches (the loop's early exit mispredicts).
+      const float* row0 = texels + int64_t{v0} * width_;
+      const float* row1 = texels + int64_t{v1 - s + 1} * width_;
+      const int ub = u1 - s + 1;
+      const float m =
+          std::min(std::min(row0[u0], row0[ub]), std::min(row1[u0], row1[ub]));
+      return near < m;
+    }
     // Squares starting at v0, v0 + s, ... and the last at v1 - s + 1.
     for (int v = v0;; v += s) {
       const int vv = std::min(v, v1 - s + 1);
