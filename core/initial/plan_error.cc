@@ -14,25 +14,27 @@ struct ErrorInfo {
   PlanError error;
   const char* name;
   absl::StatusCode code;
+  bool start_rejection;  // IsStartRejection
 };
 
 constexpr std::array<ErrorInfo, 9> kErrors = {{
     {PlanError::kInvalidRequest, "INVALID_REQUEST",
-     absl::StatusCode::kInvalidArgument},
+     absl::StatusCode::kInvalidArgument, true},
     {PlanError::kStartInObstacle, "START_IN_OBSTACLE",
-     absl::StatusCode::kFailedPrecondition},
+     absl::StatusCode::kFailedPrecondition, true},
     {PlanError::kStartOutsideMap, "START_OUTSIDE_MAP",
-     absl::StatusCode::kOutOfRange},
+     absl::StatusCode::kOutOfRange, true},
     {PlanError::kGoalUnreachable, "GOAL_UNREACHABLE",
-     absl::StatusCode::kNotFound},
-    {PlanError::kNoPath, "NO_PATH", absl::StatusCode::kNotFound},
+     absl::StatusCode::kNotFound, false},
+    {PlanError::kNoPath, "NO_PATH", absl::StatusCode::kNotFound, false},
     {PlanError::kSearchLimit, "SEARCH_LIMIT",
-     absl::StatusCode::kResourceExhausted},
+     absl::StatusCode::kResourceExhausted, false},
     {PlanError::kOptimizerFailed, "OPTIMIZER_FAILED",
-     absl::StatusCode::kAborted},
-    {PlanError::kInfeasible, "INFEASIBLE", absl::StatusCode::kOutOfRange},
+     absl::StatusCode::kAborted, false},
+    {PlanError::kInfeasible, "INFEASIBLE", absl::StatusCode::kOutOfRange,
+     false},
     {PlanError::kStartCannotAvoid, "START_CANNOT_AVOID",
-     absl::StatusCode::kAborted},
+     absl::StatusCode::kAborted, true},
 }};
 
 const ErrorInfo& Info(PlanError error) {
@@ -46,22 +48,7 @@ const ErrorInfo& Info(PlanError error) {
 
 const char* PlanErrorName(PlanError error) { return Info(error).name; }
 
-bool IsStartRejection(PlanError error) {
-  switch (error) {
-    case PlanError::kInvalidRequest:
-    case PlanError::kStartInObstacle:
-    case PlanError::kStartOutsideMap:
-    case PlanError::kStartCannotAvoid:
-      return true;
-    case PlanError::kGoalUnreachable:
-    case PlanError::kNoPath:
-    case PlanError::kSearchLimit:
-    case PlanError::kOptimizerFailed:
-    case PlanError::kInfeasible:
-      return false;
-  }
-  return false;
-}
+bool IsStartRejection(PlanError error) { return Info(error).start_rejection; }
 
 absl::Status MakePlanError(PlanError error, absl::string_view message) {
   const ErrorInfo& info = Info(error);

@@ -45,11 +45,10 @@ struct OcclusionConfig {
   // stops after this many connectors failed in the planner proper (any
   // failure but a rejected start, initial::IsStartRejection, which the
   // planner finds before it searches or optimizes) and falls back to the
-  // initial planner's replan
-  // from the current state. Three is what EGO-Planner spends on one failed
-  // replan (three initial guesses, ego_replan_fsm.cpp 358-372) before it
-  // gives up on it. Bounds a switch's compute (docs/ALGORITHM-NOTES.md,
-  // "Switching order") *.
+  // initial planner's replan from the current state. Three is what
+  // EGO-Planner spends on one failed replan (three initial guesses,
+  // ego_replan_fsm.cpp 358-372) before it gives up on it. Bounds a switch's
+  // compute (docs/ALGORITHM-NOTES.md, "Switching order") *.
   int max_failed_connectors = 3;
 
   // --- Evaluation (section 4)
