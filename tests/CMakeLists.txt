@@ -49,6 +49,7 @@ blindspot_add_test(session_test
 
 blindspot_add_test(sim_test
   SOURCES sim/world_test.cc sim/depth_camera_test.cc sim/svg_plot_test.cc
+          sim/map_truth_test.cc
           sim/vehicle_model_test.cc
   LIBS blindspot_sim)
 

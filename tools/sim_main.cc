@@ -77,6 +77,10 @@ ABSL_FLAG(std::string, initial_planner, "guided",
 ABSL_FLAG(bool, ideal, false,
           "fly the IDEAL loop (no sensing or planning delay, the vehicle "
           "exactly on its reference) whatever the scenario's `loop` says");
+ABSL_FLAG(bool, known_world, false,
+          "seed the planner's map with the world's truth before each trial: "
+          "nothing is hidden, the bound of what foresight of the occluded "
+          "space could give (in-process only, not with --server)");
 ABSL_FLAG(std::string, plan_latency, "fixed",
           "fixed: each plan takes effect the scenario's plan_latency_s after "
           "it was asked for (repeatable); measured: after the cycle's "
@@ -148,6 +152,11 @@ int Run() {
   const std::string path = absl::GetFlag(FLAGS_scenario);
   if (path.empty()) return Fail(2, "--scenario is required");
   const std::string server = absl::GetFlag(FLAGS_server);
+  if (!server.empty() && absl::GetFlag(FLAGS_known_world)) {
+    return Fail(2,
+                "--known_world seeds the in-process planner's map; it does "
+                "not apply with --server");
+  }
 #if BLINDSPOT_HAVE_SIM_REMOTE
   std::unique_ptr<blindspot::Client> client;
   if (server.empty() && (!absl::GetFlag(FLAGS_tls_ca).empty() ||
@@ -228,6 +237,7 @@ int Run() {
   options.replan_rate_hz = absl::GetFlag(FLAGS_replan_rate_hz);
   options.safety_margin_m = absl::GetFlag(FLAGS_safety_margin_m);
   options.ideal_loop = absl::GetFlag(FLAGS_ideal);
+  options.known_world = absl::GetFlag(FLAGS_known_world);
   options.last_decisions = absl::GetFlag(FLAGS_decisions);
   if (const std::string d = absl::GetFlag(FLAGS_depth_integration);
       !d.empty()) {

@@ -135,6 +135,7 @@ v1::LoopSettings LoopSettingsFor(const v1::Scenario& s,
   out.set_depth_noise_std(s.sensor().depth_noise_std());
   out.set_depth_noise_quadratic(s.sensor().depth_noise_quadratic());
   if (!ideal) *out.mutable_dynamics() = s.dynamics();
+  out.set_known_world(options.known_world);
   return out;
 }
 
@@ -209,6 +210,9 @@ absl::StatusOr<TrialResult> FlyCreated(const v1::Scenario& scenario,
   TrialResult result;
   TrialMetrics& m = result.metrics;
   m.seed = seed;
+  if (options.known_world) {
+    if (absl::Status s = backend.SeedKnownWorld(world); !s.ok()) return s;
+  }
   std::mt19937_64 rng(static_cast<uint64_t>(seed));
   const LoopParams lp = ResolveLoop(scenario, options);
 

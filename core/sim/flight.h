@@ -61,6 +61,11 @@ struct FlightOptions {
   bool record_trace = true;
   // Fly the IDEAL loop whatever the scenario says (--ideal).
   bool ideal_loop = false;
+  // Seed the planner's map with the world's truth before the flight
+  // (--known_world; SeedMapWithWorld): nothing is hidden, so the flight is
+  // the bound of what foresight of the hidden space could give the planner.
+  // The frames are fused as usual. In-process planner only.
+  bool known_world = false;
   // REALISTIC loop: each plan takes effect after the cycle's measured
   // compute time (at least the scenario's plan_latency_s, which the
   // request's predicted state is for) instead of after plan_latency_s

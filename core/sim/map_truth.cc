@@ -79,4 +79,32 @@ MapTruth CompareMapWithWorld(map::OccupancyMap* map, const World& world) {
   return out;
 }
 
+void SeedMapWithWorld(const World& world, map::OccupancyMap* map) {
+  const Eigen::AlignedBox3d& map_bounds = map->config().bounds_m;
+  const Eigen::AlignedBox3d region =
+      map_bounds.isEmpty() ? world.bounds()
+                           : world.bounds().intersection(map_bounds);
+  if (region.isEmpty()) return;
+  map->SetRegion(region, map::CellState::kFree);
+  // A cell [c - r/2, c + r/2] overlaps an obstacle with positive volume
+  // when its centre lies strictly within r/2 of the obstacle along every
+  // axis. SetRegion takes the centres in a closed box with a rounding
+  // tolerance of 1e-6 cells, hence a shrink well above it (1e-4 cells).
+  const double grow = (0.5 - 1e-4) * map->resolution();
+  auto occupy = [&](const Eigen::AlignedBox3d& obstacle) {
+    const Eigen::AlignedBox3d grown(
+        obstacle.min() - Eigen::Vector3d::Constant(grow),
+        obstacle.max() + Eigen::Vector3d::Constant(grow));
+    map->SetRegion(grown.intersection(region), map::CellState::kOccupied);
+  };
+  for (const Eigen::AlignedBox3d& box : world.boxes()) occupy(box);
+  // VoxelBoxes selects by centre: a margin keeps the voxels that straddle
+  // the region's faces.
+  const Eigen::AlignedBox3d search(region.min() - Eigen::Vector3d::Ones(),
+                                   region.max() + Eigen::Vector3d::Ones());
+  for (const Eigen::AlignedBox3d& voxel : world.VoxelBoxes(search)) {
+    occupy(voxel);
+  }
+}
+
 }  // namespace blindspot::sim

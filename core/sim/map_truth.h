@@ -53,6 +53,15 @@ struct MapTruth {
 // Compares `map` (synced first, hence non-const) with `world`.
 MapTruth CompareMapWithWorld(map::OccupancyMap* map, const World& world);
 
+// Writes the world's truth into `map` (the simulator's --known_world): every
+// cell inside both the world's and the map's bounds becomes FREE, then every
+// cell whose cube overlaps an obstacle (a box or a ground-truth voxel) with
+// positive volume becomes OCCUPIED, both at the clamped log-odds
+// (OccupancyMap::SetRegion). Cells outside the world's bounds stay as they
+// are. Cost: one SetRegion over the bounds plus one per obstacle box and per
+// occupied voxel.
+void SeedMapWithWorld(const World& world, map::OccupancyMap* map);
+
 }  // namespace blindspot::sim
 
 #endif  // BLINDSPOT_CORE_SIM_MAP_TRUTH_H_

@@ -2,6 +2,12 @@
 
 namespace blindspot::sim {
 
+absl::Status PlannerBackend::SeedKnownWorld(const World&) {
+  return absl::UnimplementedError(
+      "known_world: this planner backend cannot seed its map with the world "
+      "(only the in-process planner can; fly without --server)");
+}
+
 MapSlice SliceOf(const map::OccupancyMap& m, const Eigen::AlignedBox3d& bounds,
                  double z_m) {
   MapSlice slice;

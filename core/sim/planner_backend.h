@@ -40,6 +40,7 @@
 #include "core/occlusion/candidates.h"
 #include "core/session/vehicle_session.h"
 #include "core/sim/trial.h"
+#include "core/sim/world.h"
 #include "core/trajectory/piecewise_trajectory.h"
 
 namespace blindspot::sim {
@@ -104,6 +105,11 @@ class PlannerBackend {
   // The horizontal slice at height z_m of the known map over the map's
   // bounds (SliceOf).
   virtual absl::StatusOr<MapSlice> KnownMapSlice(double z_m) = 0;
+
+  // Writes the world's truth into the vehicle's map (SeedMapWithWorld,
+  // core/sim/map_truth.h) before the flight: the --known_world bound. Only
+  // an in-process map can be seeded; this default says so (Unimplemented).
+  virtual absl::Status SeedKnownWorld(const World& world);
 
   // Releases the vehicle (the remote one is deleted). Called once, last;
   // the backend is unusable afterwards.

@@ -4,6 +4,7 @@
 #include <utility>
 
 #include "core/map/pose_wire.h"
+#include "core/sim/map_truth.h"
 
 namespace blindspot::sim {
 
@@ -94,6 +95,12 @@ SessionBackend::LastDecisions(int max_count) {
 absl::StatusOr<MapSlice> SessionBackend::KnownMapSlice(double z_m) {
   if (absl::Status s = CheckCreated(); !s.ok()) return s;
   return SliceOf(session_->map(), session_->map().config().bounds_m, z_m);
+}
+
+absl::Status SessionBackend::SeedKnownWorld(const World& world) {
+  if (absl::Status s = CheckCreated(); !s.ok()) return s;
+  SeedMapWithWorld(world, &session_->mutable_map());
+  return absl::OkStatus();
 }
 
 absl::Status SessionBackend::Close() {

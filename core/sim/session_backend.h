@@ -43,6 +43,7 @@ class SessionBackend : public PlannerBackend {
   absl::StatusOr<std::vector<session::DecisionRecord>> LastDecisions(
       int max_count) override;
   absl::StatusOr<MapSlice> KnownMapSlice(double z_m) override;
+  absl::Status SeedKnownWorld(const World& world) override;
   absl::Status Close() override;
 
   // The session (null before Create and after Close), for tests.

@@ -4,6 +4,7 @@
 // asked for and the planner is busy until then, the state a plan is asked
 // from is predicted for that instant, the IDEAL loop has neither delay, and
 // collisions are judged on the flown path, not on the reference.
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -18,6 +19,7 @@ namespace blindspot::sim {
 namespace {
 
 using Eigen::Vector3d;
+using ::testing::HasSubstr;
 constexpr double kDt = 0.01;
 
 // p(t) = p0 + v t + a t^2 / 2 over duration_s.
@@ -292,6 +294,23 @@ TEST(FlightLoopTest, LoopSettingsReportTheEffectiveValues) {
   EXPECT_EQ(ideal.sensor_latency_s(), 0.0);
   EXPECT_EQ(ideal.plan_latency_s(), 0.0);
   EXPECT_FALSE(ideal.has_dynamics());
+  EXPECT_FALSE(ideal.known_world());
+  o.known_world = true;
+  EXPECT_TRUE(LoopSettingsFor(s, o).known_world());
+}
+
+// Only a backend that can seed its map flies --known_world; the others say
+// so before the flight instead of flying with a map that is not seeded.
+TEST(FlightLoopTest, KnownWorldOnABackendThatCannotSeedIsUnimplemented) {
+  const v1::Scenario s = OpenScenario();
+  const Vector3d start = ToEigen(s.start());
+  ScriptedBackend backend(Hold(start), -1, Hold(start));
+  FlightOptions o = Options(30.0);
+  o.known_world = true;
+  absl::StatusOr<TrialResult> r = FlyTrial(s, OpenWorld(s), o, 1, backend);
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kUnimplemented);
+  EXPECT_THAT(r.status().message(), HasSubstr("known_world"));
 }
 
 // The planner's bounds keep the inflation radius (vehicle radius + safety

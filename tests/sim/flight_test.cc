@@ -164,6 +164,29 @@ TEST(FlightTest, FrameworkSurvivesTheAmbush) {
   }
 }
 
+// --known_world: with the world's truth in the map before the flight nothing
+// is hidden, so the framework never classifies an occlusion; without it the
+// same trial does (full_b's wall hides what lies behind it).
+TEST(FlightTest, WithTheWorldKnownNoOcclusionIsClassified) {
+  Loaded l = Load("full/b.json");
+  ASSERT_NE(l.world, nullptr);
+  FlightOptions o;
+  o.mode = PlannerMode::kFramework;
+  o.record_trace = false;
+  o.initial_planner = session::InitialPlannerKind::kGuided;
+  auto hidden = FlyTrial(l.scenario, *l.world, o, 1);
+  ASSERT_TRUE(hidden.ok()) << hidden.status();
+  EXPECT_GT(
+      hidden->metrics.partial_occlusions + hidden->metrics.full_occlusions, 0);
+  o.known_world = true;
+  auto known = FlyTrial(l.scenario, *l.world, o, 1);
+  ASSERT_TRUE(known.ok()) << known.status();
+  EXPECT_EQ(known->metrics.outcome, Outcome::kSuccess) << known->metrics.detail;
+  EXPECT_EQ(known->metrics.partial_occlusions, 0);
+  EXPECT_EQ(known->metrics.full_occlusions, 0);
+  EXPECT_EQ(known->metrics.switches, 0);
+}
+
 // The real-map routes (data/maps/fr_079.bt): a missing map fails
 // loudly (World::FromScenario returns NotFound naming the file).
 TEST(FlightTest, FrameworkFliesTheRealCorridorRoutes) {
