@@ -147,6 +147,55 @@ PAPER_SPEEDS = {3: (10, 24.97, 28.63, 14.39, 16.74),
                 5: (8, 27.04, 31.72, 9.54, 13.19)}
 
 
+def known_table(directory, reports):
+    """optimistic (guided) with --known_world beside the main run."""
+    known = {r["scenario"]: r for r in load_flat(os.path.join(directory,
+                                                              "known"))}
+    if not known:
+        return
+    print("## With the world known: what foresight of the hidden space "
+          "could give\n")
+    print("`optimistic` (guided) with `--known_world`: the map holds the "
+          "world's truth before the flight (docs/SCENARIOS.md), so nothing "
+          "is hidden and no occlusion is ever classified. An occlusion layer "
+          "can gain flight time only by foreseeing what the walls hide, so "
+          "this flight is what full foresight gives the guided initial "
+          "planner. It is not a strict lower bound: where the hidden world "
+          "lets the planner take a way that the whole known world does not "
+          "suggest, the flight with the world hidden is the faster. "
+          "`share of the gain` is (optimistic - framework) / (optimistic - "
+          "known) when the known world flies faster: 1 would be full "
+          "foresight, 0 no gain, negative a loss. Seeds 1-10.\n")
+    print("| scenario | known world | known AFT | optimistic AFT | framework "
+          "AFT | known / optimistic | framework / optimistic | share of the "
+          "gain |")
+    print("|---|---|---|---|---|---|---|---|")
+    for scenario in sorted(known):
+        r = known[scenario]
+        by_run = reports.get(scenario, {})
+        fw = by_run.get(("framework", "guided"))
+        op = by_run.get(("optimistic", "guided"))
+        ks, kt = successes(r)
+        k = aft_of(r)
+        f = aft_of(fw[0]) if fw else None
+        o = aft_of(op[0]) if op else None
+        share = (o - f) / (o - k) if k and f and o and o > k else None
+        print(f"| {scenario} | {ks}/{kt} | {fmt(k)} | {fmt(o)} | {fmt(f)} "
+              f"| {fmt(k / o if k and o else None)} "
+              f"| {fmt(f / o if f and o else None)} | {fmt(share)} |")
+    failures = {}
+    for scenario, r in sorted(known.items()):
+        for t in r["trials"]:
+            if t["outcome"] != "SUCCESS":
+                key = (scenario, t["outcome"], t.get("detail", ""))
+                failures[key] = failures.get(key, 0) + 1
+    if failures:
+        print("\nTrials that failed with the world known:\n")
+        for (scenario, outcome, detail), n in sorted(failures.items()):
+            print(f"- {scenario}: {n} {outcome} ({detail})")
+    print()
+
+
 def weight_tables(directory):
     d = os.path.join(directory, "weights")
     if not os.path.isdir(d):
@@ -372,6 +421,7 @@ def main(directory, svg_dir):
           "column: a planner of the pair had no successful trial.\n")
     targets(reports, "guided")
     targets(reports, "ego")
+    known_table(directory, reports)
     pair_table("Held-out seeds 101-110",
                "Framework and optimistic (guided) on seeds 101-110, which no "
                "decision of issue 15 part 3 looked at (`--seed=101`).",

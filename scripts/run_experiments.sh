@@ -8,6 +8,8 @@
 #   heldout   framework and optimistic (guided) on seeds 101-110, which no
 #             decision of issue 15 part 3 looked at
 #   measured  framework and optimistic (guided) with --plan_latency=measured
+#   known     optimistic (guided) with --known_world: the world's truth in
+#             the map before the flight, what foresight could give
 #   weights   the framework on full_a with one score weight varied at a
 #             time (the paper's Tables 2-4)
 #   speeds    every guided planner on every scenario at 2-6 m/s (the
@@ -28,7 +30,7 @@ cmake -S . -B build -DCMAKE_BUILD_TYPE=Release >/dev/null
 cmake --build build -j"$(nproc)" --target blindspot-sim
 out=build/results
 trials=${TRIALS:-10}
-parts=${PARTS:-main heldout measured weights speeds}
+parts=${PARTS:-main heldout measured known weights speeds}
 sim=build/bin/blindspot-sim
 scenarios=(scenarios/partial/*.json scenarios/full/*.json scenarios/real/*.json
            scenarios/stress/*.json)
@@ -75,6 +77,9 @@ for part in $parts; do
     measured)
       rm -rf "$out/measured"
       queue_b+=("fly $out/measured guided framework,optimistic --plan_latency=measured") ;;
+    known)
+      rm -rf "$out/known"
+      queue_b+=("fly $out/known guided optimistic --known_world") ;;
     weights)
       rm -rf "$out/weights"
       mkdir -p "$out/weights"
@@ -108,7 +113,7 @@ for part in $parts; do
           k=$((k + 1))
         done
       done ;;
-    *) echo "unknown part $part (main heldout measured weights speeds)" >&2; exit 2 ;;
+    *) echo "unknown part $part (main heldout measured known weights speeds)" >&2; exit 2 ;;
   esac
 done
 
