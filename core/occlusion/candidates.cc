@@ -291,6 +291,24 @@ const char* CandidateStateName(CandidateState s) {
   return "UNKNOWN";
 }
 
+const char* DropReasonName(DropReason r) {
+  switch (r) {
+    case DropReason::kNone:
+      return "NONE";
+    case DropReason::kOutOfBounds:
+      return "OUT_OF_BOUNDS";
+    case DropReason::kAboveAltitude:
+      return "ABOVE_ALTITUDE";
+    case DropReason::kBeyondLimits:
+      return "BEYOND_LIMITS";
+    case DropReason::kCollision:
+      return "COLLISION";
+    case DropReason::kNoBrakingRoom:
+      return "NO_BRAKING_ROOM";
+  }
+  return "UNKNOWN";
+}
+
 const Candidate* CandidateSet::Best() const {
   for (CandidateState wanted :
        {CandidateState::kPrimary, CandidateState::kSecondary}) {

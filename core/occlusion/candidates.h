@@ -61,6 +61,9 @@ enum class DropReason {
   kCollision,      // PARTIAL rules: an occupied sample
   kNoBrakingRoom,  // FULL rules: occupied sample without room to brake
 };
+// "OUT_OF_BOUNDS", "ABOVE_ALTITUDE", "BEYOND_LIMITS", "COLLISION",
+// "NO_BRAKING_ROOM" ("NONE" for kNone).
+const char* DropReasonName(DropReason r);
 
 // The score terms of one candidate (docs/METHOD.md section 4), all in [0, 1].
 struct CandidateScore {

@@ -649,16 +649,34 @@ ClassifyResult VehicleSession::Classify(const VehicleState& state,
   const bool full = det.occlusion_class == occlusion::OcclusionClass::kFull;
   ++(full ? counters_.full_occlusions : counters_.partial_occlusions);
   if (det.cannot_stop_before_unknown) ++counters_.cannot_stop_before_unknown;
+  // The dropped candidates by reason, in DropReason order.
+  std::string dropped;
+  for (occlusion::DropReason reason :
+       {occlusion::DropReason::kOutOfBounds,
+        occlusion::DropReason::kAboveAltitude,
+        occlusion::DropReason::kBeyondLimits, occlusion::DropReason::kCollision,
+        occlusion::DropReason::kNoBrakingRoom}) {
+    const int n = static_cast<int>(
+        std::count_if(set->candidates.begin(), set->candidates.end(),
+                      [&](const occlusion::Candidate& c) {
+                        return c.state == occlusion::CandidateState::kDropped &&
+                               c.drop_reason == reason;
+                      }));
+    if (n > 0) {
+      absl::StrAppend(&dropped, dropped.empty() ? "; dropped " : ", ", n, " ",
+                      occlusion::DropReasonName(reason));
+    }
+  }
   Record(
       state.stamp_s, DecisionKind::kCandidatesCreated,
       absl::StrFormat(
           "%s: t_unk %.2f s, t_e %.2f s, %d primary, %d "
-          "secondary of %d%s",
+          "secondary of %d%s%s",
           occlusion::OcclusionClassName(det.occlusion_class),
           det.t_unk.value_or(0.0), set->t_e,
           set->num_in_state(occlusion::CandidateState::kPrimary),
           set->num_in_state(occlusion::CandidateState::kSecondary),
-          static_cast<int>(set->candidates.size()),
+          static_cast<int>(set->candidates.size()), dropped,
           det.cannot_stop_before_unknown ? "; cannot stop before p_unk" : ""),
       log);
   candidates_ = *std::move(set);

@@ -883,6 +883,12 @@ TEST(CandidateSetTest, StateNames) {
   EXPECT_STREQ(CandidateStateName(CandidateState::kPrimary), "PRIMARY");
   EXPECT_STREQ(CandidateStateName(CandidateState::kSecondary), "SECONDARY");
   EXPECT_STREQ(CandidateStateName(CandidateState::kDropped), "DROPPED");
+  EXPECT_STREQ(DropReasonName(DropReason::kNone), "NONE");
+  EXPECT_STREQ(DropReasonName(DropReason::kOutOfBounds), "OUT_OF_BOUNDS");
+  EXPECT_STREQ(DropReasonName(DropReason::kAboveAltitude), "ABOVE_ALTITUDE");
+  EXPECT_STREQ(DropReasonName(DropReason::kBeyondLimits), "BEYOND_LIMITS");
+  EXPECT_STREQ(DropReasonName(DropReason::kCollision), "COLLISION");
+  EXPECT_STREQ(DropReasonName(DropReason::kNoBrakingRoom), "NO_BRAKING_ROOM");
 }
 
 // Generation then evaluation on a built world: a wall ahead on the right,

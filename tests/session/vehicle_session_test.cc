@@ -1,11 +1,13 @@
 #include "core/session/vehicle_session.h"
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <cstring>
 #include <memory>
 
+#include "absl/strings/str_cat.h"
 #include "tests/session/wall_world.h"
 
 namespace blindspot::session {
@@ -267,6 +269,34 @@ TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
   EXPECT_EQ(session.counters().full_occlusions, 1);
   ASSERT_FALSE(step->decisions.empty());
   EXPECT_EQ(step->decisions.back().kind, DecisionKind::kCandidatesCreated);
+  // The decision counts the dropped candidates by reason, as the set has
+  // them.
+  const std::string& detail = step->decisions.back().detail;
+  int dropped = 0;
+  for (occlusion::DropReason reason :
+       {occlusion::DropReason::kOutOfBounds,
+        occlusion::DropReason::kAboveAltitude,
+        occlusion::DropReason::kBeyondLimits, occlusion::DropReason::kCollision,
+        occlusion::DropReason::kNoBrakingRoom}) {
+    int n = 0;
+    for (const occlusion::Candidate& c : session.candidates()->candidates) {
+      n += c.state == occlusion::CandidateState::kDropped &&
+           c.drop_reason == reason;
+    }
+    dropped += n;
+    const std::string item =
+        absl::StrCat(" ", n, " ", occlusion::DropReasonName(reason));
+    if (n > 0) {
+      EXPECT_THAT(detail, ::testing::HasSubstr(item)) << detail;
+    } else {
+      EXPECT_THAT(detail, ::testing::Not(::testing::HasSubstr(
+                              occlusion::DropReasonName(reason))))
+          << detail;
+    }
+  }
+  EXPECT_EQ(dropped, session.candidates()->num_in_state(
+                         occlusion::CandidateState::kDropped));
+  EXPECT_EQ(detail.find("dropped") != std::string::npos, dropped > 0) << detail;
 }
 
 // A plan whose seed the initial planner could not optimize has the pace of
