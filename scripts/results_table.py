@@ -149,10 +149,13 @@ PAPER_SPEEDS = {3: (10, 24.97, 28.63, 14.39, 16.74),
 
 def known_table(directory, reports):
     """optimistic (guided) with --known_world beside the main run."""
-    known = {r["scenario"]: r for r in load_flat(os.path.join(directory,
-                                                              "known"))}
+    # Only reports that say they flew with the world known.
+    known = {r["scenario"]: r
+             for r in load_flat(os.path.join(directory, "known"))
+             if (r.get("loop") or {}).get("known_world")}
     if not known:
         return
+    trials = sorted({r["summary"]["trials"] for r in known.values()})
     print("## With the world known: what foresight of the hidden space "
           "could give\n")
     print("`optimistic` (guided) with `--known_world`: the map holds the "
@@ -165,7 +168,9 @@ def known_table(directory, reports):
           "suggest, the flight with the world hidden is the faster. "
           "`share of the gain` is (optimistic - framework) / (optimistic - "
           "known) when the known world flies faster: 1 would be full "
-          "foresight, 0 no gain, negative a loss. Seeds 1-10.\n")
+          "foresight, 0 no gain, negative a loss. "
+          f"{'/'.join(str(t) for t in trials)} trials per scenario, from the "
+          "scenario's seed, as the main run.\n")
     print("| scenario | known world | known AFT | optimistic AFT | framework "
           "AFT | known / optimistic | framework / optimistic | share of the "
           "gain |")

@@ -89,17 +89,25 @@ void SeedMapWithWorld(const World& world, map::OccupancyMap* map) {
   // A cell [c - r/2, c + r/2] overlaps an obstacle with positive volume
   // when its centre lies strictly within r/2 of the obstacle along every
   // axis. SetRegion takes the centres in a closed box with a rounding
-  // tolerance of 1e-6 cells, hence a shrink well above it (1e-4 cells).
-  const double grow = (0.5 - 1e-4) * map->resolution();
+  // tolerance of 1e-6 cells, hence a shrink well above it (1e-4 cells). An
+  // obstacle thinner than that along an axis (a plane, which the world
+  // still collides with) takes every cell it touches on that axis instead.
+  const double r = map->resolution();
+  const double grow = (0.5 - 1e-4) * r;
+  const double grow_thin = (0.5 + 1e-4) * r;
   auto occupy = [&](const Eigen::AlignedBox3d& obstacle) {
-    const Eigen::AlignedBox3d grown(
-        obstacle.min() - Eigen::Vector3d::Constant(grow),
-        obstacle.max() + Eigen::Vector3d::Constant(grow));
+    Eigen::Vector3d g;
+    for (int a = 0; a < 3; ++a) {
+      g[a] =
+          obstacle.max()[a] - obstacle.min()[a] < 2e-4 * r ? grow_thin : grow;
+    }
+    const Eigen::AlignedBox3d grown(obstacle.min() - g, obstacle.max() + g);
     map->SetRegion(grown.intersection(region), map::CellState::kOccupied);
   };
   for (const Eigen::AlignedBox3d& box : world.boxes()) occupy(box);
   // VoxelBoxes selects by centre: a margin keeps the voxels that straddle
-  // the region's faces.
+  // the region's faces (1 m: more than half a voxel plus half a cell for
+  // any ground truth a scenario uses).
   const Eigen::AlignedBox3d search(region.min() - Eigen::Vector3d::Ones(),
                                    region.max() + Eigen::Vector3d::Ones());
   for (const Eigen::AlignedBox3d& voxel : world.VoxelBoxes(search)) {

@@ -54,12 +54,14 @@ struct MapTruth {
 MapTruth CompareMapWithWorld(map::OccupancyMap* map, const World& world);
 
 // Writes the world's truth into `map` (the simulator's --known_world): every
-// cell inside both the world's and the map's bounds becomes FREE, then every
-// cell whose cube overlaps an obstacle (a box or a ground-truth voxel) with
-// positive volume becomes OCCUPIED, both at the clamped log-odds
-// (OccupancyMap::SetRegion). Cells outside the world's bounds stay as they
-// are. Cost: one SetRegion over the bounds plus one per obstacle box and per
-// occupied voxel.
+// cell inside both the world's and the map's bounds (the world's alone when
+// the map has none) becomes FREE, then every one of those cells whose cube
+// overlaps an obstacle (a box or a ground-truth voxel) by more than 1e-4 of
+// a cell along each axis becomes OCCUPIED (an obstacle thinner than that,
+// a plane, occupies the cells it touches), both at the clamped log-odds
+// (OccupancyMap::SetRegion). Other cells stay as they are. Cost: one
+// SetRegion over the bounds plus one per obstacle box and per occupied
+// voxel.
 void SeedMapWithWorld(const World& world, map::OccupancyMap* map);
 
 }  // namespace blindspot::sim

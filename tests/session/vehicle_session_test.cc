@@ -254,6 +254,39 @@ TEST(VehicleSessionTest, PeriodicReplanCountsProgressAlongTheTrajectory) {
   EXPECT_LE(periodic, 6);
 }
 
+// A CANDIDATES_CREATED detail lists the set's dropped candidates by reason,
+// "; dropped N REASON, ...", and names no reason the set has none of.
+// Returns how many were dropped.
+int ExpectDropsListedByReason(const std::string& detail,
+                              const occlusion::CandidateSet& set) {
+  int dropped = 0;
+  for (occlusion::DropReason reason :
+       {occlusion::DropReason::kOutOfBounds,
+        occlusion::DropReason::kAboveAltitude,
+        occlusion::DropReason::kBeyondLimits, occlusion::DropReason::kCollision,
+        occlusion::DropReason::kNoBrakingRoom}) {
+    int n = 0;
+    for (const occlusion::Candidate& c : set.candidates) {
+      n += c.state == occlusion::CandidateState::kDropped &&
+           c.drop_reason == reason;
+    }
+    dropped += n;
+    if (n > 0) {
+      EXPECT_THAT(detail, ::testing::HasSubstr(absl::StrCat(
+                              " ", n, " ", occlusion::DropReasonName(reason))))
+          << detail;
+    } else {
+      EXPECT_THAT(detail, ::testing::Not(::testing::HasSubstr(
+                              occlusion::DropReasonName(reason))))
+          << detail;
+    }
+  }
+  EXPECT_EQ(dropped, set.num_in_state(occlusion::CandidateState::kDropped));
+  EXPECT_EQ(detail.find("; dropped ") != std::string::npos, dropped > 0)
+      << detail;
+  return dropped;
+}
+
 TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
   std::unique_ptr<VehicleSession> s = FrameworkPlannedAtTheWall();
   ASSERT_NE(s, nullptr);
@@ -269,34 +302,30 @@ TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
   EXPECT_EQ(session.counters().full_occlusions, 1);
   ASSERT_FALSE(step->decisions.empty());
   EXPECT_EQ(step->decisions.back().kind, DecisionKind::kCandidatesCreated);
-  // The decision counts the dropped candidates by reason, as the set has
-  // them.
+  ExpectDropsListedByReason(step->decisions.back().detail,
+                            *session.candidates());
+}
+
+// The same wall under a 1.6 m ceiling: the candidates that climb leave the
+// map's bounds, and the decision says how many and why.
+TEST(VehicleSessionTest, CandidateDecisionCountsTheDroppedByReason) {
+  SessionConfig config = WallWorldConfig(PlannerMode::kFramework);
+  config.map.bounds_m.max().z() = 1.6;
+  auto created = VehicleSession::Create(config);
+  ASSERT_TRUE(created.ok()) << created.status();
+  VehicleSession& session = **created;
+  SeedWallWorld(&session);
+  ASSERT_TRUE(
+      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  absl::StatusOr<StepResult> step =
+      session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0));
+  ASSERT_TRUE(step.ok()) << step.status();
+  ASSERT_TRUE(session.candidates().has_value());
+  ASSERT_FALSE(step->decisions.empty());
+  ASSERT_EQ(step->decisions.back().kind, DecisionKind::kCandidatesCreated);
   const std::string& detail = step->decisions.back().detail;
-  int dropped = 0;
-  for (occlusion::DropReason reason :
-       {occlusion::DropReason::kOutOfBounds,
-        occlusion::DropReason::kAboveAltitude,
-        occlusion::DropReason::kBeyondLimits, occlusion::DropReason::kCollision,
-        occlusion::DropReason::kNoBrakingRoom}) {
-    int n = 0;
-    for (const occlusion::Candidate& c : session.candidates()->candidates) {
-      n += c.state == occlusion::CandidateState::kDropped &&
-           c.drop_reason == reason;
-    }
-    dropped += n;
-    const std::string item =
-        absl::StrCat(" ", n, " ", occlusion::DropReasonName(reason));
-    if (n > 0) {
-      EXPECT_THAT(detail, ::testing::HasSubstr(item)) << detail;
-    } else {
-      EXPECT_THAT(detail, ::testing::Not(::testing::HasSubstr(
-                              occlusion::DropReasonName(reason))))
-          << detail;
-    }
-  }
-  EXPECT_EQ(dropped, session.candidates()->num_in_state(
-                         occlusion::CandidateState::kDropped));
-  EXPECT_EQ(detail.find("dropped") != std::string::npos, dropped > 0) << detail;
+  EXPECT_GT(ExpectDropsListedByReason(detail, *session.candidates()), 0);
+  EXPECT_THAT(detail, ::testing::HasSubstr(" OUT_OF_BOUNDS")) << detail;
 }
 
 // A plan whose seed the initial planner could not optimize has the pace of

@@ -32,9 +32,7 @@ class SeedMapWithWorldTest : public ::testing::Test {
     c.bounds_m = Box(V3(-2, -2, 0), V3(4, 3, 2));
     return c;
   }
-  CellState At(double x, double y, double z) {
-    return map_.State(V3(x, y, z));
-  }
+  CellState At(double x, double y, double z) { return map_.State(V3(x, y, z)); }
   World world_;
   map::OccupancyMap map_;
 };
@@ -74,6 +72,50 @@ TEST_F(SeedMapWithWorldTest, AgreesWithTheTruthEverywhereItIsUnambiguous) {
   // 0.05-0.95; z 0.55-1.95.
   EXPECT_EQ(t.near_inside_free, 0);
   EXPECT_EQ(t.OccupiedFound(), 2 * 10 * 15);
+  // And the one layer whose centres lie outside it but whose cubes overlap
+  // it (z 0.45), nothing else.
+  EXPECT_EQ(t.near_outside_occupied, 2 * 10);
+}
+
+// Map bounds that cut the world, and a window elsewhere: the cells go to the
+// octree, only those inside both bounds are written.
+TEST(SeedMapWithWorld, ClipsToTheMapsBoundsAndWritesOutsideTheWindow) {
+  const World world =
+      World::FromBoxes(Box(V3(-1, -1, 0), V3(3, 2, 2)),
+                       {Box(V3(1.03, 0.0, 0.47), V3(1.2, 1.0, 2.0))});
+  map::OccupancyMapConfig c;
+  c.resolution_m = 0.1;
+  c.bounds_m = Box(V3(0, -5, 0), V3(2, 5, 2));
+  map::OccupancyMap map(c);
+  map.MoveWindowTo(V3(20, 20, 1), /*force=*/true);
+  SeedMapWithWorld(world, &map);
+  EXPECT_EQ(map.State(V3(1.05, 0.55, 1.05)), CellState::kOccupied);
+  EXPECT_EQ(map.State(V3(0.95, 0.55, 1.05)), CellState::kFree);
+  EXPECT_EQ(map.State(V3(1.95, 0.55, 1.05)), CellState::kFree);
+  // Outside the map's bounds (x > 2), inside the world's: not written.
+  EXPECT_EQ(map.State(V3(2.05, 0.55, 1.05)), CellState::kUnknown);
+  // Outside the world's bounds (y < -1), inside the map's: not written.
+  EXPECT_EQ(map.State(V3(0.55, -1.05, 1.05)), CellState::kUnknown);
+}
+
+// A map without bounds takes the world's; a box of zero thickness (a plane
+// on a cell face, which the world still collides with) occupies both cells
+// it touches.
+TEST(SeedMapWithWorld, UnboundedMapAndAPlaneObstacle) {
+  const World world =
+      World::FromBoxes(Box(V3(-1, -1, 0), V3(3, 2, 2)),
+                       {Box(V3(1.0, 0.0, 0.0), V3(1.0, 1.0, 2.0))});
+  map::OccupancyMapConfig c;
+  c.resolution_m = 0.1;
+  map::OccupancyMap map(c);
+  map.MoveWindowTo(V3(0, 0, 1), /*force=*/true);
+  SeedMapWithWorld(world, &map);
+  EXPECT_EQ(map.State(V3(0.95, 0.55, 1.05)), CellState::kOccupied);
+  EXPECT_EQ(map.State(V3(1.05, 0.55, 1.05)), CellState::kOccupied);
+  EXPECT_EQ(map.State(V3(0.85, 0.55, 1.05)), CellState::kFree);
+  EXPECT_EQ(map.State(V3(1.15, 0.55, 1.05)), CellState::kFree);
+  EXPECT_EQ(map.State(V3(2.95, 0.55, 1.05)), CellState::kFree);
+  EXPECT_EQ(map.State(V3(3.05, 0.55, 1.05)), CellState::kUnknown);
 }
 
 }  // namespace
