@@ -636,6 +636,7 @@ absl::StatusOr<session::SessionConfig> ToSessionConfig(
                     &pc.fallback_speed_factor);
     BLINDSPOT_APPLY(a, p, "planner", min_fallback_speed_fraction,
                     &pc.min_fallback_speed_fraction);
+    BLINDSPOT_APPLY(a, p, "planner", window_exit, &pc.window_exit);
     if (p.has_astar()) {
       const v1::AstarConfig& s = p.astar();
       BLINDSPOT_APPLY(a, s, "planner.astar", max_expansions,
@@ -796,6 +797,7 @@ v1::VehicleConfig ToProto(const session::SessionConfig& c) {
   p->set_collision_check_cell_fraction(pc.collision_check_cell_fraction);
   p->set_fallback_speed_factor(pc.fallback_speed_factor);
   p->set_min_fallback_speed_fraction(pc.min_fallback_speed_fraction);
+  p->set_window_exit(pc.window_exit);
   v1::AstarConfig* astar = p->mutable_astar();
   astar->set_max_expansions(pc.astar.max_expansions);
   astar->set_search_margin_m(pc.astar.search_margin_m);

@@ -192,9 +192,27 @@ absl::StatusOr<AstarResult> AstarSearch::Search(
   return SearchIn(map, start_world, goal_world, allow_partial, false);
 }
 
+absl::StatusOr<AstarResult> AstarSearch::SearchToBorder(
+    const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
+    const Eigen::Vector3d& toward_world) {
+  absl::StatusOr<AstarResult> level;
+  if (config_.level_band_m >= 0.0) {
+    level = SearchIn(map, start_world, toward_world, /*allow_partial=*/false,
+                     /*level=*/true, /*to_border=*/true);
+    if (level.ok()) return level;
+    if (GetPlanError(level.status()) != PlanError::kNoPath &&
+        GetPlanError(level.status()) != PlanError::kSearchLimit) {
+      return level;
+    }
+  }
+  return SearchIn(map, start_world, toward_world, /*allow_partial=*/false,
+                  /*level=*/false, /*to_border=*/true);
+}
+
 absl::StatusOr<AstarResult> AstarSearch::SearchIn(
     const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
-    const Eigen::Vector3d& goal_world, bool allow_partial, bool level) {
+    const Eigen::Vector3d& goal_world, bool allow_partial, bool level,
+    bool to_border) {
   const map::LocalWindow& window = map.window();
   const Index3 start = map.IndexOf(start_world);
   const Index3 goal = map.IndexOf(goal_world);
@@ -211,7 +229,7 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
         absl::StrCat("start (", start_world.x(), ", ", start_world.y(), ", ",
                      start_world.z(), ") lies in an occupied cell"));
   }
-  if (!allow_partial && !Passable(map, goal)) {
+  if (!to_border && !allow_partial && !Passable(map, goal)) {
     return MakePlanError(PlanError::kNoPath,
                          "goal cell is not passable (occupied after inflation,"
                          " outside the window or bounds, or unknown in "
@@ -277,12 +295,24 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
 
   const float w = static_cast<float>(config_.heuristic_weight);
   const int32_t start_slot = static_cast<int32_t>(window.Slot(start));
-  const int32_t goal_slot = static_cast<int32_t>(window.Slot(goal));
+  // SearchToBorder: goal_world only steers (it may lie outside the window);
+  // the search ends in the border band, cells within `band` of a vertical
+  // face.
+  const int32_t goal_slot =
+      to_border ? -1 : static_cast<int32_t>(window.Slot(goal));
+  const int band = window.inflation_cells() + 2;
+  auto on_border = [&](const Index3& c) {
+    const Index3 d = c - window.origin();
+    return d.x() <= band || d.y() <= band ||
+           d.x() >= window.size().x() - 1 - band ||
+           d.y() >= window.size().y() - 1 - band;
+  };
   nodes[start_slot] = Node{0.0f, -1, generation, false};
   open_.push_back({w * Octile(start, goal), start_slot});
 
   int expansions = 0;
   bool found = false;
+  int32_t found_slot = goal_slot;
   int32_t nearest_slot = start_slot;  // expanded cell nearest to the goal
   float nearest_h = Octile(start, goal);
   while (!open_.empty()) {
@@ -297,6 +327,11 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
       break;
     }
     const Index3 cell = CellOfSlot(window, slot);
+    if (to_border && slot != start_slot && on_border(cell)) {
+      found = true;
+      found_slot = slot;
+      break;
+    }
     if (const float h = Octile(cell, goal); h < nearest_h) {
       nearest_h = h;
       nearest_slot = slot;
@@ -370,13 +405,13 @@ absl::StatusOr<AstarResult> AstarSearch::SearchIn(
   AstarResult result;
   result.expansions = expansions;
   result.reached_goal = found;
-  for (int32_t slot = found ? goal_slot : nearest_slot; slot != -1;
+  for (int32_t slot = found ? found_slot : nearest_slot; slot != -1;
        slot = nodes[slot].parent) {
     result.path_world.push_back(map.CenterOf(CellOfSlot(window, slot)));
   }
   std::reverse(result.path_world.begin(), result.path_world.end());
   result.path_world.front() = start_world;
-  if (found) {
+  if (found && !to_border) {
     if (result.path_world.size() == 1) {
       result.path_world.push_back(goal_world);
     } else {

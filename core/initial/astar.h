@@ -85,17 +85,30 @@ class AstarSearch {
                                      const Eigen::Vector3d& goal_world,
                                      bool allow_partial = false);
 
+  // A* from start toward `toward_world` (which may lie outside the window)
+  // that ends at the first cell it expands in the window's border band:
+  // within inflation_cells() + 2 cells of a vertical face of the window
+  // (cells nearer the face are not passable for the exact inflation test).
+  // Level first, as Search. The same start errors as Search; kNoPath when
+  // no border cell is reachable, kSearchLimit after max_expansions.
+  absl::StatusOr<AstarResult> SearchToBorder(
+      const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
+      const Eigen::Vector3d& toward_world);
+
   // Whether the planner may enter `cell` under this configuration
   // (inflated-free, in bounds, in the window, and known when
   // unknown_is_occupied).
   bool Passable(const map::OccupancyMap& map, const map::Index3& cell) const;
 
  private:
-  // One search; `level` confines it to the level band (see AstarConfig).
+  // One search; `level` confines it to the level band (see AstarConfig);
+  // `to_border` ends it at the window's border band (SearchToBorder), with
+  // goal_world only steering it.
   absl::StatusOr<AstarResult> SearchIn(const map::OccupancyMap& map,
                                        const Eigen::Vector3d& start_world,
                                        const Eigen::Vector3d& goal_world,
-                                       bool allow_partial, bool level);
+                                       bool allow_partial, bool level,
+                                       bool to_border = false);
 
   // Trivial, so that all-zero bytes are a valid node: stamp 0 is no
   // generation, i.e. not reached yet. The cell is not stored; it follows

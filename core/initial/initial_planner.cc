@@ -240,7 +240,7 @@ absl::StatusOr<InitialPlan> AstarBsplinePlanner::PlanAtSpeed(
   if (absl::Status s = CheckStartCanAvoid(map, start); !s.ok()) return s;
   // 2. A* to it, cut at the (scaled) horizon, pruned.
   if (absl::Status s = SearchGuide(
-          map, start.p,
+          map, start.p, goal_world,
           config_.planning_horizon_m * cruise_speed_mps / config_.max_speed_mps,
           &plan);
       !s.ok()) {
@@ -357,6 +357,7 @@ double AstarBsplinePlanner::CollisionSampleDt(
 
 absl::Status AstarBsplinePlanner::SearchGuide(const map::OccupancyMap& map,
                                               const Vector3d& start_p,
+                                              const Vector3d& goal_world,
                                               double horizon_m,
                                               InitialPlan* plan) {
   // When the local goal is only a point on the line to a farther goal, it
@@ -369,6 +370,20 @@ absl::Status AstarBsplinePlanner::SearchGuide(const map::OccupancyMap& map,
       !astar_.Passable(map, map.IndexOf(plan->local_goal));
   absl::StatusOr<AstarResult> astar =
       astar_.Search(map, start_p, plan->local_goal, allow_partial);
+  // No way inside the window to a goal beyond it: head for the window's
+  // border (config_.border_goals), then search again from there.
+  if (!astar.ok() && !plan->reached_final_goal && config_.window_exit &&
+      !config_.astar.unknown_is_occupied &&
+      GetPlanError(astar.status()) == PlanError::kNoPath) {
+    absl::StatusOr<AstarResult> exit =
+        astar_.SearchToBorder(map, start_p, goal_world);
+    if (exit.ok()) {
+      astar = *std::move(exit);
+      plan->local_goal = astar->path_world.back();
+      plan->local_goal_moved = true;
+      plan->border_goal = true;
+    }
+  }
   if (!astar.ok()) return astar.status();
   if (!astar->reached_goal) {
     plan->local_goal = astar->path_world.back();

@@ -90,6 +90,14 @@ struct InitialPlannerConfig {
   // (docs/ALGORITHM-NOTES.md, "Slow-seed fallback").
   double fallback_speed_factor = 0.5;
   double min_fallback_speed_fraction = 0.1;
+  // When A* finds no way to the local goal inside the window and the goal
+  // lies beyond the window (a known wall as wide as the window), the local
+  // goal becomes the cell of the window's border that A* toward the goal
+  // reaches first (AstarSearch::SearchToBorder). Flying there moves the
+  // window, which then holds more of the way (docs/ALGORITHM-NOTES.md, "A
+  // way out of the window"). blindspot's, not the paper's; the optimistic
+  // mode only (the conservative baseline stays in its known space).
+  bool window_exit = true;
   AstarConfig astar;
   BsplineOptimizerConfig optimizer;
 };
@@ -107,8 +115,11 @@ absl::Status CheckPlanStart(const map::OccupancyMap& map,
 struct InitialPlan {
   trajectory::UniformBspline trajectory;  // local time 0 = the start state
   Eigen::Vector3d local_goal = Eigen::Vector3d::Zero();
-  bool local_goal_moved = false;            // clipped or moved out of obstacle
-  bool reached_final_goal = false;          // local goal is the requested goal
+  bool local_goal_moved = false;    // clipped or moved out of obstacle
+  bool reached_final_goal = false;  // local goal is the requested goal
+  // The local goal is a cell of the window's border (window_exit): no way
+  // to the goal lay inside the window.
+  bool border_goal = false;
   std::vector<Eigen::Vector3d> astar_path;  // raw A* cells
   std::vector<Eigen::Vector3d> guide_path;  // pruned polyline
   int astar_expansions = 0;
@@ -174,8 +185,10 @@ class AstarBsplinePlanner : public InitialPlanner {
   // 2. A* to plan->local_goal, the path cut at horizon_m and pruned:
   // plan->astar_path, guide_path (and the local goal when it moved).
   absl::Status SearchGuide(const map::OccupancyMap& map,
-                           const Eigen::Vector3d& start_p, double horizon_m,
+                           const Eigen::Vector3d& start_p,
+                           const Eigen::Vector3d& goal_world, double horizon_m,
                            InitialPlan* plan);
+
   // 3-4. Time allocation along plan.guide_path at cruise_speed_mps, the
   // optimization with its fallbacks and the re-timing: plan.trajectory.
   absl::StatusOr<InitialPlan> OptimizeAlongGuide(

@@ -601,7 +601,8 @@ absl::StatusOr<PlanResult> VehicleSession::PlanInitial(
   active_->unoptimized_fallback = plan->unoptimized_fallbacks > 0;
   ++counters_.plans;
   Record(state.stamp_s, DecisionKind::kPlanInitial,
-         absl::StrCat("to local goal ", Fmt(plan->local_goal), ", ",
+         absl::StrCat("to local goal ", Fmt(plan->local_goal),
+                      plan->border_goal ? " on the window's border" : "", ", ",
                       absl::StrFormat("%.2f s", plan->trajectory.Duration()),
                       note),
          nullptr);
@@ -822,10 +823,11 @@ bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
     ++counters_.replans;
     ++counters_.plans;
     Record(state.stamp_s, why,
-           absl::StrCat("from ", Fmt(start.p), " to local goal ",
-                        Fmt(plan->local_goal), note,
-                        plan->initial_guess.empty() ? "" : "; first guess: ",
-                        plan->initial_guess),
+           absl::StrCat(
+               "from ", Fmt(start.p), " to local goal ", Fmt(plan->local_goal),
+               plan->border_goal ? " on the window's border" : "", note,
+               plan->initial_guess.empty() ? "" : "; first guess: ",
+               plan->initial_guess),
            log);
     SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal,
               start.p);

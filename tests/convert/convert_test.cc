@@ -60,7 +60,8 @@ std::vector<std::string> Split(const std::string& path) {
   }
 }
 
-// Sets the numeric scalar at `path` ("planner.astar.heuristic_weight"),
+// Sets the numeric (or bool: 0 false, else true) scalar at `path`
+// ("planner.astar.heuristic_weight"),
 // creating the messages on the way.
 void SetByPath(google::protobuf::Message* m, const std::string& path,
                double value) {
@@ -81,8 +82,11 @@ void SetByPath(google::protobuf::Message* m, const std::string& path,
       case google::protobuf::FieldDescriptor::CPPTYPE_INT32:
         r->SetInt32(m, f, static_cast<int32_t>(value));
         break;
+      case google::protobuf::FieldDescriptor::CPPTYPE_BOOL:
+        r->SetBool(m, f, value != 0.0);
+        break;
       default:
-        FAIL() << path << " is not a double or int32";
+        FAIL() << path << " is not a double, int32 or bool";
     }
   }
 }
@@ -166,6 +170,7 @@ const std::vector<Field>& Fields() {
             0.6),
       FIELD("planner.min_fallback_speed_fraction",
             planner.min_fallback_speed_fraction, 0.2),
+      FIELD("planner.window_exit", planner.window_exit, false),
       FIELD("planner.astar.max_expansions", planner.astar.max_expansions,
             50000),
       FIELD("planner.astar.search_margin_m", planner.astar.search_margin_m,
@@ -241,7 +246,8 @@ const std::vector<Field>& Fields() {
 }
 #undef FIELD
 
-// The wire value at `path` (double or int32), through reflection.
+// The wire value at `path` (double, int32 or bool as 0/1), through
+// reflection.
 double WireValue(const v1::VehicleConfig& w, const std::string& path) {
   const google::protobuf::Message* m = &w;
   const std::vector<std::string> parts = Split(path);
@@ -256,6 +262,9 @@ double WireValue(const v1::VehicleConfig& w, const std::string& path) {
     } else if (f->cpp_type() ==
                google::protobuf::FieldDescriptor::CPPTYPE_DOUBLE) {
       return r->GetDouble(*m, f);
+    } else if (f->cpp_type() ==
+               google::protobuf::FieldDescriptor::CPPTYPE_BOOL) {
+      return r->GetBool(*m, f) ? 1.0 : 0.0;
     } else {
       return r->GetInt32(*m, f);
     }

@@ -13,6 +13,8 @@ namespace {
 using Eigen::AlignedBox3d;
 using Eigen::Vector3d;
 using testing::MakeKnownWorld;
+using testing::WideWall;
+using testing::WideWallWorldBounds;
 
 const AlignedBox3d kRoom(Vector3d(-5, -5, 0), Vector3d(5, 5, 3));
 
@@ -138,6 +140,57 @@ TEST(AstarTest, EnclosedGoalIsNoPath) {
       astar.Search(m, Vector3d(-2, 0, 1.5), Vector3d(2, 0, 1.5));
   ASSERT_FALSE(r.ok());
   EXPECT_EQ(r.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(GetPlanError(r.status()), PlanError::kNoPath);
+}
+
+// The window holds no way round a wall wider than it: Search fails, and
+// SearchToBorder ends in the window's border band on a side face, in front
+// of the wall, along passable cells.
+TEST(AstarTest, SearchToBorderLeavesTheWindowWhenNoWayLiesInside) {
+  map::OccupancyMap m =
+      MakeKnownWorld(WideWallWorldBounds(), {WideWall()}, Vector3d(0, 0, 1.5));
+  AstarSearch astar(AstarConfig{});
+  const Vector3d start(0, 0, 1.5), goal(15, 0, 1.5);
+  // Behind the wall, inside the window.
+  absl::StatusOr<AstarResult> direct =
+      astar.Search(m, start, Vector3d(5, 0, 1.5));
+  ASSERT_FALSE(direct.ok());  // volume or expansions exhausted
+
+  absl::StatusOr<AstarResult> r = astar.SearchToBorder(m, start, goal);
+  ASSERT_TRUE(r.ok()) << r.status();
+  ASSERT_GE(r->path_world.size(), 2u);
+  EXPECT_TRUE(r->reached_goal);
+  EXPECT_EQ((r->path_world.front() - start).norm(), 0.0);
+  const map::LocalWindow& window = m.window();
+  const int band = window.inflation_cells() + 2;
+  const map::Index3 end = m.IndexOf(r->path_world.back());
+  const map::Index3 d = end - window.origin();
+  // On a side face (|y| near 6 m), not the far face behind the wall.
+  EXPECT_TRUE(d.y() <= band || d.y() >= window.size().y() - 1 - band)
+      << r->path_world.back().transpose();
+  EXPECT_LE(r->path_world.back().x(), 3.0 - 0.25 + 1e-9);
+  for (size_t i = 1; i < r->path_world.size(); ++i) {
+    EXPECT_TRUE(astar.Passable(m, m.IndexOf(r->path_world[i])))
+        << r->path_world[i].transpose();
+    const map::Index3 step =
+        m.IndexOf(r->path_world[i]) - m.IndexOf(r->path_world[i - 1]);
+    EXPECT_LE(step.cwiseAbs().maxCoeff(), 1);
+  }
+}
+
+// Enclosed, SearchToBorder has no border cell to reach.
+TEST(AstarTest, SearchToBorderFromAnEnclosureIsNoPath) {
+  std::vector<AlignedBox3d> shell = {
+      AlignedBox3d(Vector3d(-2, -2, 0), Vector3d(2, -1.8, 3)),
+      AlignedBox3d(Vector3d(-2, 1.8, 0), Vector3d(2, 2, 3)),
+      AlignedBox3d(Vector3d(-2, -2, 0), Vector3d(-1.8, 2, 3)),
+      AlignedBox3d(Vector3d(1.8, -2, 0), Vector3d(2, 2, 3)),
+  };
+  map::OccupancyMap m = MakeKnownWorld(kRoom, shell, Vector3d(0, 0, 1.5));
+  AstarSearch astar(AstarConfig{});
+  absl::StatusOr<AstarResult> r =
+      astar.SearchToBorder(m, Vector3d(0, 0, 1.5), Vector3d(15, 0, 1.5));
+  ASSERT_FALSE(r.ok());
   EXPECT_EQ(GetPlanError(r.status()), PlanError::kNoPath);
 }
 

@@ -18,6 +18,8 @@ using Eigen::AlignedBox3d;
 using Eigen::Vector3d;
 using testing::CornerCorridorWalls;
 using testing::MakeKnownWorld;
+using testing::WideWall;
+using testing::WideWallWorldBounds;
 using trajectory::BoundaryState;
 
 constexpr double kSampleDt = 0.01;  // the check step, seconds
@@ -71,6 +73,36 @@ TEST(InitialPlannerTest, CorridorCornerIsFlyable) {
   // The straight line crosses the corner's walls, so the plan turned.
   EXPECT_FALSE(m.TraverseSegment(start.p, goal, map::OccupancyMap::kRaw)
                    .first_occupied == std::nullopt);
+}
+
+// A known wall wider than the window, the vehicle at its face: the plan
+// heads for the window's border (window_exit) instead of failing; without
+// it, NO_PATH (A* aims at the local goal behind the wall, and no expanded
+// cell is nearer to it than the start).
+TEST(InitialPlannerTest, NoWayInsideTheWindowHeadsForItsBorder) {
+  map::OccupancyMap m =
+      MakeKnownWorld(WideWallWorldBounds(), {WideWall()}, Vector3d(0, 0, 1.5));
+  const BoundaryState start{Vector3d(2.7, 0, 1.5), Vector3d::Zero(),
+                            Vector3d::Zero()};
+  const Vector3d goal(15, 0, 1.5);
+  InitialPlannerConfig config;
+  AstarBsplinePlanner planner(config);
+  absl::StatusOr<InitialPlan> plan = planner.Plan(m, start, goal);
+  ASSERT_TRUE(plan.ok()) << plan.status();
+  EXPECT_TRUE(plan->border_goal);
+  EXPECT_FALSE(plan->reached_final_goal);
+  // Toward a side of the window (|y| beyond 3 m at the horizon), in front
+  // of the wall.
+  EXPECT_GT(std::abs(plan->local_goal.y()), 3.0)
+      << plan->local_goal.transpose();
+  EXPECT_LE(plan->local_goal.x(), 3.0 - 0.25 + 1e-9);
+  ExpectFlyable(m, *plan, start, config);
+
+  config.window_exit = false;
+  AstarBsplinePlanner without(config);
+  absl::StatusOr<InitialPlan> stuck = without.Plan(m, start, goal);
+  ASSERT_FALSE(stuck.ok());
+  EXPECT_EQ(GetPlanError(stuck.status()), PlanError::kNoPath);
 }
 
 TEST(InitialPlannerTest, CorridorCornerFromAMovingStart) {

@@ -38,6 +38,19 @@ inline std::vector<Eigen::AlignedBox3d> CornerCorridorWalls() {
   };
 }
 
+// A known wall wider than the default 12 x 12 m window across the line from
+// (0, 0) to a goal at x = 15: with the window centred on the start, no way
+// round the wall lies inside the window (its ends are at y = +-8; the
+// window reaches y = +-6).
+inline Eigen::AlignedBox3d WideWallWorldBounds() {
+  return Eigen::AlignedBox3d(Eigen::Vector3d(-10, -12, 0),
+                             Eigen::Vector3d(20, 12, 3));
+}
+inline Eigen::AlignedBox3d WideWall() {
+  return Eigen::AlignedBox3d(Eigen::Vector3d(3.0, -8.0, 0),
+                             Eigen::Vector3d(3.3, 8.0, 3));
+}
+
 }  // namespace blindspot::testing
 
 #endif  // BLINDSPOT_TESTS_INITIAL_TEST_WORLDS_H_

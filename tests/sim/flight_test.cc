@@ -187,6 +187,22 @@ TEST(FlightTest, WithTheWorldKnownNoOcclusionIsClassified) {
   EXPECT_EQ(known->metrics.switches, 0);
 }
 
+// full_a's 12 m wall, known whole, is as wide as the planner's window: the
+// way round it lies outside the window, and the planner heads for the
+// window's border (window_exit) instead of stopping at the wall.
+TEST(FlightTest, AKnownWallAsWideAsTheWindowIsFlownRound) {
+  Loaded l = Load("full/a.json");
+  ASSERT_NE(l.world, nullptr);
+  FlightOptions o;
+  o.mode = PlannerMode::kOptimistic;
+  o.record_trace = false;
+  o.initial_planner = session::InitialPlannerKind::kGuided;
+  o.known_world = true;
+  auto r = FlyTrial(l.scenario, *l.world, o, 1);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->metrics.outcome, Outcome::kSuccess) << r->metrics.detail;
+}
+
 // The real-map routes (data/maps/fr_079.bt): a missing map fails
 // loudly (World::FromScenario returns NotFound naming the file).
 TEST(FlightTest, FrameworkFliesTheRealCorridorRoutes) {
