@@ -164,16 +164,23 @@ TEST(FlightTest, FrameworkSurvivesTheAmbush) {
   }
 }
 
+// The scenario's own (REALISTIC) loop on the guided initial planner, without
+// a trace.
+FlightOptions GuidedOnTheScenariosLoop(PlannerMode mode) {
+  FlightOptions o;
+  o.mode = mode;
+  o.record_trace = false;
+  o.initial_planner = session::InitialPlannerKind::kGuided;
+  return o;
+}
+
 // --known_world: with the world's truth in the map before the flight nothing
 // is hidden, so the framework never classifies an occlusion; without it the
 // same trial does (full_b's wall hides what lies behind it).
 TEST(FlightTest, WithTheWorldKnownNoOcclusionIsClassified) {
   Loaded l = Load("full/b.json");
   ASSERT_NE(l.world, nullptr);
-  FlightOptions o;
-  o.mode = PlannerMode::kFramework;
-  o.record_trace = false;
-  o.initial_planner = session::InitialPlannerKind::kGuided;
+  FlightOptions o = GuidedOnTheScenariosLoop(PlannerMode::kFramework);
   auto hidden = FlyTrial(l.scenario, *l.world, o, 1);
   ASSERT_TRUE(hidden.ok()) << hidden.status();
   EXPECT_GT(
@@ -193,10 +200,7 @@ TEST(FlightTest, WithTheWorldKnownNoOcclusionIsClassified) {
 TEST(FlightTest, AKnownWallAsWideAsTheWindowIsFlownRound) {
   Loaded l = Load("full/a.json");
   ASSERT_NE(l.world, nullptr);
-  FlightOptions o;
-  o.mode = PlannerMode::kOptimistic;
-  o.record_trace = false;
-  o.initial_planner = session::InitialPlannerKind::kGuided;
+  FlightOptions o = GuidedOnTheScenariosLoop(PlannerMode::kOptimistic);
   o.known_world = true;
   auto r = FlyTrial(l.scenario, *l.world, o, 1);
   ASSERT_TRUE(r.ok()) << r.status();
