@@ -170,6 +170,20 @@ bool AstarSearch::Passable(const map::OccupancyMap& map,
 absl::StatusOr<AstarResult> AstarSearch::Search(
     const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
     const Eigen::Vector3d& goal_world, bool allow_partial) {
+  return LevelFirst(map, start_world, goal_world, allow_partial,
+                    /*to_border=*/false);
+}
+
+absl::StatusOr<AstarResult> AstarSearch::SearchToBorder(
+    const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
+    const Eigen::Vector3d& toward_world) {
+  return LevelFirst(map, start_world, toward_world, /*allow_partial=*/false,
+                    /*to_border=*/true);
+}
+
+absl::StatusOr<AstarResult> AstarSearch::LevelFirst(
+    const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
+    const Eigen::Vector3d& goal_world, bool allow_partial, bool to_border) {
   // Level first: a search confined to the altitudes of start and goal
   // (grown by level_band_m); only when it cannot reach the goal, the full
   // 3D search. Unknown space above a wall's seen part is free for the
@@ -177,7 +191,7 @@ absl::StatusOr<AstarResult> AstarSearch::Search(
   // walls whose tops it has never seen when a level way exists.
   if (config_.level_band_m >= 0.0) {
     absl::StatusOr<AstarResult> level =
-        SearchIn(map, start_world, goal_world, allow_partial, true);
+        SearchIn(map, start_world, goal_world, allow_partial, true, to_border);
     if (level.ok() && level->reached_goal) return level;
     if (!level.ok() && GetPlanError(level.status()) != PlanError::kNoPath &&
         GetPlanError(level.status()) != PlanError::kSearchLimit) {
@@ -185,28 +199,12 @@ absl::StatusOr<AstarResult> AstarSearch::Search(
     }
     const int level_expansions = level.ok() ? level->expansions : 0;
     absl::StatusOr<AstarResult> full =
-        SearchIn(map, start_world, goal_world, allow_partial, false);
+        SearchIn(map, start_world, goal_world, allow_partial, false, to_border);
     if (full.ok()) full->expansions += level_expansions;
     return full;
   }
-  return SearchIn(map, start_world, goal_world, allow_partial, false);
-}
-
-absl::StatusOr<AstarResult> AstarSearch::SearchToBorder(
-    const map::OccupancyMap& map, const Eigen::Vector3d& start_world,
-    const Eigen::Vector3d& toward_world) {
-  absl::StatusOr<AstarResult> level;
-  if (config_.level_band_m >= 0.0) {
-    level = SearchIn(map, start_world, toward_world, /*allow_partial=*/false,
-                     /*level=*/true, /*to_border=*/true);
-    if (level.ok()) return level;
-    if (GetPlanError(level.status()) != PlanError::kNoPath &&
-        GetPlanError(level.status()) != PlanError::kSearchLimit) {
-      return level;
-    }
-  }
-  return SearchIn(map, start_world, toward_world, /*allow_partial=*/false,
-                  /*level=*/false, /*to_border=*/true);
+  return SearchIn(map, start_world, goal_world, allow_partial, false,
+                  to_border);
 }
 
 absl::StatusOr<AstarResult> AstarSearch::SearchIn(

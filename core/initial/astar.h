@@ -101,6 +101,12 @@ class AstarSearch {
   bool Passable(const map::OccupancyMap& map, const map::Index3& cell) const;
 
  private:
+  // Search and SearchToBorder: the level band first, then the full volume
+  // when the level search cannot reach its goal.
+  absl::StatusOr<AstarResult> LevelFirst(const map::OccupancyMap& map,
+                                         const Eigen::Vector3d& start_world,
+                                         const Eigen::Vector3d& goal_world,
+                                         bool allow_partial, bool to_border);
   // One search; `level` confines it to the level band (see AstarConfig);
   // `to_border` ends it at the window's border band (SearchToBorder), with
   // goal_world only steering it.
@@ -108,7 +114,7 @@ class AstarSearch {
                                        const Eigen::Vector3d& start_world,
                                        const Eigen::Vector3d& goal_world,
                                        bool allow_partial, bool level,
-                                       bool to_border = false);
+                                       bool to_border);
 
   // Trivial, so that all-zero bytes are a valid node: stamp 0 is no
   // generation, i.e. not reached yet. The cell is not stored; it follows

@@ -371,7 +371,7 @@ absl::Status AstarBsplinePlanner::SearchGuide(const map::OccupancyMap& map,
   absl::StatusOr<AstarResult> astar =
       astar_.Search(map, start_p, plan->local_goal, allow_partial);
   // No way inside the window to a goal beyond it: head for the window's
-  // border (config_.border_goals), then search again from there.
+  // border (config_.window_exit); the plans from there search again.
   if (!astar.ok() && !plan->reached_final_goal && config_.window_exit &&
       !config_.astar.unknown_is_occupied &&
       GetPlanError(astar.status()) == PlanError::kNoPath) {

@@ -188,7 +188,6 @@ class AstarBsplinePlanner : public InitialPlanner {
                            const Eigen::Vector3d& start_p,
                            const Eigen::Vector3d& goal_world, double horizon_m,
                            InitialPlan* plan);
-
   // 3-4. Time allocation along plan.guide_path at cruise_speed_mps, the
   // optimization with its fallbacks and the re-timing: plan.trajectory.
   absl::StatusOr<InitialPlan> OptimizeAlongGuide(

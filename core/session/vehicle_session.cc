@@ -1,6 +1,7 @@
 #include "core/session/vehicle_session.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <utility>
@@ -23,6 +24,12 @@ absl::Status Prefixed(const absl::Status& s, const char* prefix) {
 
 std::string Fmt(const Vector3d& v) {
   return absl::StrFormat("(%.2f, %.2f, %.2f)", v.x(), v.y(), v.z());
+}
+
+// "to local goal (x, y, z)", and where it lies when the window held no way.
+std::string LocalGoalText(const initial::InitialPlan& plan) {
+  return absl::StrCat("to local goal ", Fmt(plan.local_goal),
+                      plan.border_goal ? " on the window's border" : "");
 }
 
 PiecewiseTrajectory Single(const trajectory::UniformBspline& spline) {
@@ -601,8 +608,7 @@ absl::StatusOr<PlanResult> VehicleSession::PlanInitial(
   active_->unoptimized_fallback = plan->unoptimized_fallbacks > 0;
   ++counters_.plans;
   Record(state.stamp_s, DecisionKind::kPlanInitial,
-         absl::StrCat("to local goal ", Fmt(plan->local_goal),
-                      plan->border_goal ? " on the window's border" : "", ", ",
+         absl::StrCat(LocalGoalText(*plan), ", ",
                       absl::StrFormat("%.2f s", plan->trajectory.Duration()),
                       note),
          nullptr);
@@ -651,22 +657,20 @@ ClassifyResult VehicleSession::Classify(const VehicleState& state,
   ++(full ? counters_.full_occlusions : counters_.partial_occlusions);
   if (det.cannot_stop_before_unknown) ++counters_.cannot_stop_before_unknown;
   // The dropped candidates by reason, in DropReason order.
-  std::string dropped;
-  for (occlusion::DropReason reason :
-       {occlusion::DropReason::kOutOfBounds,
-        occlusion::DropReason::kAboveAltitude,
-        occlusion::DropReason::kBeyondLimits, occlusion::DropReason::kCollision,
-        occlusion::DropReason::kNoBrakingRoom}) {
-    const int n = static_cast<int>(
-        std::count_if(set->candidates.begin(), set->candidates.end(),
-                      [&](const occlusion::Candidate& c) {
-                        return c.state == occlusion::CandidateState::kDropped &&
-                               c.drop_reason == reason;
-                      }));
-    if (n > 0) {
-      absl::StrAppend(&dropped, dropped.empty() ? "; dropped " : ", ", n, " ",
-                      occlusion::DropReasonName(reason));
+  constexpr int kReasons =
+      static_cast<int>(occlusion::DropReason::kNoBrakingRoom) + 1;
+  std::array<int, kReasons> by_reason{};
+  for (const occlusion::Candidate& c : set->candidates) {
+    if (c.state == occlusion::CandidateState::kDropped) {
+      ++by_reason[static_cast<int>(c.drop_reason)];
     }
+  }
+  std::string dropped;
+  for (int r = 1; r < kReasons; ++r) {  // kNone is not a reason to drop
+    if (by_reason[r] == 0) continue;
+    absl::StrAppend(
+        &dropped, dropped.empty() ? "; dropped " : ", ", by_reason[r], " ",
+        occlusion::DropReasonName(static_cast<occlusion::DropReason>(r)));
   }
   Record(
       state.stamp_s, DecisionKind::kCandidatesCreated,
@@ -823,11 +827,9 @@ bool VehicleSession::Replan(const VehicleState& state, DecisionKind why,
     ++counters_.replans;
     ++counters_.plans;
     Record(state.stamp_s, why,
-           absl::StrCat(
-               "from ", Fmt(start.p), " to local goal ", Fmt(plan->local_goal),
-               plan->border_goal ? " on the window's border" : "", note,
-               plan->initial_guess.empty() ? "" : "; first guess: ",
-               plan->initial_guess),
+           absl::StrCat("from ", Fmt(start.p), " ", LocalGoalText(*plan), note,
+                        plan->initial_guess.empty() ? "" : "; first guess: ",
+                        plan->initial_guess),
            log);
     SetActive(Single(plan->trajectory), state.stamp_s, plan->local_goal,
               start.p);

@@ -54,14 +54,19 @@ VehicleState On(const trajectory::Trajectory& traj, double t, double stamp) {
 // A framework session at the large wall, planned from (0, 0, 1) to
 // (8, 0, 1) and stepped once at t = 0: FULL occlusion, candidates live.
 // The same, planned but not stepped.
-std::unique_ptr<VehicleSession> FrameworkPlannedAtTheWall() {
-  auto s = VehicleSession::Create(WallWorldConfig(PlannerMode::kFramework));
+// PlannedAtTheWall: the same with any configuration of the wall world.
+std::unique_ptr<VehicleSession> PlannedAtTheWall(const SessionConfig& config) {
+  auto s = VehicleSession::Create(config);
   EXPECT_TRUE(s.ok()) << s.status();
   if (!s.ok()) return nullptr;
   SeedWallWorld(s->get());
   EXPECT_TRUE(
       (*s)->PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
   return *std::move(s);
+}
+
+std::unique_ptr<VehicleSession> FrameworkPlannedAtTheWall() {
+  return PlannedAtTheWall(WallWorldConfig(PlannerMode::kFramework));
 }
 
 std::unique_ptr<VehicleSession> FrameworkAtTheWall() {
@@ -311,12 +316,9 @@ TEST(VehicleSessionTest, FrameworkDetectsFullOcclusionAtALargeWall) {
 TEST(VehicleSessionTest, CandidateDecisionCountsTheDroppedByReason) {
   SessionConfig config = WallWorldConfig(PlannerMode::kFramework);
   config.map.bounds_m.max().z() = 1.6;
-  auto created = VehicleSession::Create(config);
-  ASSERT_TRUE(created.ok()) << created.status();
-  VehicleSession& session = **created;
-  SeedWallWorld(&session);
-  ASSERT_TRUE(
-      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  std::unique_ptr<VehicleSession> planned = PlannedAtTheWall(config);
+  ASSERT_NE(planned, nullptr);
+  VehicleSession& session = *planned;
   absl::StatusOr<StepResult> step =
       session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0));
   ASSERT_TRUE(step.ok()) << step.status();
@@ -410,12 +412,9 @@ TEST(VehicleSessionTest, ConnectorsLeaveEgosMemoryAsItWas) {
   // this wall (docs/ALGORITHM-NOTES.md, the ego initial planner).
   config.planner.max_speed_mps = config.occlusion.max_speed_mps = 2.0;
   config.planner.max_accel_mps2 = config.occlusion.max_accel_mps2 = 3.0;
-  auto created = VehicleSession::Create(config);
-  ASSERT_TRUE(created.ok()) << created.status();
-  VehicleSession& session = **created;
-  SeedWallWorld(&session);
-  ASSERT_TRUE(
-      session.PlanInitial(At(Vector3d(0, 0, 1), 0), Vector3d(8, 0, 1)).ok());
+  std::unique_ptr<VehicleSession> planned = PlannedAtTheWall(config);
+  ASSERT_NE(planned, nullptr);
+  VehicleSession& session = *planned;
   ASSERT_TRUE(session.Step(nullptr, At(Vector3d(0, 0, 1), 0.0)).ok());
   ASSERT_TRUE(session.candidates().has_value());
   const trajectory::PiecewiseTrajectory old = *session.active_trajectory();

@@ -14,24 +14,30 @@ using Box = Eigen::AlignedBox3d;
 using V3 = Eigen::Vector3d;
 using map::CellState;
 
+const Box kWorldBounds(V3(-1, -1, 0), V3(3, 2, 2));
 // The map's 0.1 m cells are [j r, (j + 1) r); the box's faces at x = 1.03
 // and z = 0.47 cut cells, its faces at x = 1.2 and y = 0, 1 lie on cell
 // faces.
+const Box kBox(V3(1.03, 0.0, 0.47), V3(1.2, 1.0, 2.0));
+
+// A 0.1 m map with `bounds` (none when empty), its window centred on
+// `window_centre`, seeded with `world`.
+map::OccupancyMap SeededMap(const World& world, const Box& bounds,
+                            const V3& window_centre) {
+  map::OccupancyMapConfig c;
+  c.resolution_m = 0.1;
+  c.bounds_m = bounds;
+  map::OccupancyMap map(c);
+  map.MoveWindowTo(window_centre, /*force=*/true);
+  SeedMapWithWorld(world, &map);
+  return map;
+}
+
 class SeedMapWithWorldTest : public ::testing::Test {
  protected:
   SeedMapWithWorldTest()
-      : world_(World::FromBoxes(Box(V3(-1, -1, 0), V3(3, 2, 2)),
-                                {Box(V3(1.03, 0.0, 0.47), V3(1.2, 1.0, 2.0))})),
-        map_(Config()) {
-    map_.MoveWindowTo(V3(0, 0, 1), /*force=*/true);
-    SeedMapWithWorld(world_, &map_);
-  }
-  static map::OccupancyMapConfig Config() {
-    map::OccupancyMapConfig c;
-    c.resolution_m = 0.1;
-    c.bounds_m = Box(V3(-2, -2, 0), V3(4, 3, 2));
-    return c;
-  }
+      : world_(World::FromBoxes(kWorldBounds, {kBox})),
+        map_(SeededMap(world_, Box(V3(-2, -2, 0), V3(4, 3, 2)), V3(0, 0, 1))) {}
   CellState At(double x, double y, double z) { return map_.State(V3(x, y, z)); }
   World world_;
   map::OccupancyMap map_;
@@ -80,15 +86,9 @@ TEST_F(SeedMapWithWorldTest, AgreesWithTheTruthEverywhereItIsUnambiguous) {
 // Map bounds that cut the world, and a window elsewhere: the cells go to the
 // octree, only those inside both bounds are written.
 TEST(SeedMapWithWorld, ClipsToTheMapsBoundsAndWritesOutsideTheWindow) {
-  const World world =
-      World::FromBoxes(Box(V3(-1, -1, 0), V3(3, 2, 2)),
-                       {Box(V3(1.03, 0.0, 0.47), V3(1.2, 1.0, 2.0))});
-  map::OccupancyMapConfig c;
-  c.resolution_m = 0.1;
-  c.bounds_m = Box(V3(0, -5, 0), V3(2, 5, 2));
-  map::OccupancyMap map(c);
-  map.MoveWindowTo(V3(20, 20, 1), /*force=*/true);
-  SeedMapWithWorld(world, &map);
+  const World world = World::FromBoxes(kWorldBounds, {kBox});
+  map::OccupancyMap map =
+      SeededMap(world, Box(V3(0, -5, 0), V3(2, 5, 2)), V3(20, 20, 1));
   EXPECT_EQ(map.State(V3(1.05, 0.55, 1.05)), CellState::kOccupied);
   EXPECT_EQ(map.State(V3(0.95, 0.55, 1.05)), CellState::kFree);
   EXPECT_EQ(map.State(V3(1.95, 0.55, 1.05)), CellState::kFree);
@@ -102,14 +102,9 @@ TEST(SeedMapWithWorld, ClipsToTheMapsBoundsAndWritesOutsideTheWindow) {
 // on a cell face, which the world still collides with) occupies both cells
 // it touches.
 TEST(SeedMapWithWorld, UnboundedMapAndAPlaneObstacle) {
-  const World world =
-      World::FromBoxes(Box(V3(-1, -1, 0), V3(3, 2, 2)),
-                       {Box(V3(1.0, 0.0, 0.0), V3(1.0, 1.0, 2.0))});
-  map::OccupancyMapConfig c;
-  c.resolution_m = 0.1;
-  map::OccupancyMap map(c);
-  map.MoveWindowTo(V3(0, 0, 1), /*force=*/true);
-  SeedMapWithWorld(world, &map);
+  const World world = World::FromBoxes(
+      kWorldBounds, {Box(V3(1.0, 0.0, 0.0), V3(1.0, 1.0, 2.0))});
+  map::OccupancyMap map = SeededMap(world, Box(), V3(0, 0, 1));
   EXPECT_EQ(map.State(V3(0.95, 0.55, 1.05)), CellState::kOccupied);
   EXPECT_EQ(map.State(V3(1.05, 0.55, 1.05)), CellState::kOccupied);
   EXPECT_EQ(map.State(V3(0.85, 0.55, 1.05)), CellState::kFree);
