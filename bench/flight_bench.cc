@@ -7,7 +7,10 @@
 // flight: counters "cpu_ms_per_flight_s" (whole replay), "update_ms" and
 // "step_ms" (mean per call), "step_p50_ms" .. "step_max_ms" (Steps). With
 // BLINDSPOT_BENCH_SLOW_STEP_MS=3 in the environment it prints every Step
-// slower than 3 ms with the decisions it made.
+// slower than 3 ms with the decisions it made; with
+// BLINDSPOT_BENCH_SLOW_UPDATE_MS=0.5, every UpdateMap slower than 0.5 ms
+// with its flight, frame and insert counts (the frames behind
+// update_p99_ms).
 //
 // Run: build/bin/blindspot-bench --benchmark_filter=Flight
 #include <benchmark/benchmark.h>
@@ -103,6 +106,9 @@ std::unique_ptr<Replay> Prepare(const load::RecordedFlight& flight) {
 void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   const char* slow_env = std::getenv("BLINDSPOT_BENCH_SLOW_STEP_MS");
   const double slow_step_ms = slow_env != nullptr ? std::atof(slow_env) : 0.0;
+  const char* slow_update_env = std::getenv("BLINDSPOT_BENCH_SLOW_UPDATE_MS");
+  const double slow_update_ms =
+      slow_update_env != nullptr ? std::atof(slow_update_env) : 0.0;
   std::vector<std::unique_ptr<Replay>> replays;
   double flight_s = 0.0;
   for (const load::RecordedFlight& f : Route1Flights()) {
@@ -135,6 +141,14 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
               std::chrono::duration<double>(Clock::now() - t0).count();
           update_s += dt;
           update_samples.push_back(dt);
+          if (slow_update_ms > 0.0 && 1e3 * dt > slow_update_ms && u.ok()) {
+            std::cerr << "update " << 1e3 * dt << " ms: flight "
+                      << (&replay - replays.data()) << " frame " << k
+                      << " free " << u->stats.free_updates << " hits "
+                      << u->stats.occupied_updates << " frustum "
+                      << u->stats.frustum_cells << " rays " << u->stats.rays
+                      << "\n";
+          }
           if (u.ok()) {
             rays += u->stats.rays;
             free_updates += u->stats.free_updates;

@@ -127,8 +127,12 @@ class LocalWindow {
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;
   std::vector<int64_t> inflation_slot_offsets_;
-  // AdjustInflation's scratch near the border: 3 x (2 inflation_cells_ + 1).
-  std::vector<int64_t> inflation_axis_parts_;
+  // The same sphere as rows along x: the offsets (dx, dy, dz) with
+  // |dx| <= half_x, one row per (dy, dz) that has any.
+  struct InflationRow {
+    int dy, dz, half_x;
+  };
+  std::vector<InflationRow> inflation_rows_;
   // Insert scratch: endpoint cells outside the window, an open-addressing
   // set whose entries carry far_generation_ (see occupancy_map.cc).
   std::vector<uint64_t> far_table_;

@@ -397,51 +397,31 @@ class OccupancyMapImpl {
       fast = local[i] >= r && local[i] < n[i] - r && wrapped >= r &&
              wrapped < n[i] - r;
     }
-    LocalWindow::Cell* cells = w_.cells_.data();
     if (fast) {
       // The sphere is inside the window and does not wrap: plain offsets.
+      LocalWindow::Cell* cells = w_.cells_.data();
       for (const int64_t offset : w_.inflation_slot_offsets_) {
         cells[slot + offset].inflation_count =
             static_cast<uint16_t>(cells[slot + offset].inflation_count + delta);
       }
       return;
     }
-    ForEachInflationNeighbour(g, [&](const Index3&, int64_t q_slot) {
-      cells[q_slot].inflation_count =
-          static_cast<uint16_t>(cells[q_slot].inflation_count + delta);
-    });
+    AdjustInflationInBox(g, w_.origin_, w_.origin_ + n, delta);
   }
 
-  // Calls fn(q, slot) for the window cells q within the inflation radius
-  // of g (g included), in the order of the inflation offsets. Per axis,
-  // each offset's stride contribution of its wrapped index is computed
-  // once (-1 outside the window), so that a neighbour's slot is three loads
-  // and two additions instead of three divisions: the way near the
-  // border, where the sphere leaves the window or wraps (a scroll's
-  // leaving and entering occupied cells all lie there).
-  template <typename Fn>
-  void ForEachInflationNeighbour(const Index3& g, Fn fn) {
-    const int r = w_.inflation_cells_;
-    const Index3& n = w_.size_;
-    const int span = 2 * r + 1;
-    int64_t* const part = w_.inflation_axis_parts_.data();
-    const int64_t stride[3] = {1, n.x(), int64_t{n.x()} * n.y()};
-    for (int i = 0; i < 3; ++i) {
-      for (int d = -r; d <= r; ++d) {
-        const int l = g[i] - w_.origin_[i] + d;
-        part[i * span + d + r] =
-            l >= 0 && l < n[i] ? LocalWindow::Wrap(g[i] + d, n[i]) * stride[i]
-                               : -1;
-      }
-    }
-    for (const Index3& offset : w_.inflation_offsets_) {
-      const int64_t px = part[offset.x() + r];
-      const int64_t py = part[span + offset.y() + r];
-      const int64_t pz = part[2 * span + offset.z() + r];
-      if ((px | py | pz) < 0) continue;
-      fn(Index3(g + offset), px + py + pz);
-    }
-  }
+  // Adds `delta` to the inflation counters of the cells within the
+  // inflation radius of g that lie in the box [lo, hi) (global indices;
+  // precondition: the box is inside the window; g may lie outside it): the
+  // sphere a row along x at a time (LocalWindow::inflation_rows_), each row
+  // clipped to the box and split where it wraps round the ring buffer, so
+  // that only the counters that change are visited. The way near the
+  // border, where the sphere leaves the window or wraps, and for a scroll,
+  // whose leaving and entering cells all lie there and which changes only
+  // the part of a sphere in one region (window_sync.cc, MoveOrigin). Out of
+  // line (window_sync.cc), so that AdjustInflation's hot callers stay small
+  // enough to inline.
+  void AdjustInflationInBox(const Index3& g, const Index3& lo, const Index3& hi,
+                            int delta);
 
   // Keeps LocalWindow::free_clamp_bits_ and occupied_bits_ for a cell just
   // written.
@@ -748,8 +728,9 @@ class OccupancyMapImpl {
   // ones), not to the window: only the slabs that change are visited, and
   // the inflation counters are updated incrementally to exactly the values
   // RecomputeInflation() would give:
-  //  1. occupied cells leaving: -1 around them (the cells that stay lose
-  //     them; leaving cells are reset on load anyway);
+  //  1. occupied cells leaving: -1 on the staying cells around them only
+  //     (AdjustInflationInBox; leaving cells are reset on load anyway, so
+  //     a leaving cell deeper in the slab than the radius costs nothing);
   //  2. leaving cells are written back (dirty ones; steps 1 and 2 visit
   //     the leaving cells whose occupied or dirty bit is set, reading the
   //     bit masks, not the cells), the origin moves, entering cells are

@@ -240,7 +240,16 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
       }
     }
   }
-  w.inflation_axis_parts_.assign(3 * (2 * w.inflation_cells_ + 1), 0);
+  // The rows: the offsets come z, y, then x ascending, a row's x from
+  // -half_x to half_x (the test is symmetric and monotone in |dx|).
+  for (const Index3& d : w.inflation_offsets_) {
+    if (w.inflation_rows_.empty() || w.inflation_rows_.back().dy != d.y() ||
+        w.inflation_rows_.back().dz != d.z()) {
+      w.inflation_rows_.push_back({d.y(), d.z(), 0});
+    }
+    w.inflation_rows_.back().half_x =
+        std::max(w.inflation_rows_.back().half_x, d.x());
+  }
   CellBounds(config, &w.bound_lo_, &w.bound_hi_);
 }
 
@@ -646,6 +655,7 @@ uint64_t OccupancyMap::MemoryBytes() const {
           sizeof(uint64_t) +
       w.inflation_offsets_.capacity() * sizeof(Index3) +
       w.inflation_slot_offsets_.capacity() * sizeof(int64_t) +
+      w.inflation_rows_.capacity() * sizeof(LocalWindow::InflationRow) +
       w.far_table_.capacity() * sizeof(uint64_t) + w.pending_.MemoryBytes();
   return tree_->memoryUsage() + window_bytes;
 }

@@ -136,6 +136,41 @@ void OccupancyMapImpl::Sync() {
   }
 }
 
+void OccupancyMapImpl::AdjustInflationInBox(const Index3& g, const Index3& lo,
+                                            const Index3& hi, int delta) {
+  const Index3& n = w_.size_;
+  const Index3& o = w_.origin_;
+  LocalWindow::Cell* const cells = w_.cells_.data();
+  // A cell q of the box has local index q - o in [0, n) and its slot
+  // coordinate is (Wrap(o) + q - o) mod n: one conditional subtraction.
+  const int ox = LocalWindow::Wrap(o.x(), n.x());
+  const int oy = LocalWindow::Wrap(o.y(), n.y());
+  const int oz = LocalWindow::Wrap(o.z(), n.z());
+  for (const LocalWindow::InflationRow& row : w_.inflation_rows_) {
+    const int y = g.y() + row.dy, z = g.z() + row.dz;
+    if (y < lo.y() || y >= hi.y() || z < lo.z() || z >= hi.z()) continue;
+    const int x0 = std::max(g.x() - row.half_x, lo.x());
+    const int x1 = std::min(g.x() + row.half_x, hi.x() - 1);
+    if (x0 > x1) continue;
+    int sx = ox + (x0 - o.x()), sy = oy + (y - o.y()), sz = oz + (z - o.z());
+    if (sx >= n.x()) sx -= n.x();
+    if (sy >= n.y()) sy -= n.y();
+    if (sz >= n.z()) sz -= n.z();
+    LocalWindow::Cell* const row_cells =
+        cells + (int64_t{sz} * n.y() + sy) * n.x();
+    const int count = x1 - x0 + 1;
+    const int first = std::min(count, n.x() - sx);  // before the wrap
+    for (int i = 0; i < first; ++i) {
+      row_cells[sx + i].inflation_count =
+          static_cast<uint16_t>(row_cells[sx + i].inflation_count + delta);
+    }
+    for (int i = 0; i < count - first; ++i) {
+      row_cells[i].inflation_count =
+          static_cast<uint16_t>(row_cells[i].inflation_count + delta);
+    }
+  }
+}
+
 void OccupancyMapImpl::RecomputeInflation() {
   for (LocalWindow::Cell& c : w_.cells_) c.inflation_count = 0;
   ForEachWindowCell([&](const Index3& g, int64_t slot) {
@@ -186,6 +221,12 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
   Box leaving[3], entering[3];
   const int num_leaving = DifferenceBoxes(old_origin, new_origin, n, leaving);
   const int num_entering = DifferenceBoxes(new_origin, old_origin, n, entering);
+  // The cells in both windows.
+  Index3 stay_lo, stay_hi;
+  for (int i = 0; i < 3; ++i) {
+    stay_lo[i] = std::max(old_origin[i], new_origin[i]);
+    stay_hi[i] = std::min(old_origin[i], new_origin[i]) + n[i];
+  }
   // Only the occupied (inflation) and dirty (write-back) cells of the
   // leaving slabs need anything.
   const uint64_t* const occupied_bits = w_.occupied_bits_.data();
@@ -199,7 +240,8 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
                        w_.dirty_bits_.data(),
                        [&](const Index3& g, int64_t slot) {
                          if (cells[slot].state == kOcc) {
-                           AdjustInflation(g, slot, -1);
+                           // Step 1: only the staying cells' counters.
+                           AdjustInflationInBox(g, stay_lo, stay_hi, -1);
                          }
                          DeferWriteBack(g, slot, &writer);
                        });
@@ -222,13 +264,8 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
       AdjustInflation(loaded[i].g, loaded[i].slot, 1);
     }
   }
-  // Step 4: staying cells (old ∩ new window) within r of an entering box.
+  // Step 4: staying cells within r of an entering box.
   const int r = w_.inflation_cells_;
-  Index3 stay_lo, stay_hi;
-  for (int i = 0; i < 3; ++i) {
-    stay_lo[i] = std::max(old_origin[i], new_origin[i]);
-    stay_hi[i] = std::min(old_origin[i], new_origin[i]) + n[i];
-  }
   Box band[3];
   for (int b = 0; b < num_entering; ++b) {
     for (int i = 0; i < 3; ++i) {
@@ -236,27 +273,21 @@ void OccupancyMapImpl::MoveOrigin(const Index3& new_origin) {
       band[b].hi[i] = std::min(stay_hi[i], entering[b].hi[i] + r);
     }
   }
-  auto is_entering = [&](const Index3& q) {
-    for (int b = 0; b < num_entering; ++b) {
-      if (InBox(q, entering[b])) return true;
-    }
-    return false;
-  };
   for (int b = 0; b < num_entering; ++b) {
     if ((band[b].lo.array() >= band[b].hi.array()).any()) continue;
-    ForEachMarkedInBox(
-        band[b].lo, band[b].hi, occupied_bits, nullptr,
-        [&](const Index3& g, int64_t) {
-          // Visited in an earlier band?
-          for (int e = 0; e < b; ++e) {
-            if (InBox(g, band[e])) return;
-          }
-          ForEachInflationNeighbour(g, [&](const Index3& q, int64_t q_slot) {
-            if (!is_entering(q)) return;
-            LocalWindow::Cell& c = cells[q_slot];
-            c.inflation_count = static_cast<uint16_t>(c.inflation_count + 1);
-          });
-        });
+    ForEachMarkedInBox(band[b].lo, band[b].hi, occupied_bits, nullptr,
+                       [&](const Index3& g, int64_t) {
+                         // Visited in an earlier band?
+                         for (int e = 0; e < b; ++e) {
+                           if (InBox(g, band[e])) return;
+                         }
+                         // The entering boxes are disjoint: each entering
+                         // cell of the sphere once.
+                         for (int e = 0; e < num_entering; ++e) {
+                           AdjustInflationInBox(g, entering[e].lo,
+                                                entering[e].hi, 1);
+                         }
+                       });
   }
 }
 

@@ -892,6 +892,54 @@ TEST(MapInflation, CountersEqualBruteForceAfterRandomInsertsAndScroll) {
   }
 }
 
+// Every window cell's counter, the border included, counts exactly the
+// occupied window cells within the radius (the values RecomputeInflation
+// gives) after scrolls by less and more than the radius on several axes at
+// once, both signs, in windows down to one narrower than the sphere (the
+// scroll's leaving cells change only the staying cells' counters, the
+// entering ones are counted afresh: window_sync.cc, MoveOrigin).
+TEST(MapInflation, EveryWindowCounterIsExactAfterScrolls) {
+  const Vector3d sizes[] = {Vector3d(3.0, 2.5, 1.5), Vector3d(0.8, 0.6, 0.5),
+                            Vector3d(0.3, 0.4, 0.3)};
+  for (const Vector3d& size : sizes) {
+    OccupancyMapConfig config;
+    config.window_size_m = size;
+    config.inflation_radius_m = 0.22;  // 2 cells: the sphere is 5 wide
+    OccupancyMap map(config);
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<double> u(-1.0, 1.0);
+    int occupied_seen = 0;
+    for (int scan = 0; scan < 30; ++scan) {
+      const Vector3d centre = map.WindowCenter();
+      std::vector<Vector3f> points;
+      for (int i = 0; i < 60; ++i) {
+        points.push_back(
+            (centre + 0.5 * size.cwiseProduct(Vector3d(u(rng), u(rng), u(rng))))
+                .cast<float>());
+      }
+      ASSERT_TRUE(map.InsertPointCloud(points, centre).ok());
+      // 0.05 - 0.45 m per axis: from no shift to more than the radius.
+      map.MoveWindowTo(centre + 0.45 * Vector3d(u(rng), u(rng), u(rng)), true);
+      const LocalWindow& w = map.window();
+      ForEachWindowCell(map, [&](const Index3& g) {
+        bool expected = false;
+        for (int dz = -2; dz <= 2; ++dz)
+          for (int dy = -2; dy <= 2; ++dy)
+            for (int dx = -2; dx <= 2; ++dx) {
+              const Index3 q = g + Index3(dx, dy, dz);
+              expected |= dx * dx + dy * dy + dz * dz <= 4 && w.Contains(q) &&
+                          w.StateAt(q) == CellState::kOccupied;
+            }
+        ASSERT_EQ(w.InflatedAt(g), expected)
+            << "window " << size.transpose() << ", scan " << scan << ", cell "
+            << g.transpose();
+        occupied_seen += w.StateAt(g) == CellState::kOccupied;
+      });
+    }
+    EXPECT_GT(occupied_seen, 50) << size.transpose();
+  }
+}
+
 // A cell that re-enters the window both as an octree leaf (written back
 // earlier) and as a newer pending value is counted once: when it is freed
 // afterwards, no inflation is left around it.
