@@ -14,8 +14,8 @@
 //     diagonal) gets one hit, once per scan, unless the cell's centre is
 //     beyond max range or outside the bounds: the ray-cast path's rules,
 //     computed in float (4 pixels per SSE2 register). Neighbouring pixels in
-//     the same cell (to the left, above) are skipped before the per-scan
-//     endpoint marks.
+//     the same cell (to the left; above, above right, two to the right
+//     above) are skipped before the per-scan endpoint marks.
 //  2. The min-depth table (DepthMinTable): level 0 is the image in metres
 //     with no-return pixels (0, NaN, +inf) as +inf; level L holds, per
 //     pixel, the minimum over the 2^L x 2^L square starting there (clipped
@@ -439,14 +439,16 @@ void OccupancyMapImpl::AddProjectiveEndpoints(
   float* const pz = py + width;
   std::vector<int>& cells = w_.projective_cells_;
   // x, y, z of this row's cells (one slot in front: the previous pixel),
-  // then of the row above; kNoCell where a pixel gives no hit.
-  cells.assign(6 * (width + 1), kNoCell);
+  // then of the row above (and two slots behind: beyond its last pixel);
+  // kNoCell where a pixel gives no hit.
+  const size_t stride = width + 3;
+  cells.assign(6 * stride, kNoCell);
   int* const cx = cells.data() + 1;
-  int* const cy = cx + width + 1;
-  int* const cz = cy + width + 1;
-  int* const ax = cz + width + 1;
-  int* const ay = ax + width + 1;
-  int* const az = ay + width + 1;
+  int* const cy = cx + stride;
+  int* const cz = cy + stride;
+  int* const ax = cz + stride;
+  int* const ay = ax + stride;
+  int* const az = ay + stride;
   for (size_t u = 0; u < width; ++u) {
     xn[u] = static_cast<float>((static_cast<double>(u) - k.cx) / k.fx);
   }
@@ -475,15 +477,24 @@ void OccupancyMapImpl::AddProjectiveEndpoints(
     const float yn2 = 1.0f + yn * yn;
     RowPoints(xn, depth, width, o, b, r.col(0).eval(), yn2, range2, reach2,
               inv_res, px, py, pz, cx, cy, cz, &no_return);
-    // Branch-free flags (the left neighbour and the one above), then the
-    // calls.
+    // Branch-free flags (the left neighbour, the ones above, above right
+    // and two to the right above), then the calls. Along a row of an image
+    // of a surface a cell's pixels are one run, so the left neighbour
+    // leaves the first pixel of each run; the row above holds it unless
+    // the cell's edge runs down to the left, by up to two pixels a row
+    // here (a third of the calls on route_1's flights).
     uint8_t* const fresh = w_.projective_fresh_.data();
     for (size_t u = 0; u < width; ++u) {
       const bool same_left =
           (cx[u] == cx[u - 1]) & (cy[u] == cy[u - 1]) & (cz[u] == cz[u - 1]);
       const bool same_up =
           (cx[u] == ax[u]) & (cy[u] == ay[u]) & (cz[u] == az[u]);
-      fresh[u] = (cx[u] != kNoCell) & !(same_left | same_up);
+      const bool same_up_right =
+          (cx[u] == ax[u + 1]) & (cy[u] == ay[u + 1]) & (cz[u] == az[u + 1]);
+      const bool same_up_right2 =
+          (cx[u] == ax[u + 2]) & (cy[u] == ay[u + 2]) & (cz[u] == az[u + 2]);
+      fresh[u] = (cx[u] != kNoCell) &
+                 !(same_left | same_up | same_up_right | same_up_right2);
     }
     // The fresh pixels' indices, compacted without branches (the flags are
     // unpredictable), then the calls.

@@ -323,6 +323,41 @@ TEST(MapProjective, EveryInsertFindsItsEndpointsAgain) {
   EXPECT_EQ(third->occupied_updates, first->occupied_updates);
 }
 
+// The projective path gives the same cells their hits as ray casting (the
+// same endpoint rules), though it skips most pixels before the per-scan
+// marks (those whose cell equals a neighbour's: to the left, above, above
+// right, two to the right above): on the corridor's slanted walls, floor
+// and ceiling at two image sizes, one insert into an empty map occupies
+// the same cells either way (a cell both hit and crossed in one scan gets
+// only the hit on both paths; later inserts free cells differently).
+TEST(MapProjective, HitsTheSameCellsAsRayCasting) {
+  for (const auto& [width, height] : {std::pair{160, 120}, {320, 240}}) {
+    for (int i = 0; i < 4; ++i) {
+      const mt::CorridorFrame f = mt::MakeCorridorFrame(i, width, height);
+      OccupancyMapConfig config;
+      config.depth_integration = DepthIntegration::kRaycast;
+      OccupancyMap raycast(config);
+      config.depth_integration = DepthIntegration::kProjective;
+      OccupancyMap projective(config);
+      raycast.MoveWindowTo(f.T_world_camera.translation());
+      projective.MoveWindowTo(f.T_world_camera.translation());
+      const auto a = raycast.InsertDepthImage(View(f), f.T_world_camera);
+      const auto b = projective.InsertDepthImage(View(f), f.T_world_camera);
+      ASSERT_TRUE(a.ok() && b.ok());
+      EXPECT_EQ(b->occupied_updates, a->occupied_updates) << width << " " << i;
+      int occupied = 0;
+      ForEachWindowCell(raycast, [&](const Index3& g) {
+        const bool r = raycast.State(g) == CellState::kOccupied;
+        ASSERT_EQ(projective.State(g) == CellState::kOccupied, r)
+            << width << " frame " << i << ": " << g.transpose();
+        occupied += r;
+      });
+      EXPECT_EQ(occupied, a->occupied_updates);
+      EXPECT_GT(occupied, 500);
+    }
+  }
+}
+
 TEST(MapProjective, FrustumCellsOutsideTheWindowAreFreedInTheOctree) {
   OccupancyMapConfig config;
   config.window_size_m = Vector3d(2.0, 2.0, 2.0);  // x in [-1, 1]
