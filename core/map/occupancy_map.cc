@@ -367,6 +367,14 @@ absl::StatusOr<std::string> OccupancyMap::ToOtBytes() {
 
 void OccupancyMap::SetWindowOrigin(const Index3& origin) {
   if (origin == window_->origin_) return;
+  MoveOrigin(origin);
+}
+
+void OccupancyMap::MoveOrigin(const Index3& origin) {
+  if (revision_ == 0 && tree_->size() == 0 && window_->pending_.empty()) {
+    window_->origin_ = origin;
+    return;
+  }
   OccupancyMapImpl(config_, tree_.get(), window_.get()).MoveOrigin(origin);
 }
 
@@ -389,10 +397,9 @@ bool OccupancyMap::MoveWindowTo(const Eigen::Vector3d& position_world,
       drift.cwiseAbs().maxCoeff() <= config_.window_recenter_distance_m) {
     return false;
   }
-  OccupancyMapImpl impl(config_, tree_.get(), window_.get());
-  const Index3 new_origin = impl.IndexOf(position_world) - window_->size_ / 2;
+  const Index3 new_origin = IndexOf(position_world) - window_->size_ / 2;
   if (new_origin == window_->origin_) return false;
-  impl.MoveOrigin(new_origin);
+  MoveOrigin(new_origin);
   return true;
 }
 

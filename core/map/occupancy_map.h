@@ -244,7 +244,8 @@ class OccupancyMap {
   // Re-centres the window on `position_world` when it has drifted more than
   // window_recenter_distance_m from the centre (or always, if force).
   // Returns true when the window moved. Cost: proportional to the cells
-  // that leave and enter (inflation counters are updated incrementally).
+  // that leave and enter (inflation counters are updated incrementally);
+  // none on a map nothing was ever written to (a vehicle's first frame).
   bool MoveWindowTo(const Eigen::Vector3d& position_world, bool force = false);
   Eigen::Vector3d WindowCenter() const;
   // Puts the window's lowest cell at `origin` (global index), as
@@ -383,6 +384,14 @@ class OccupancyMap {
   // owes; then this insert's share (now, or owed) and the revision.
   void BeginInsert();
   void EndInsert();
+  // Moves the window's origin. On a map nothing was ever written to
+  // (revision 0, no octree node, nothing pending: every window cell is
+  // unknown with no inflation, as constructed) only the origin moves:
+  // the scroll would clear cells that are clear. That scroll is a
+  // vehicle's first frame's, from the world origin to the vehicle: 0.08
+  // - 0.14 ms of clearing, most of it cells the frame never touches
+  // (BM_FlightReplay, docs/BENCHMARKS.md).
+  void MoveOrigin(const Index3& origin);
 
   OccupancyMapConfig config_;
   std::unique_ptr<octomap::OcTree> tree_;

@@ -866,6 +866,44 @@ TEST(MapRegion, SetRegionInsideAndOutsideWindowAndRevision) {
 // --- Inflation
 // -----------------------------------------------------------------------
 
+// A map nothing was written to yet scrolls by moving its origin only; the
+// same frames then give the same map as the full scroll does (taken by a
+// map whose revision an empty SetRegion bumped, its cells untouched).
+TEST(MapWindow, ScrollOfAnUnwrittenMapOnlyMovesTheOrigin) {
+  OccupancyMapConfig config;
+  config.inflation_radius_m = 0.25;
+  OccupancyMap fresh(config), written(config);
+  written.SetRegion(Eigen::AlignedBox3d(), CellState::kOccupied);  // empty
+  ASSERT_EQ(fresh.revision(), 0u);
+  ASSERT_EQ(written.revision(), 1u);
+  const mt::CorridorFrame first = mt::MakeCorridorFrame(0, 160, 120);
+  // Farther than half a window on x: most of the window leaves.
+  const Vector3d far = first.T_world_camera.translation() + Vector3d(8, 0, 0);
+  for (OccupancyMap* map : {&fresh, &written}) {
+    ASSERT_TRUE(map->MoveWindowTo(far, true));
+    ASSERT_TRUE(map->MoveWindowTo(first.T_world_camera.translation(), true));
+  }
+  EXPECT_EQ(fresh.window().origin(), written.window().origin());
+  for (int i = 0; i < 3; ++i) {
+    const mt::CorridorFrame f = mt::MakeCorridorFrame(i, 160, 120);
+    for (OccupancyMap* map : {&fresh, &written}) {
+      map->MoveWindowTo(f.T_world_camera.translation());
+      ASSERT_TRUE(map->InsertDepthImage(View(f), f.T_world_camera).ok());
+    }
+  }
+  ASSERT_TRUE(fresh.VerifyWindowCaches().ok());
+  int known = 0, inflated = 0;
+  ForEachWindowCell(fresh, [&](const Index3& g) {
+    ASSERT_EQ(fresh.State(g), written.State(g)) << g.transpose();
+    ASSERT_EQ(fresh.window().InflatedAt(g), written.window().InflatedAt(g))
+        << g.transpose();
+    known += fresh.State(g) != CellState::kUnknown;
+    inflated += fresh.window().InflatedAt(g);
+  });
+  EXPECT_GT(known, 1000);
+  EXPECT_GT(inflated, 1000);
+}
+
 TEST(MapInflation, SingleCellInflatesExactlyTheSphere) {
   OccupancyMapConfig config;
   config.inflation_radius_m = 0.25;
