@@ -44,7 +44,9 @@
 //     time, vectorized; it rejects most cells behind a surface without
 //     touching the window), then, for a cell not already at the free clamp
 //     (whose miss would change nothing, as OctoMap's updateNode returns early
-//     on a clamped node), the footprint. A cell hit this frame is never freed
+//     on a clamped node), the footprint (in a row where a third or more of
+//     the cells are left to test, the boxes of the whole row first,
+//     vectorized: RowFootprintsRaw). A cell hit this frame is never freed
 //     (as OctoMap: a cell both crossed and hit in one scan gets only the
 //     hit). Cells at or behind the surface stay as they are.
 //  5. Cells whose corners reach the camera plane (z <= b: the cells within
@@ -71,6 +73,13 @@ namespace blindspot::map {
 namespace {
 
 constexpr float kNoReturn = std::numeric_limits<float>::infinity();
+// FinishProjective's rows: at most kMaxRowChunks * 64 window cells, and
+// the vectorized footprint pass runs on a row where at least
+// 1 / kDenseRowShare of its cells are left to test (measured on
+// BM_FlightReplay: 1/2, 1/3 and 1/5 against the scalar test alone; 1/3
+// gave the lowest update_p99_ms, docs/BENCHMARKS.md).
+constexpr int kMaxRowChunks = (kOctreeKeyOffset + 63) / 64;
+constexpr int kDenseRowShare = 3;
 constexpr float kMetresPerMillimetre = 0.001f;
 
 // The row kernels below are built twice, for AVX2 and for the baseline
@@ -142,6 +151,10 @@ class DepthMinTable {
       }
     }
   }
+
+  const float* data() const { return data_.data(); }
+  int levels() const { return levels_; }
+  int64_t plane() const { return plane_; }
 
   // Depth of pixel (u, v).
   float At(int u, int v) const {
@@ -243,7 +256,7 @@ struct CentreParams {
 };
 struct RowScratch {
   RowScratch(int n, std::vector<float>* storage) {
-    storage->resize(static_cast<size_t>(8) * (n + 1));
+    storage->resize(static_cast<size_t>(12) * (n + 1));
     float* p = storage->data();
     z = p;
     xz = z + n + 1;
@@ -253,9 +266,13 @@ struct RowScratch {
     near = vs + n + 1;
     pass = reinterpret_cast<int*>(near + n + 1);
     index = pass + n + 1;
+    code = index + n + 1;
+    corner = code + n + 1;
+    du = corner + n + 1;
+    dv = du + n + 1;
   }
   float *z, *xz, *yz, *us, *vs, *near;
-  int *pass, *index;
+  int *pass, *index, *code, *corner, *du, *dv;
 };
 // (Restrict pointers as parameters: GCC 12 does not vectorize the loops
 // through restrict locals loaded from a struct.)
@@ -318,8 +335,71 @@ inline int FloorAtLeast0(float x, int hi) {
   return static_cast<int>(x < 0.0f ? 0.0f : (x > top ? top : x));
 }
 inline int FloorAtMost(float x, int hi) {
-  if (x < 0.0f) return -1;
-  return x < static_cast<float>(hi) ? static_cast<int>(x) : hi;
+  // (Selects only, so that a row kernel vectorizes it; NaN gives hi.)
+  const float top = static_cast<float>(hi);
+  const int floor = static_cast<int>(x < top ? x : top);
+  return x < 0.0f ? -1 : floor;
+}
+
+// The footprint boxes of FinishProjective's test (step 4) for every cell of
+// the row RowCentresRaw last filled (z .. near), computed without branches
+// so that GCC vectorizes it: code[i] is 1 when two squares a side of the
+// box's level cover the box (the usual case: a cell's footprint is nearly
+// square), the table's four corner squares then at corner[i] + {0,
+// du[i]} + {0, dv[i]} (offsets into DepthMinTable's data); 0 when the box
+// is empty (outside the image); 2 when it needs more squares (cells within
+// about half a metre of a 160x120 camera, and long thin boxes):
+// DepthMinTable::AllBeyond decides those. For the cells with z > min_depth
+// it computes, float for float, the box and level the scalar test
+// (footprint_frees in FinishProjective, then AllBeyond) does; other cells
+// get 0 (they never pass the centre test). The table is read where a cell
+// is tested, not here: most cells of a row fail the centre test.
+struct FootprintParams {
+  float fx, fy, ax, ay, az, min_depth;
+  int u_max, v_max, width, top_level, plane;
+};
+BLINDSPOT_ROW_KERNEL void RowFootprintsRaw(
+    int n, const FootprintParams& k, const float* __restrict z_in,
+    const float* __restrict xz_in, const float* __restrict yz_in,
+    const float* __restrict us_in, const float* __restrict vs_in,
+    int* __restrict code, int* __restrict corner, int* __restrict du_out,
+    int* __restrict dv_out) {
+  const float fx = k.fx, fy = k.fy, ax = k.ax, ay = k.ay, az = k.az;
+  // (Locals: GCC vectorizes the loop only with the parameters hoisted.)
+  const int u_max = k.u_max, v_max = k.v_max, width = k.width;
+  const int plane = k.plane, top_level = k.top_level;
+  const float min_depth = k.min_depth;
+  for (int i = 0; i < n; ++i) {
+    const float z_i = z_in[i];
+    const int valid = z_i > min_depth;
+    // (A finite stand-in where the cell is not valid: its code is 0.)
+    const float z = valid ? z_i : min_depth + 1.0f;
+    const float inv_near = 1.0f / (z - az);
+    const float axz = xz_in[i] < 0.0f ? -xz_in[i] : xz_in[i];
+    const float ayz = yz_in[i] < 0.0f ? -yz_in[i] : yz_in[i];
+    const float hu = fx * (ax + axz * az) * inv_near;
+    const float hv = fy * (ay + ayz * az) * inv_near;
+    const float us = us_in[i], vs = vs_in[i];
+    const int u0 = FloorAtLeast0(us - hu, u_max);
+    const int u1 = FloorAtMost(us + hu, u_max);
+    const int v0 = FloorAtLeast0(vs - hv, v_max);
+    const int v1 = FloorAtMost(vs + hv, v_max);
+    const int du = u1 - u0, dv = v1 - v0;
+    const int nonempty = valid & (du >= 0) & (dv >= 0);
+    // AllBeyond's level: floor(log2(shorter side)), at most top_level.
+    const int side = (du < dv ? du : dv) + 1;
+    int level = (side >= 2) + (side >= 4) + (side >= 8) + (side >= 16);
+    level = level < top_level ? level : top_level;
+    const int s = 1 << level;
+    const int longer = du > dv ? du : dv;
+    const int covered = longer < 2 * s;
+    code[i] = nonempty * (covered ? 1 : 2);
+    // The squares at (u0, v0), (u1 - s + 1, v0), (u0, v1 - s + 1) and
+    // (u1 - s + 1, v1 - s + 1) of the level.
+    corner[i] = nonempty ? level * plane + v0 * width + u0 : 0;
+    du_out[i] = nonempty ? du - s + 1 : 0;
+    dv_out[i] = nonempty ? (dv - s + 1) * width : 0;
+  }
 }
 
 // The frustum's extent along x of the rows (gy0 + j, gz), j < count, of
@@ -631,6 +711,24 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   centre_params.v_max = v_max;
   centre_params.width = k.width;
   RowScratch rs(wn.x(), &w_.projective_row_test_);
+  const float* const table = min_table.data();
+  FootprintParams footprint_params;
+  footprint_params.fx = fxf;
+  footprint_params.fy = fyf;
+  footprint_params.ax = axf;
+  footprint_params.ay = ayf;
+  footprint_params.az = azf;
+  footprint_params.min_depth = centre_params.min_depth;
+  footprint_params.u_max = u_max;
+  footprint_params.v_max = v_max;
+  footprint_params.width = k.width;
+  footprint_params.top_level = min_table.levels() - 1;
+  // (The kernel's table offsets are int: an image of more than about 400
+  // million pixels takes the scalar test.)
+  const bool footprint_kernel = min_table.plane() * min_table.levels() <=
+                                int64_t{std::numeric_limits<int>::max()};
+  footprint_params.plane =
+      footprint_kernel ? static_cast<int>(min_table.plane()) : 0;
   // The footprint test of cell i of the row RowCentres last filled `rs`
   // with.
   auto footprint_frees = [&](int i) {
@@ -729,16 +827,22 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
                  static_cast<float>(c0.z()), static_cast<float>(dcx.x()),
                  static_cast<float>(dcx.y()), static_cast<float>(dcx.z()), n,
                  centre_params, depth0, rs);
-      // Pass 2, 64 cells at a time as bit masks: the cells that pass it and
-      // are not at the free clamp (where a miss changes nothing; a bit per
-      // cell, read a word at a time: the cells themselves are mostly not
-      // in the cache), in order. The row's slots run from row_slot + wx to
-      // the window's end in x, then wrap to row_slot.
-      for (int i0 = 0; i0 < n; i0 += 64) {
+      // Pass 2, 64 cells at a time as bit masks: the cells that pass the
+      // centre test, are not at the free clamp (where a miss changes
+      // nothing; a bit per cell, read a word at a time: the cells
+      // themselves are mostly not in the cache) and got no hit this scan.
+      // The row's slots run from row_slot + wx to the window's end in x,
+      // then wrap to row_slot; its marks run from row_mark + (w_lo -
+      // wo.x()).
+      uint64_t todo[kMaxRowChunks];
+      int todo_cells = 0;
+      const int chunks = (n + 63) / 64;
+      for (int c = 0; c < chunks; ++c) {
+        const int i0 = 64 * c;
         const int count = std::min(64, n - i0);
-        uint64_t todo = 0;
+        uint64_t t = 0;
         for (int b = 0; b < count; ++b) {
-          todo |= static_cast<uint64_t>(rs.pass[i0 + b]) << b;  // 0 or 1
+          t |= static_cast<uint64_t>(rs.pass[i0 + b]) << b;  // 0 or 1
         }
         int w0 = wx + i0;
         if (w0 >= wn.x()) w0 -= wn.x();
@@ -748,19 +852,58 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
           clamped |= BitRun(clamp_bits, row_slot, count - first_run)
                      << first_run;
         }
-        todo &= ~clamped;
-        while (todo != 0) {
-          const int b = __builtin_ctzll(todo);
-          todo &= todo - 1;
-          const int i = i0 + b;
-          if (!footprint_frees(i)) continue;
+        t &= ~clamped;
+        t &= ~BitRun(hit_bits, row_mark + (w_lo + i0 - wo.x()), count);
+        todo[c] = t;
+        todo_cells += __builtin_popcountll(t);
+      }
+      if (todo_cells == 0) continue;
+      // Pass 3, the footprint test of those cells. In a row where many
+      // are left (the frustum's new space: a flight's first frames, a
+      // corner) the footprint boxes of the whole row first, vectorized
+      // (RowFootprintsRaw), then the four squares' minimum read per cell;
+      // else the scalar test per cell, whose arithmetic would cost more
+      // there than the cells tested.
+      const bool dense = footprint_kernel && kDenseRowShare * todo_cells >= n;
+      if (dense) {
+        RowFootprintsRaw(n, footprint_params, rs.z, rs.xz, rs.yz, rs.us, rs.vs,
+                         rs.code, rs.corner, rs.du, rs.dv);
+      }
+      for (int c = 0; c < chunks; ++c) {
+        const int i0 = 64 * c;
+        uint64_t frees = 0;
+        if (dense) {
+          for (uint64_t rest = todo[c]; rest != 0; rest &= rest - 1) {
+            const int b = __builtin_ctzll(rest);
+            const int i = i0 + b;
+            const int code = rs.code[i];
+            bool beyond;
+            if (code == 1) {
+              // AllBeyond's two-squares case, from the boxes of pass 3.
+              const float* const t = table + rs.corner[i];
+              const int du = rs.du[i], dv = rs.dv[i];
+              beyond = rs.near[i] < std::min(std::min(t[0], t[du]),
+                                             std::min(t[dv], t[dv + du]));
+            } else {
+              beyond = code == 2 && footprint_frees(i);
+            }
+            frees |= static_cast<uint64_t>(beyond) << b;
+          }
+        } else {
+          for (uint64_t rest = todo[c]; rest != 0; rest &= rest - 1) {
+            const int b = __builtin_ctzll(rest);
+            frees |= static_cast<uint64_t>(footprint_frees(i0 + b)) << b;
+          }
+        }
+        free_updates += __builtin_popcountll(frees);
+        int w0 = wx + i0;
+        if (w0 >= wn.x()) w0 -= wn.x();
+        while (frees != 0) {
+          const int b = __builtin_ctzll(frees);
+          frees &= frees - 1;
           int w = w0 + b;
           if (w >= wn.x()) w -= wn.x();
-          const int gx = w_lo + i;
-          const int64_t mark = row_mark + (gx - wo.x());
-          if (hit_bits[mark >> 6] & (uint64_t{1} << (mark & 63))) continue;
-          ++free_updates;
-          FuseWindowCell(Index3(gx, gy, gz), row_slot + w, miss_);
+          FuseWindowCell(Index3(w_lo + i0 + b, gy, gz), row_slot + w, miss_);
         }
       }
     }
