@@ -58,6 +58,15 @@ inline void SetBit(uint64_t* bits, int64_t i) {
 inline void ClearBit(uint64_t* bits, int64_t i) {
   bits[i >> 6] &= ~(uint64_t{1} << (i & 63));
 }
+// The number of set bits, inline: the baseline x86-64 build has no POPCNT
+// instruction, and __builtin_popcountll there is a call into libgcc.
+inline int CountBits(uint64_t x) {
+  x = x - ((x >> 1) & 0x5555555555555555ull);
+  x = (x & 0x3333333333333333ull) + ((x >> 2) & 0x3333333333333333ull);
+  x = (x + (x >> 4)) & 0x0f0f0f0f0f0f0f0full;
+  return static_cast<int>((x * 0x0101010101010101ull) >> 56);
+}
+
 // Bits [first, first + count) of a bitmap, bit 0 of the result the bit
 // of `first` (1 <= count <= 64; the run lies inside the bitmap).
 inline uint64_t BitRun(const uint64_t* words, int64_t first, int count) {

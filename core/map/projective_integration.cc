@@ -855,7 +855,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
         t &= ~clamped;
         t &= ~BitRun(hit_bits, row_mark + (w_lo + i0 - wo.x()), count);
         todo[c] = t;
-        todo_cells += __builtin_popcountll(t);
+        todo_cells += CountBits(t);
       }
       if (todo_cells == 0) continue;
       // Pass 3, the footprint test of those cells. In a row where many
@@ -895,7 +895,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
             frees |= static_cast<uint64_t>(footprint_frees(i0 + b)) << b;
           }
         }
-        free_updates += __builtin_popcountll(frees);
+        free_updates += CountBits(frees);
         int w0 = wx + i0;
         if (w0 >= wn.x()) w0 -= wn.x();
         while (frees != 0) {

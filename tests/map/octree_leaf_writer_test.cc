@@ -14,6 +14,19 @@
 namespace blindspot::map {
 namespace {
 
+TEST(CountBitsTest, CountsEveryBit) {
+  EXPECT_EQ(CountBits(0), 0);
+  EXPECT_EQ(CountBits(~uint64_t{0}), 64);
+  EXPECT_EQ(CountBits(0x8000000000000001ull), 2);
+  std::mt19937_64 rng(5);
+  for (int i = 0; i < 1000; ++i) {
+    const uint64_t x = rng();
+    int expected = 0;
+    for (int b = 0; b < 64; ++b) expected += (x >> b) & 1;
+    ASSERT_EQ(CountBits(x), expected) << x;
+  }
+}
+
 std::string Stream(const octomap::OcTree& tree) {
   std::ostringstream out;
   tree.write(out);
