@@ -471,9 +471,13 @@ BLINDSPOT_ROW_KERNEL void RowBounds(const RowBoundsParams& params, int gz,
 
 void OccupancyMapImpl::AddProjectiveHit(const Index3& cell, Scan* scan) {
   if (!KeyInRange(cell)) return;
-  const bool in_window = w_.Contains(cell);
+  const Index3 local = cell - w_.origin_;
+  const Index3& n = w_.size_;
+  const bool in_window = local.x() >= 0 && local.y() >= 0 && local.z() >= 0 &&
+                         local.x() < n.x() && local.y() < n.y() &&
+                         local.z() < n.z();
   if (in_window) {
-    const int64_t mark = MarkIndex(cell - w_.origin_);
+    const int64_t mark = MarkIndex(local);
     if (!TestAndSetBit(w_.endpoint_bits_.data(), mark)) return;
     scan->marked.push_back(mark);
   } else if (!InsertFar(cell, scan)) {
@@ -487,7 +491,15 @@ void OccupancyMapImpl::AddProjectiveHit(const Index3& cell, Scan* scan) {
   }
   ++scan->stats.occupied_updates;
   if (in_window) {
-    FuseWindowCell(cell, w_.Slot(cell), hit_);
+    // The slot without divisions: (Wrap(origin) + local) mod n, both terms
+    // in [0, n).
+    int sx = scan->window_wrap.x() + local.x();
+    int sy = scan->window_wrap.y() + local.y();
+    int sz = scan->window_wrap.z() + local.z();
+    if (sx >= n.x()) sx -= n.x();
+    if (sy >= n.y()) sy -= n.y();
+    if (sz >= n.z()) sz -= n.z();
+    FuseWindowCell(cell, (int64_t{sz} * n.y() + sy) * n.x() + sx, hit_);
     return;
   }
   const octomap::OcTreeKey key = KeyOf(cell);
