@@ -58,6 +58,27 @@ inline void SetBit(uint64_t* bits, int64_t i) {
 inline void ClearBit(uint64_t* bits, int64_t i) {
   bits[i >> 6] &= ~(uint64_t{1} << (i & 63));
 }
+// Bits [first, first + count) of a bitmap (1 <= count <= 64; the run lies
+// inside the bitmap): where `mask` has a 1 (bit 0 for `first`), the bit
+// becomes the one of `value`; elsewhere it stays.
+inline void AssignBitRun(uint64_t* words, int64_t first, int count,
+                         uint64_t mask, uint64_t value) {
+  if (count < 64) {
+    const uint64_t keep = (uint64_t{1} << count) - 1;
+    mask &= keep;
+    value &= mask;
+  } else {
+    value &= mask;
+  }
+  const int64_t word = first >> 6;
+  const int offset = static_cast<int>(first & 63);
+  words[word] = (words[word] & ~(mask << offset)) | (value << offset);
+  if (offset != 0 && offset + count > 64) {
+    const int shift = 64 - offset;
+    words[word + 1] = (words[word + 1] & ~(mask >> shift)) | (value >> shift);
+  }
+}
+
 // The number of set bits, inline: the baseline x86-64 build has no POPCNT
 // instruction, and __builtin_popcountll there is a call into libgcc.
 inline int CountBits(uint64_t x) {

@@ -696,6 +696,12 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
 
   const uint64_t* const hit_bits = w_.endpoint_bits_.data();
   const uint64_t* const clamp_bits = w_.free_clamp_bits_.data();
+  uint64_t* const clamp_bits_w = w_.free_clamp_bits_.data();
+  uint64_t* const dirty_bits = w_.dirty_bits_.data();
+  uint64_t* const occupied_bits = w_.occupied_bits_.data();
+  LocalWindow::Cell* const cells = w_.cells_.data();
+  constexpr uint8_t kUnknownState = uint8_t(CellState::kUnknown);
+  constexpr uint8_t kOccupiedState = uint8_t(CellState::kOccupied);
   const Index3& wo = w_.origin_;
   const Index3& wn = w_.size_;
   int frustum_cells = 0, free_updates = 0;
@@ -910,13 +916,46 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
         free_updates += CountBits(frees);
         int w0 = wx + i0;
         if (w0 >= wn.x()) w0 -= wn.x();
-        while (frees != 0) {
-          const int b = __builtin_ctzll(frees);
-          frees &= frees - 1;
+        // The misses: FuseWindowCell's update of each cell, with its cached
+        // bits (dirty, free clamp, occupied) collected as masks and written
+        // a word at a time after the chunk.
+        uint64_t changed = 0, at_clamp = 0, occupied = 0;
+        for (uint64_t rest = frees; rest != 0; rest &= rest - 1) {
+          const int b = __builtin_ctzll(rest);
           int w = w0 + b;
           if (w >= wn.x()) w -= wn.x();
-          FuseWindowCell(Index3(w_lo + i0 + b, gy, gz), row_slot + w, miss_);
+          LocalWindow::Cell& c = cells[row_slot + w];
+          const uint8_t old_state = c.state;
+          const bool known = old_state != kUnknownState;
+          float value = (known ? c.log_odds : 0.0f) + miss_;
+          if (value < clamp_min_) value = clamp_min_;
+          if (value > clamp_max_) value = clamp_max_;
+          if (known && value == c.log_odds) continue;  // as FuseWindowCell
+          const uint8_t new_state = static_cast<uint8_t>(StateOf(value));
+          c.log_odds = value;
+          c.state = new_state;
+          const uint64_t bit = uint64_t{1} << b;
+          changed |= bit;
+          if (new_state == kOccupiedState) {
+            occupied |= bit;
+          } else if (value == clamp_min_) {
+            at_clamp |= bit;
+          }
+          if (old_state == kOccupiedState && new_state != kOccupiedState) {
+            AdjustInflation(Index3(w_lo + i0 + b, gy, gz), row_slot + w, -1);
+          }
         }
+        if (changed == 0) continue;
+        const int count = std::min(64, n - i0);
+        const int first_run = std::min(count, wn.x() - w0);
+        auto assign = [&](int64_t at, int len, int shift) {
+          const uint64_t mask = changed >> shift;
+          AssignBitRun(dirty_bits, at, len, mask, ~uint64_t{0});
+          AssignBitRun(clamp_bits_w, at, len, mask, at_clamp >> shift);
+          AssignBitRun(occupied_bits, at, len, mask, occupied >> shift);
+        };
+        assign(row_slot + w0, first_run, 0);
+        if (first_run < count) assign(row_slot, count - first_run, first_run);
       }
     }
   }

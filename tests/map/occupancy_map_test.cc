@@ -358,6 +358,46 @@ TEST(MapProjective, HitsTheSameCellsAsRayCasting) {
   }
 }
 
+// The projective misses keep the window's cached bits (dirty, free clamp,
+// occupied) and the inflation counters, written a word at a time: after
+// every insert the bits match the cells, and where the frames see through
+// a block set occupied, its cells turn free and their inflation goes.
+TEST(MapProjective, MissesKeepTheCachedBitsAndInflation) {
+  OccupancyMapConfig config;
+  config.depth_integration = DepthIntegration::kProjective;
+  config.inflation_radius_m = 0.25;
+  OccupancyMap map(config);
+  const mt::CorridorFrame f = mt::MakeCorridorFrame(0, 160, 120);
+  const Vector3d ahead =
+      f.T_world_camera * Vector3d(0.0, 0.0, 1.2);  // optical axis, 1.2 m
+  const Eigen::AlignedBox3d block(ahead - Vector3d::Constant(0.2),
+                                  ahead + Vector3d::Constant(0.2));
+  map.MoveWindowTo(f.T_world_camera.translation(), true);
+  map.SetRegion(block, CellState::kOccupied);
+  const Index3 centre = map.IndexOf(ahead);
+  ASSERT_EQ(map.State(centre), CellState::kOccupied);
+  for (int i = 0; i < 12; ++i) {
+    ASSERT_TRUE(map.InsertDepthImage(View(f), f.T_world_camera).ok());
+    ASSERT_TRUE(map.VerifyWindowCaches().ok()) << i;
+  }
+  EXPECT_EQ(map.State(centre), CellState::kFree);
+  // The counters around the block (every cell there is inside the window
+  // by more than the radius).
+  const Index3 lo = map.IndexOf(block.min()) - Index3::Constant(5);
+  const Index3 hi = map.IndexOf(block.max()) + Index3::Constant(5);
+  int inflated = 0;
+  for (int z = lo.z(); z <= hi.z(); ++z)
+    for (int y = lo.y(); y <= hi.y(); ++y)
+      for (int x = lo.x(); x <= hi.x(); ++x) {
+        const Index3 g(x, y, z);
+        ASSERT_TRUE(map.window().ContainsWithMargin(g, 2));
+        ASSERT_EQ(map.window().InflatedAt(g), BruteInflated(map, g))
+            << g.transpose();
+        inflated += map.window().InflatedAt(g);
+      }
+  EXPECT_LT(inflated, (hi - lo + Index3::Ones()).prod());
+}
+
 TEST(MapProjective, FrustumCellsOutsideTheWindowAreFreedInTheOctree) {
   OccupancyMapConfig config;
   config.window_size_m = Vector3d(2.0, 2.0, 2.0);  // x in [-1, 1]

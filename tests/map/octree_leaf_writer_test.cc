@@ -14,6 +14,27 @@
 namespace blindspot::map {
 namespace {
 
+TEST(AssignBitRunTest, SetsTheMaskedBitsOfARunAndKeepsTheRest) {
+  std::mt19937_64 rng(9);
+  for (int trial = 0; trial < 2000; ++trial) {
+    uint64_t words[3] = {rng(), rng(), rng()};
+    uint64_t before[3] = {words[0], words[1], words[2]};
+    const int count = 1 + static_cast<int>(rng() % 64);
+    const int64_t first = static_cast<int64_t>(rng() % (192 - count + 1));
+    const uint64_t mask = rng(), value = rng();
+    AssignBitRun(words, first, count, mask, value);
+    for (int64_t i = 0; i < 192; ++i) {
+      const bool old_bit = (before[i >> 6] >> (i & 63)) & 1;
+      const bool new_bit = (words[i >> 6] >> (i & 63)) & 1;
+      const int64_t k = i - first;
+      const bool assigned = k >= 0 && k < count && ((mask >> k) & 1);
+      const bool expected = assigned ? ((value >> k) & 1) : old_bit;
+      ASSERT_EQ(new_bit, expected)
+          << "first " << first << " count " << count << " bit " << i;
+    }
+  }
+}
+
 TEST(CountBitsTest, CountsEveryBit) {
   EXPECT_EQ(CountBits(0), 0);
   EXPECT_EQ(CountBits(~uint64_t{0}), 64);
