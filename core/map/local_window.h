@@ -69,6 +69,11 @@ class LocalWindow {
     return cells_[Slot(g)].inflation_count > 0;
   }
   int inflation_cells() const { return inflation_cells_; }
+  // The counter behind InflatedAt (tests, diagnostics). Precondition:
+  // Contains(g).
+  int InflationCountAt(const Index3& g) const {
+    return cells_[Slot(g)].inflation_count;
+  }
 
  private:
   friend class OccupancyMap;

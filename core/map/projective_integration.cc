@@ -335,10 +335,10 @@ inline int FloorAtLeast0(float x, int hi) {
   return static_cast<int>(x < 0.0f ? 0.0f : (x > top ? top : x));
 }
 inline int FloorAtMost(float x, int hi) {
-  // (Selects only, so that a row kernel vectorizes it; NaN gives hi.)
+  // (Selects only, so that a row kernel vectorizes it, and the conversion
+  // only of a value in [-1, hi]; NaN gives hi.)
   const float top = static_cast<float>(hi);
-  const int floor = static_cast<int>(x < top ? x : top);
-  return x < 0.0f ? -1 : floor;
+  return static_cast<int>(x < 0.0f ? -1.0f : (x < top ? x : top));
 }
 
 // The footprint boxes of FinishProjective's test (step 4) for every cell of
@@ -372,14 +372,17 @@ BLINDSPOT_ROW_KERNEL void RowFootprintsRaw(
   for (int i = 0; i < n; ++i) {
     const float z_i = z_in[i];
     const int valid = z_i > min_depth;
-    // (A finite stand-in where the cell is not valid: its code is 0.)
+    // Finite stand-ins where the cell is not valid (its code is 0): its
+    // projection may be infinite or NaN (z = 0), and no float is converted
+    // to int out of range.
     const float z = valid ? z_i : min_depth + 1.0f;
+    const float xz = valid ? xz_in[i] : 0.0f, yz = valid ? yz_in[i] : 0.0f;
+    const float us = valid ? us_in[i] : 0.0f, vs = valid ? vs_in[i] : 0.0f;
     const float inv_near = 1.0f / (z - az);
-    const float axz = xz_in[i] < 0.0f ? -xz_in[i] : xz_in[i];
-    const float ayz = yz_in[i] < 0.0f ? -yz_in[i] : yz_in[i];
+    const float axz = xz < 0.0f ? -xz : xz;
+    const float ayz = yz < 0.0f ? -yz : yz;
     const float hu = fx * (ax + axz * az) * inv_near;
     const float hv = fy * (ay + ayz * az) * inv_near;
-    const float us = us_in[i], vs = vs_in[i];
     const int u0 = FloorAtLeast0(us - hu, u_max);
     const int u1 = FloorAtMost(us + hu, u_max);
     const int v0 = FloorAtLeast0(vs - hv, v_max);
@@ -941,8 +944,11 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
           } else if (value == clamp_min_) {
             at_clamp |= bit;
           }
-          if (old_state == kOccupiedState && new_state != kOccupiedState) {
-            AdjustInflation(Index3(w_lo + i0 + b, gy, gz), row_slot + w, -1);
+          // (A miss can also make an unknown cell occupied, where the
+          // occupancy threshold is at or below the miss's log-odds.)
+          if ((old_state == kOccupiedState) != (new_state == kOccupiedState)) {
+            AdjustInflation(Index3(w_lo + i0 + b, gy, gz), row_slot + w,
+                            new_state == kOccupiedState ? 1 : -1);
           }
         }
         if (changed == 0) continue;

@@ -59,6 +59,31 @@ bool BruteInflated(const OccupancyMap& map, const Index3& g) {
   return false;
 }
 
+// The occupied window cells within the inflation radius of g (the value
+// of g's counter).
+int BruteInflationCount(const OccupancyMap& map, const Index3& g) {
+  const double r = map.config().inflation_radius_m;
+  const int k = static_cast<int>(std::ceil(r / map.resolution())) + 1;
+  int count = 0;
+  for (int dz = -k; dz <= k; ++dz)
+    for (int dy = -k; dy <= k; ++dy)
+      for (int dx = -k; dx <= k; ++dx) {
+        const Index3 q = g + Index3(dx, dy, dz);
+        count += (map.CenterOf(q) - map.CenterOf(g)).norm() <= r &&
+                 map.InWindow(q) && map.State(q) == CellState::kOccupied;
+      }
+  return count;
+}
+
+// A cell's state in an octree (unknown: no node).
+CellState OctreeStateOf(const octomap::OcTree& tree, const OccupancyMap& map,
+                        const Index3& g) {
+  const octomap::OcTreeNode* node = tree.search(tree.coordToKey(
+      map.CenterOf(g).x(), map.CenterOf(g).y(), map.CenterOf(g).z()));
+  if (node == nullptr) return CellState::kUnknown;
+  return tree.isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
+}
+
 DepthImageView View(const mt::CorridorFrame& f) {
   DepthImageView v;
   v.intrinsics = f.intrinsics;
@@ -360,8 +385,10 @@ TEST(MapProjective, HitsTheSameCellsAsRayCasting) {
 
 // The projective misses keep the window's cached bits (dirty, free clamp,
 // occupied) and the inflation counters, written a word at a time: after
-// every insert the bits match the cells, and where the frames see through
-// a block set occupied, its cells turn free and their inflation goes.
+// every insert the bits match the cells; where the frames see through a
+// block set occupied (and written back first, so its cells are clean), its
+// cells turn free, their inflation goes, and the write-back brings the
+// octree to the window's values.
 TEST(MapProjective, MissesKeepTheCachedBitsAndInflation) {
   OccupancyMapConfig config;
   config.depth_integration = DepthIntegration::kProjective;
@@ -374,6 +401,7 @@ TEST(MapProjective, MissesKeepTheCachedBitsAndInflation) {
                                   ahead + Vector3d::Constant(0.2));
   map.MoveWindowTo(f.T_world_camera.translation(), true);
   map.SetRegion(block, CellState::kOccupied);
+  map.SyncOctree();  // the block's cells clean
   const Index3 centre = map.IndexOf(ahead);
   ASSERT_EQ(map.State(centre), CellState::kOccupied);
   for (int i = 0; i < 12; ++i) {
@@ -382,20 +410,50 @@ TEST(MapProjective, MissesKeepTheCachedBitsAndInflation) {
   }
   EXPECT_EQ(map.State(centre), CellState::kFree);
   // The counters around the block (every cell there is inside the window
-  // by more than the radius).
+  // by more than the radius), exactly.
   const Index3 lo = map.IndexOf(block.min()) - Index3::Constant(5);
   const Index3 hi = map.IndexOf(block.max()) + Index3::Constant(5);
-  int inflated = 0;
+  std::vector<Index3> cells;
   for (int z = lo.z(); z <= hi.z(); ++z)
     for (int y = lo.y(); y <= hi.y(); ++y)
-      for (int x = lo.x(); x <= hi.x(); ++x) {
-        const Index3 g(x, y, z);
-        ASSERT_TRUE(map.window().ContainsWithMargin(g, 2));
-        ASSERT_EQ(map.window().InflatedAt(g), BruteInflated(map, g))
+      for (int x = lo.x(); x <= hi.x(); ++x) cells.emplace_back(x, y, z);
+  for (const Index3& g : cells) {
+    ASSERT_TRUE(map.window().ContainsWithMargin(g, 2));
+    ASSERT_EQ(map.window().InflationCountAt(g), BruteInflationCount(map, g))
+        << g.transpose();
+  }
+  // The write-back: the octree holds the window's states.
+  std::vector<CellState> window_states;
+  for (const Index3& g : cells) window_states.push_back(map.State(g));
+  const octomap::OcTree& tree = map.octree();
+  for (size_t i = 0; i < cells.size(); ++i) {
+    ASSERT_EQ(OctreeStateOf(tree, map, cells[i]), window_states[i])
+        << cells[i].transpose();
+  }
+}
+
+// Where the occupancy threshold lies at or below a miss's log-odds, one
+// miss makes an unknown cell occupied: its inflation is added then, as for
+// a hit (the counters around it exact).
+TEST(MapProjective, AMissThatOccupiesAnUnknownCellInflatesIt) {
+  OccupancyMapConfig config;
+  config.depth_integration = DepthIntegration::kProjective;
+  config.inflation_radius_m = 0.25;
+  config.occupancy_threshold = 0.35;  // below prob_miss (0.4)
+  OccupancyMap map(config);
+  const mt::CorridorFrame f = mt::MakeCorridorFrame(0, 160, 120);
+  map.MoveWindowTo(f.T_world_camera.translation(), true);
+  ASSERT_TRUE(map.InsertDepthImage(View(f), f.T_world_camera).ok());
+  ASSERT_TRUE(map.VerifyWindowCaches().ok());
+  const Index3 ahead = map.IndexOf(f.T_world_camera * Vector3d(0, 0, 1.2));
+  ASSERT_EQ(map.State(ahead), CellState::kOccupied);  // one miss
+  for (int dz = -6; dz <= 6; ++dz)
+    for (int dy = -6; dy <= 6; ++dy)
+      for (int dx = -6; dx <= 6; ++dx) {
+        const Index3 g = ahead + Index3(dx, dy, dz);
+        ASSERT_EQ(map.window().InflationCountAt(g), BruteInflationCount(map, g))
             << g.transpose();
-        inflated += map.window().InflatedAt(g);
       }
-  EXPECT_LT(inflated, (hi - lo + Index3::Ones()).prod());
 }
 
 TEST(MapProjective, FrustumCellsOutsideTheWindowAreFreedInTheOctree) {
@@ -1031,19 +1089,19 @@ TEST(MapInflation, EveryWindowCounterIsExactAfterScrolls) {
                 .cast<float>());
       }
       ASSERT_TRUE(map.InsertPointCloud(points, centre).ok());
-      // 0.05 - 0.45 m per axis: from no shift to more than the radius.
+      // Up to 0.45 m per axis: from no shift to more than the radius.
       map.MoveWindowTo(centre + 0.45 * Vector3d(u(rng), u(rng), u(rng)), true);
       const LocalWindow& w = map.window();
       ForEachWindowCell(map, [&](const Index3& g) {
-        bool expected = false;
+        int expected = 0;
         for (int dz = -2; dz <= 2; ++dz)
           for (int dy = -2; dy <= 2; ++dy)
             for (int dx = -2; dx <= 2; ++dx) {
               const Index3 q = g + Index3(dx, dy, dz);
-              expected |= dx * dx + dy * dy + dz * dz <= 4 && w.Contains(q) &&
+              expected += dx * dx + dy * dy + dz * dz <= 4 && w.Contains(q) &&
                           w.StateAt(q) == CellState::kOccupied;
             }
-        ASSERT_EQ(w.InflatedAt(g), expected)
+        ASSERT_EQ(w.InflationCountAt(g), expected)
             << "window " << size.transpose() << ", scan " << scan << ", cell "
             << g.transpose();
         occupied_seen += w.StateAt(g) == CellState::kOccupied;
