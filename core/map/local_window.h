@@ -83,6 +83,20 @@ class LocalWindow {
     const int r = v % n;
     return r < 0 ? r + n : r;
   }
+  // Wrap(origin + local) from origin_wrap = Wrap(origin) and a local index
+  // in [0, n): one conditional subtraction instead of a division.
+  static int WrapLocal(int origin_wrap, int local, int n) {
+    const int v = origin_wrap + local;
+    return v >= n ? v - n : v;
+  }
+  // Slot(origin_ + local) for a local index inside the window, given
+  // Wrap(origin_) per axis.
+  int64_t SlotOfLocal(const Index3& local, const Index3& origin_wrap) const {
+    const int x = WrapLocal(origin_wrap.x(), local.x(), size_.x());
+    const int y = WrapLocal(origin_wrap.y(), local.y(), size_.y());
+    const int z = WrapLocal(origin_wrap.z(), local.z(), size_.z());
+    return (int64_t{z} * size_.y() + y) * size_.x() + x;
+  }
 
   // One slot, stored together (array of structs, 8 bytes) so that an
   // update touches one cache line. Whether it changed since the last

@@ -63,13 +63,8 @@ inline void ClearBit(uint64_t* bits, int64_t i) {
 // becomes the one of `value`; elsewhere it stays.
 inline void AssignBitRun(uint64_t* words, int64_t first, int count,
                          uint64_t mask, uint64_t value) {
-  if (count < 64) {
-    const uint64_t keep = (uint64_t{1} << count) - 1;
-    mask &= keep;
-    value &= mask;
-  } else {
-    value &= mask;
-  }
+  if (count < 64) mask &= (uint64_t{1} << count) - 1;
+  value &= mask;
   const int64_t word = first >> 6;
   const int offset = static_cast<int>(first & 63);
   words[word] = (words[word] & ~(mask << offset)) | (value << offset);
@@ -506,22 +501,31 @@ class OccupancyMapImpl {
   // the octree or pending value it was loaded from is still its value, as
   // OctoMap's updateNode returns early on a clamped node.
   void FuseWindowCell(const Index3& g, int64_t slot, float update) {
+    if (!UpdateWindowCell(g, slot, update)) return;
+    const LocalWindow::Cell& c = w_.cells_[slot];
+    MarkDirty(slot);
+    NoteCachedBits(slot, c.state, c.log_odds);
+  }
+  // FuseWindowCell without the cached bits (the caller keeps them, e.g. a
+  // word at a time): the cell's new value and state, and the inflation
+  // around it when it enters or leaves the occupied state; false when the
+  // update leaves the cell as it was.
+  bool UpdateWindowCell(const Index3& g, int64_t slot, float update) {
     LocalWindow::Cell& c = w_.cells_[slot];
     const uint8_t old_state = c.state;
     const bool known = old_state != uint8_t(CellState::kUnknown);
     float value = (known ? c.log_odds : 0.0f) + update;
     if (value < clamp_min_) value = clamp_min_;
     if (value > clamp_max_) value = clamp_max_;
-    if (known && value == c.log_odds) return;  // same value, same state
+    if (known && value == c.log_odds) return false;  // same value and state
     const uint8_t new_state = static_cast<uint8_t>(StateOf(value));
     c.log_odds = value;
     c.state = new_state;
-    MarkDirty(slot);
-    NoteCachedBits(slot, new_state, value);
     constexpr uint8_t kOcc = uint8_t(CellState::kOccupied);
     if ((old_state == kOcc) != (new_state == kOcc)) {
       AdjustInflation(g, slot, new_state == kOcc ? 1 : -1);
     }
+    return true;
   }
 
   // --- Window <-> octree -----------------------------------------------------

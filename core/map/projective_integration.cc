@@ -475,10 +475,7 @@ BLINDSPOT_ROW_KERNEL void RowBounds(const RowBoundsParams& params, int gz,
 void OccupancyMapImpl::AddProjectiveHit(const Index3& cell, Scan* scan) {
   if (!KeyInRange(cell)) return;
   const Index3 local = cell - w_.origin_;
-  const Index3& n = w_.size_;
-  const bool in_window = local.x() >= 0 && local.y() >= 0 && local.z() >= 0 &&
-                         local.x() < n.x() && local.y() < n.y() &&
-                         local.z() < n.z();
+  const bool in_window = w_.Contains(cell);
   if (in_window) {
     const int64_t mark = MarkIndex(local);
     if (!TestAndSetBit(w_.endpoint_bits_.data(), mark)) return;
@@ -494,15 +491,8 @@ void OccupancyMapImpl::AddProjectiveHit(const Index3& cell, Scan* scan) {
   }
   ++scan->stats.occupied_updates;
   if (in_window) {
-    // The slot without divisions: (Wrap(origin) + local) mod n, both terms
-    // in [0, n).
-    int sx = scan->window_wrap.x() + local.x();
-    int sy = scan->window_wrap.y() + local.y();
-    int sz = scan->window_wrap.z() + local.z();
-    if (sx >= n.x()) sx -= n.x();
-    if (sy >= n.y()) sy -= n.y();
-    if (sz >= n.z()) sz -= n.z();
-    FuseWindowCell(cell, (int64_t{sz} * n.y() + sy) * n.x() + sx, hit_);
+    // (The slot without Slot's divisions.)
+    FuseWindowCell(cell, w_.SlotOfLocal(local, scan->window_wrap), hit_);
     return;
   }
   const octomap::OcTreeKey key = KeyOf(cell);
@@ -698,12 +688,10 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
   const double pad_y_hi = ay + std::abs(ky_hi) * az;
 
   const uint64_t* const hit_bits = w_.endpoint_bits_.data();
-  const uint64_t* const clamp_bits = w_.free_clamp_bits_.data();
-  uint64_t* const clamp_bits_w = w_.free_clamp_bits_.data();
+  uint64_t* const clamp_bits = w_.free_clamp_bits_.data();
   uint64_t* const dirty_bits = w_.dirty_bits_.data();
   uint64_t* const occupied_bits = w_.occupied_bits_.data();
-  LocalWindow::Cell* const cells = w_.cells_.data();
-  constexpr uint8_t kUnknownState = uint8_t(CellState::kUnknown);
+  const LocalWindow::Cell* const cells = w_.cells_.data();
   constexpr uint8_t kOccupiedState = uint8_t(CellState::kOccupied);
   const Index3& wo = w_.origin_;
   const Index3& wn = w_.size_;
@@ -865,8 +853,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
         for (int b = 0; b < count; ++b) {
           t |= static_cast<uint64_t>(rs.pass[i0 + b]) << b;  // 0 or 1
         }
-        int w0 = wx + i0;
-        if (w0 >= wn.x()) w0 -= wn.x();
+        const int w0 = LocalWindow::WrapLocal(wx, i0, wn.x());
         const int first_run = std::min(count, wn.x() - w0);
         uint64_t clamped = BitRun(clamp_bits, row_slot + w0, first_run);
         if (first_run < count) {
@@ -917,38 +904,26 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
           }
         }
         free_updates += CountBits(frees);
-        int w0 = wx + i0;
-        if (w0 >= wn.x()) w0 -= wn.x();
+        const int w0 = LocalWindow::WrapLocal(wx, i0, wn.x());
         // The misses: FuseWindowCell's update of each cell, with its cached
         // bits (dirty, free clamp, occupied) collected as masks and written
         // a word at a time after the chunk.
         uint64_t changed = 0, at_clamp = 0, occupied = 0;
         for (uint64_t rest = frees; rest != 0; rest &= rest - 1) {
           const int b = __builtin_ctzll(rest);
-          int w = w0 + b;
-          if (w >= wn.x()) w -= wn.x();
-          LocalWindow::Cell& c = cells[row_slot + w];
-          const uint8_t old_state = c.state;
-          const bool known = old_state != kUnknownState;
-          float value = (known ? c.log_odds : 0.0f) + miss_;
-          if (value < clamp_min_) value = clamp_min_;
-          if (value > clamp_max_) value = clamp_max_;
-          if (known && value == c.log_odds) continue;  // as FuseWindowCell
-          const uint8_t new_state = static_cast<uint8_t>(StateOf(value));
-          c.log_odds = value;
-          c.state = new_state;
+          const int w = LocalWindow::WrapLocal(w0, b, wn.x());
+          if (!UpdateWindowCell(Index3(w_lo + i0 + b, gy, gz), row_slot + w,
+                                miss_)) {
+            continue;
+          }
+          // NoteCachedBits' rule (a miss leaves no cell unknown).
+          const LocalWindow::Cell& c = cells[row_slot + w];
           const uint64_t bit = uint64_t{1} << b;
           changed |= bit;
-          if (new_state == kOccupiedState) {
+          if (c.state == kOccupiedState) {
             occupied |= bit;
-          } else if (value == clamp_min_) {
+          } else if (c.log_odds == clamp_min_) {
             at_clamp |= bit;
-          }
-          // (A miss can also make an unknown cell occupied, where the
-          // occupancy threshold is at or below the miss's log-odds.)
-          if ((old_state == kOccupiedState) != (new_state == kOccupiedState)) {
-            AdjustInflation(Index3(w_lo + i0 + b, gy, gz), row_slot + w,
-                            new_state == kOccupiedState ? 1 : -1);
           }
         }
         if (changed == 0) continue;
@@ -957,7 +932,7 @@ void OccupancyMapImpl::FinishProjective(const DepthImageView& image,
         auto assign = [&](int64_t at, int len, int shift) {
           const uint64_t mask = changed >> shift;
           AssignBitRun(dirty_bits, at, len, mask, ~uint64_t{0});
-          AssignBitRun(clamp_bits_w, at, len, mask, at_clamp >> shift);
+          AssignBitRun(clamp_bits, at, len, mask, at_clamp >> shift);
           AssignBitRun(occupied_bits, at, len, mask, occupied >> shift);
         };
         assign(row_slot + w0, first_run, 0);

@@ -141,8 +141,8 @@ void OccupancyMapImpl::AdjustInflationInBox(const Index3& g, const Index3& lo,
   const Index3& n = w_.size_;
   const Index3& o = w_.origin_;
   LocalWindow::Cell* const cells = w_.cells_.data();
-  // A cell q of the box has local index q - o in [0, n) and its slot
-  // coordinate is (Wrap(o) + q - o) mod n: one conditional subtraction.
+  // A cell q of the box has local index q - o in [0, n): its slot
+  // coordinates by LocalWindow::WrapLocal.
   const int ox = LocalWindow::Wrap(o.x(), n.x());
   const int oy = LocalWindow::Wrap(o.y(), n.y());
   const int oz = LocalWindow::Wrap(o.z(), n.z());
@@ -152,10 +152,9 @@ void OccupancyMapImpl::AdjustInflationInBox(const Index3& g, const Index3& lo,
     const int x0 = std::max(g.x() - row.half_x, lo.x());
     const int x1 = std::min(g.x() + row.half_x, hi.x() - 1);
     if (x0 > x1) continue;
-    int sx = ox + (x0 - o.x()), sy = oy + (y - o.y()), sz = oz + (z - o.z());
-    if (sx >= n.x()) sx -= n.x();
-    if (sy >= n.y()) sy -= n.y();
-    if (sz >= n.z()) sz -= n.z();
+    const int sx = LocalWindow::WrapLocal(ox, x0 - o.x(), n.x());
+    const int sy = LocalWindow::WrapLocal(oy, y - o.y(), n.y());
+    const int sz = LocalWindow::WrapLocal(oz, z - o.z(), n.z());
     LocalWindow::Cell* const row_cells =
         cells + (int64_t{sz} * n.y() + sy) * n.x();
     const int count = x1 - x0 + 1;

@@ -44,44 +44,30 @@ CellState OctreeState(const octomap::OcTree& tree, const Index3& g) {
   return tree.isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
 }
 
-bool BruteInflated(const OccupancyMap& map, const Index3& g) {
+// The occupied cells within the inflation radius of g, by brute force: in
+// the window only (the value of g's counter), or anywhere (window, then the
+// octree).
+int BruteOccupiedWithin(const OccupancyMap& map, const Index3& g,
+                        bool window_only) {
   const double r = map.config().inflation_radius_m;
-  const int k = static_cast<int>(std::ceil(r / map.resolution())) + 1;
-  for (int dz = -k; dz <= k; ++dz)
-    for (int dy = -k; dy <= k; ++dy)
-      for (int dx = -k; dx <= k; ++dx) {
-        const Index3 q = g + Index3(dx, dy, dz);
-        if ((map.CenterOf(q) - map.CenterOf(g)).norm() <= r &&
-            map.State(q) == CellState::kOccupied) {
-          return true;
-        }
-      }
-  return false;
-}
-
-// The occupied window cells within the inflation radius of g (the value
-// of g's counter).
-int BruteInflationCount(const OccupancyMap& map, const Index3& g) {
-  const double r = map.config().inflation_radius_m;
-  const int k = static_cast<int>(std::ceil(r / map.resolution())) + 1;
+  // (An offset beyond r / resolution on an axis is beyond r.)
+  const int k = static_cast<int>(std::ceil(r / map.resolution()));
   int count = 0;
   for (int dz = -k; dz <= k; ++dz)
     for (int dy = -k; dy <= k; ++dy)
       for (int dx = -k; dx <= k; ++dx) {
         const Index3 q = g + Index3(dx, dy, dz);
         count += (map.CenterOf(q) - map.CenterOf(g)).norm() <= r &&
-                 map.InWindow(q) && map.State(q) == CellState::kOccupied;
+                 (!window_only || map.InWindow(q)) &&
+                 map.State(q) == CellState::kOccupied;
       }
   return count;
 }
-
-// A cell's state in an octree (unknown: no node).
-CellState OctreeStateOf(const octomap::OcTree& tree, const OccupancyMap& map,
-                        const Index3& g) {
-  const octomap::OcTreeNode* node = tree.search(tree.coordToKey(
-      map.CenterOf(g).x(), map.CenterOf(g).y(), map.CenterOf(g).z()));
-  if (node == nullptr) return CellState::kUnknown;
-  return tree.isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
+bool BruteInflated(const OccupancyMap& map, const Index3& g) {
+  return BruteOccupiedWithin(map, g, /*window_only=*/false) > 0;
+}
+int BruteInflationCount(const OccupancyMap& map, const Index3& g) {
+  return BruteOccupiedWithin(map, g, /*window_only=*/true);
 }
 
 DepthImageView View(const mt::CorridorFrame& f) {
@@ -427,7 +413,7 @@ TEST(MapProjective, MissesKeepTheCachedBitsAndInflation) {
   for (const Index3& g : cells) window_states.push_back(map.State(g));
   const octomap::OcTree& tree = map.octree();
   for (size_t i = 0; i < cells.size(); ++i) {
-    ASSERT_EQ(OctreeStateOf(tree, map, cells[i]), window_states[i])
+    ASSERT_EQ(OctreeState(tree, cells[i]), window_states[i])
         << cells[i].transpose();
   }
 }
@@ -1093,14 +1079,7 @@ TEST(MapInflation, EveryWindowCounterIsExactAfterScrolls) {
       map.MoveWindowTo(centre + 0.45 * Vector3d(u(rng), u(rng), u(rng)), true);
       const LocalWindow& w = map.window();
       ForEachWindowCell(map, [&](const Index3& g) {
-        int expected = 0;
-        for (int dz = -2; dz <= 2; ++dz)
-          for (int dy = -2; dy <= 2; ++dy)
-            for (int dx = -2; dx <= 2; ++dx) {
-              const Index3 q = g + Index3(dx, dy, dz);
-              expected += dx * dx + dy * dy + dz * dz <= 4 && w.Contains(q) &&
-                          w.StateAt(q) == CellState::kOccupied;
-            }
+        const int expected = BruteInflationCount(map, g);  // 2 cells
         ASSERT_EQ(w.InflationCountAt(g), expected)
             << "window " << size.transpose() << ", scan " << scan << ", cell "
             << g.transpose();
