@@ -144,24 +144,38 @@ BENCHMARK_CAPTURE(OctomapInsertPointCloud, 320x240, 320, 240)
     ->Name("BM_OctomapInsertPointCloud/320x240")
     ->Unit(benchmark::kMillisecond);
 
-// Scrolling the window by 1 m along x (alternately forward and back, so the
+// Scrolling the window by `step_m` (alternately forward and back, so the
 // map stays near the inserted frames): write-back of the slab that leaves,
 // load of the slab that enters, inflation upkeep. Default 12 x 12 x 4 m
 // window, after one pass over the corridor frames.
-void BM_WindowScroll(benchmark::State& state) {
+void WindowScroll(benchmark::State& state, const Eigen::Vector3d& step_m) {
   const bm::OccupancyMapConfig config;
   bm::OccupancyMap map = MakeMap(config);
   for (const bmt::CorridorFrame& f : Frames()) {
     (void)map.InsertDepthImage(View(f), f.T_world_camera);
   }
   const Eigen::Vector3d a = map.WindowCenter();
-  const Eigen::Vector3d b = a + Eigen::Vector3d(1.0, 0.0, 0.0);
+  const Eigen::Vector3d b = a + step_m;
   bool forward = true;
   for (auto _ : state) {
     benchmark::DoNotOptimize(map.MoveWindowTo(forward ? b : a, /*force=*/true));
     forward = !forward;
   }
 }
+// 1 m along x.
+void BM_WindowScroll(benchmark::State& state) {
+  WindowScroll(state, Eigen::Vector3d(1.0, 0.0, 0.0));
+}
 BENCHMARK(BM_WindowScroll)->Unit(benchmark::kMillisecond);
+// One cell along x and along y: the same 4,800 cells, but x is the
+// window's fastest axis, so a slab across it is one cell in each of its
+// 4,800 rows, and along y 40 runs of 120 cells. The per-row work is the
+// x slab's cost (docs/BENCHMARKS.md).
+BENCHMARK_CAPTURE(WindowScroll, x_1cell, Eigen::Vector3d(0.1, 0.0, 0.0))
+    ->Name("BM_WindowScroll1Cell/x")
+    ->Unit(benchmark::kMicrosecond);
+BENCHMARK_CAPTURE(WindowScroll, y_1cell, Eigen::Vector3d(0.0, 0.1, 0.0))
+    ->Name("BM_WindowScroll1Cell/y")
+    ->Unit(benchmark::kMicrosecond);
 
 }  // namespace

@@ -729,14 +729,12 @@ class OccupancyMapImpl {
 
   // Clears the bits [first, first + count) of a per-slot bit mask.
   static void ClearBitRun(uint64_t* bits, int64_t first, int count) {
-    const int64_t end = first + count;
-    for (int64_t word = first >> 6; word <= (end - 1) >> 6; ++word) {
-      const int64_t base = word << 6;
-      uint64_t keep = 0;
-      if (base < first) keep |= ~(~uint64_t{0} << (first - base));
-      if (end - base < 64) keep |= ~uint64_t{0} << (end - base);
-      bits[word] &= keep;
+    // A run of a narrow box (a slab a few cells thick: one run per row)
+    // takes one or two word stores.
+    for (; count > 64; first += 64, count -= 64) {
+      AssignBitRun(bits, first, 64, ~uint64_t{0}, 0);
     }
+    AssignBitRun(bits, first, count, ~uint64_t{0}, 0);
   }
 
   // The cells of window `a` (origin a, size n) that are not in window `b`

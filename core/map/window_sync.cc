@@ -138,6 +138,13 @@ void OccupancyMapImpl::Sync() {
 
 void OccupancyMapImpl::AdjustInflationInBox(const Index3& g, const Index3& lo,
                                             const Index3& hi, int delta) {
+  // A cell farther than the sphere's reach from the box on an axis (the
+  // far part of a leaving slab thicker than the radius) adds to none.
+  const int r = w_.inflation_cells_;
+  if ((g.array() < lo.array() - r).any() ||
+      (g.array() >= hi.array() + r).any()) {
+    return;
+  }
   const Index3& n = w_.size_;
   const Index3& o = w_.origin_;
   LocalWindow::Cell* const cells = w_.cells_.data();
