@@ -10,7 +10,9 @@
 // slower than 3 ms with the decisions it made; with
 // BLINDSPOT_BENCH_SLOW_UPDATE_MS=0.5, every UpdateMap slower than 0.5 ms
 // with its flight, frame and insert counts (the frames behind
-// update_p99_ms).
+// update_p99_ms). "update_frame_p99_ms" is the 99th percentile over the
+// frames of each frame's median time over the iterations (update_p99_ms is
+// over every call, so it also counts the host's interruptions).
 //
 // Run: build/bin/blindspot-bench --benchmark_filter=Flight
 #include <benchmark/benchmark.h>
@@ -120,6 +122,15 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   int64_t updates = 0, steps = 0;
   int64_t rays = 0, free_updates = 0, hits = 0;
   std::vector<double> step_samples, update_samples;
+  // Each frame's times over the iterations (frame_samples[first_frame[r] +
+  // k]: frame k of replay r).
+  std::vector<size_t> first_frame;
+  size_t num_frames = 0;
+  for (const auto& replay : replays) {
+    first_frame.push_back(num_frames);
+    num_frames += replay->frames.size();
+  }
+  std::vector<std::vector<double>> frame_samples(num_frames);
   for (auto _ : st) {
     for (const auto& replay : replays) {
       const Replay& r = *replay;
@@ -141,6 +152,8 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
               std::chrono::duration<double>(Clock::now() - t0).count();
           update_s += dt;
           update_samples.push_back(dt);
+          frame_samples[first_frame[&replay - replays.data()] + k].push_back(
+              dt);
           if (slow_update_ms > 0.0 && 1e3 * dt > slow_update_ms && u.ok()) {
             std::cerr << "update " << 1e3 * dt << " ms: flight "
                       << (&replay - replays.data()) << " frame " << k
@@ -203,6 +216,20 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   st.counters["update_p50_ms"] = rank(update_samples, 0.5);
   st.counters["update_p99_ms"] = rank(update_samples, 0.99);
   st.counters["update_max_ms"] = rank(update_samples, 1.0);
+  // The same percentile over the frames, each frame's time the median of
+  // its iterations: a preemption of the benchmark (a shared host's other
+  // tenants, ~0.1-0.2 ms) lands on one iteration of a frame and leaves its
+  // median, where update_p99_ms, over all samples, counts it.
+  std::vector<double> frame_medians;
+  for (std::vector<double>& samples : frame_samples) {
+    if (samples.empty()) continue;
+    std::sort(samples.begin(), samples.end());
+    const size_t m = samples.size() / 2;
+    frame_medians.push_back(samples.size() % 2 == 1
+                                ? samples[m]
+                                : 0.5 * (samples[m - 1] + samples[m]));
+  }
+  st.counters["update_frame_p99_ms"] = rank(frame_medians, 0.99);
   st.counters["rays_per_frame"] = rays * per_update;
   st.counters["hits_per_frame"] = hits * per_update;
   st.counters["free_updates_per_frame"] = free_updates * per_update;

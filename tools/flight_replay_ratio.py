@@ -6,8 +6,10 @@ process: the ratio of a run compares the two paths in the same conditions)
 ROUNDS times for each binary given, alternating the binaries round by
 round, and prints per binary the median over the runs of update_ms and
 update_p99_ms for each path, the median ratio (ray cast / projective) and
-every run's p99 ratio. On a shared machine a single run's p99 ratio moves
-by 10% or more; the median over alternated runs is the figure to compare.
+every run's p99 ratio; then the same for update_frame_p99_ms (the
+percentile over the frames of each frame's median time), where the build
+has it. On a shared machine a single run's p99 ratio moves by 10% or
+more; the median over alternated runs is the figure to compare.
 
 Run by hand, pinned to one core (it is a benchmark, not a test):
 
@@ -18,6 +20,7 @@ Bounded: each run lasts about 2 x --min_time_s plus the flights'
 recording (a few seconds).
 """
 import argparse
+import math
 import re
 import statistics
 import subprocess
@@ -37,8 +40,11 @@ def run_once(binary, min_time_s, core):
         if not m:
             continue
         counters = dict(re.findall(r"(\w+)=([0-9.]+)", line))
+        # update_frame_p99_ms: absent from builds before it existed.
         figures[m.group(1)] = (float(counters["update_ms"]),
-                               float(counters["update_p99_ms"]))
+                               float(counters["update_p99_ms"]),
+                               float(counters.get("update_frame_p99_ms",
+                                                  "nan")))
     if "BM_FlightReplay" not in figures or \
             "BM_FlightReplayRaycast" not in figures:
         sys.exit(f"{binary}: no BM_FlightReplay figures in its output")
@@ -68,12 +74,19 @@ def main():
         ray_p99 = statistics.median(q[1] for _, q in runs[b])
         mean_ratios = sorted(q[0] / p[0] for p, q in runs[b])
         p99_ratios = sorted(q[1] / p[1] for p, q in runs[b])
+        frame_ratios = sorted(q[2] / p[2] for p, q in runs[b])
         print(f"{b}: {args.rounds} runs, medians: projective update_ms "
               f"{proj_mean:.3f} update_p99_ms {proj_p99:.3f}; ray cast "
               f"{ray_mean:.3f} / {ray_p99:.3f}; ratio update_ms "
               f"{statistics.median(mean_ratios):.2f}x, update_p99_ms "
               f"{statistics.median(p99_ratios):.2f}x (runs: "
               + " ".join(f"{x:.2f}" for x in p99_ratios) + ")")
+        if not any(math.isnan(x) for x in frame_ratios):
+            print(f"  update_frame_p99_ms: projective "
+                  f"{statistics.median(p[2] for p, _ in runs[b]):.3f}, ray "
+                  f"cast {statistics.median(q[2] for _, q in runs[b]):.3f}; "
+                  f"ratio {statistics.median(frame_ratios):.2f}x (runs: "
+                  + " ".join(f"{x:.2f}" for x in frame_ratios) + ")")
 
 
 if __name__ == "__main__":
