@@ -145,13 +145,20 @@ class LocalWindow {
   // Offsets (cells) of the inflation sphere, and the same as slot offsets
   // valid where the sphere does not wrap around the ring buffer.
   std::vector<Index3> inflation_offsets_;
-  std::vector<int64_t> inflation_slot_offsets_;
   // The same sphere as rows along x: the offsets (dx, dy, dz) with
   // |dx| <= half_x, one row per (dy, dz) that has any.
   struct InflationRow {
     int dy, dz, half_x;
   };
   std::vector<InflationRow> inflation_rows_;
+  // The rows as slot runs from a cell whose sphere neither leaves the
+  // window nor wraps: the row's first slot relative to the cell's, and its
+  // length 2 half_x + 1.
+  struct InflationRun {
+    int64_t first;
+    int count;
+  };
+  std::vector<InflationRun> inflation_runs_;
   // Insert scratch: endpoint cells outside the window, an open-addressing
   // set whose entries carry far_generation_ (see occupancy_map.cc).
   std::vector<uint64_t> far_table_;

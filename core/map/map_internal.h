@@ -13,10 +13,15 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <limits>
 #include <optional>
 #include <vector>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
@@ -410,6 +415,36 @@ class OccupancyMapImpl {
     return log_odds >= threshold_ ? CellState::kOccupied : CellState::kFree;
   }
 
+  // Adds `delta` to the inflation counters of `count` consecutive cells
+  // (uint16 arithmetic, wrapping as the scalar `uint16_t(c + delta)`). With
+  // SSE2, two cells a 16-byte add: a cell is 8 bytes, its counter the third
+  // 16-bit lane, and the other lanes get 0 added (no carry crosses a lane),
+  // so only the counters change.
+  static void AddToInflationRun(LocalWindow::Cell* cells, int count,
+                                int delta) {
+#if defined(__SSE2__)
+    static_assert(sizeof(LocalWindow::Cell) == 8 &&
+                      offsetof(LocalWindow::Cell, inflation_count) == 4,
+                  "AddToInflationRun's lanes assume this layout");
+    const short d = static_cast<short>(static_cast<uint16_t>(delta));
+    const __m128i add = _mm_set_epi16(0, d, 0, 0, 0, d, 0, 0);
+    int i = 0;
+    for (; i + 2 <= count; i += 2) {
+      __m128i* const p = reinterpret_cast<__m128i*>(cells + i);
+      _mm_storeu_si128(p, _mm_add_epi16(_mm_loadu_si128(p), add));
+    }
+    if (i < count) {
+      __m128i* const p = reinterpret_cast<__m128i*>(cells + i);
+      _mm_storel_epi64(p, _mm_add_epi16(_mm_loadl_epi64(p), add));
+    }
+#else
+    for (int i = 0; i < count; ++i) {
+      cells[i].inflation_count =
+          static_cast<uint16_t>(cells[i].inflation_count + delta);
+    }
+#endif
+  }
+
   // Adds `delta` to the inflation counters of the window cells within the
   // inflation radius of g (g itself included).
   void AdjustInflation(const Index3& g, int64_t slot, int delta) {
@@ -423,11 +458,11 @@ class OccupancyMapImpl {
              wrapped < n[i] - r;
     }
     if (fast) {
-      // The sphere is inside the window and does not wrap: plain offsets.
-      LocalWindow::Cell* cells = w_.cells_.data();
-      for (const int64_t offset : w_.inflation_slot_offsets_) {
-        cells[slot + offset].inflation_count =
-            static_cast<uint16_t>(cells[slot + offset].inflation_count + delta);
+      // The sphere is inside the window and does not wrap: its rows are
+      // runs of slots at fixed offsets.
+      LocalWindow::Cell* const cells = w_.cells_.data() + slot;
+      for (const LocalWindow::InflationRun& run : w_.inflation_runs_) {
+        AddToInflationRun(cells + run.first, run.count, delta);
       }
       return;
     }

@@ -233,8 +233,6 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
       for (int dx = -r; dx <= r; ++dx) {
         if (double(dx * dx + dy * dy + dz * dz) > r2) continue;
         w.inflation_offsets_.emplace_back(dx, dy, dz);
-        w.inflation_slot_offsets_.push_back(
-            (int64_t{dz} * w.size_.y() + dy) * w.size_.x() + dx);
         w.inflation_cells_ = std::max(
             {w.inflation_cells_, std::abs(dx), std::abs(dy), std::abs(dz)});
       }
@@ -249,6 +247,11 @@ OccupancyMap::OccupancyMap(const OccupancyMapConfig& config) : config_(config) {
     }
     w.inflation_rows_.back().half_x =
         std::max(w.inflation_rows_.back().half_x, d.x());
+  }
+  for (const LocalWindow::InflationRow& row : w.inflation_rows_) {
+    w.inflation_runs_.push_back(
+        {(int64_t{row.dz} * w.size_.y() + row.dy) * w.size_.x() - row.half_x,
+         2 * row.half_x + 1});
   }
   CellBounds(config, &w.bound_lo_, &w.bound_hi_);
 }
@@ -661,7 +664,7 @@ uint64_t OccupancyMap::MemoryBytes() const {
        w.dirty_bits_.capacity()) *
           sizeof(uint64_t) +
       w.inflation_offsets_.capacity() * sizeof(Index3) +
-      w.inflation_slot_offsets_.capacity() * sizeof(int64_t) +
+      w.inflation_runs_.capacity() * sizeof(LocalWindow::InflationRun) +
       w.inflation_rows_.capacity() * sizeof(LocalWindow::InflationRow) +
       w.far_table_.capacity() * sizeof(uint64_t) + w.pending_.MemoryBytes();
   return tree_->memoryUsage() + window_bytes;

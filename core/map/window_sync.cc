@@ -166,14 +166,8 @@ void OccupancyMapImpl::AdjustInflationInBox(const Index3& g, const Index3& lo,
         cells + (int64_t{sz} * n.y() + sy) * n.x();
     const int count = x1 - x0 + 1;
     const int first = std::min(count, n.x() - sx);  // before the wrap
-    for (int i = 0; i < first; ++i) {
-      row_cells[sx + i].inflation_count =
-          static_cast<uint16_t>(row_cells[sx + i].inflation_count + delta);
-    }
-    for (int i = 0; i < count - first; ++i) {
-      row_cells[i].inflation_count =
-          static_cast<uint16_t>(row_cells[i].inflation_count + delta);
-    }
+    AddToInflationRun(row_cells + sx, first, delta);
+    AddToInflationRun(row_cells, count - first, delta);
   }
 }
 
