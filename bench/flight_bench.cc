@@ -203,7 +203,8 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
       1e3 * (update_s + step_s) / iterations / flight_s;
   st.counters["update_ms"] = 1e3 * update_s * per_update;
   st.counters["step_ms"] = 1e3 * step_s / std::max<int64_t>(steps, 1);
-  // Nearest-rank percentiles, milliseconds.
+  // Percentiles, milliseconds: the sample at index floor(q (n - 1)) of the
+  // sorted samples (for the 377 frames, p99 is the 5th slowest).
   auto rank = [](std::vector<double>& samples, double q) {
     if (samples.empty()) return 0.0;
     std::sort(samples.begin(), samples.end());
@@ -220,16 +221,20 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   // its iterations: a preemption of the benchmark (a shared host's other
   // tenants, ~0.1-0.2 ms) lands on one iteration of a frame and leaves its
   // median, where update_p99_ms, over all samples, counts it.
+  // Published only with at least 3 iterations (with 1 the median is the
+  // one sample, and the counter repeats update_p99_ms).
   std::vector<double> frame_medians;
   for (std::vector<double>& samples : frame_samples) {
-    if (samples.empty()) continue;
+    if (samples.size() < 3) continue;
     std::sort(samples.begin(), samples.end());
     const size_t m = samples.size() / 2;
     frame_medians.push_back(samples.size() % 2 == 1
                                 ? samples[m]
                                 : 0.5 * (samples[m - 1] + samples[m]));
   }
-  st.counters["update_frame_p99_ms"] = rank(frame_medians, 0.99);
+  if (!frame_medians.empty()) {
+    st.counters["update_frame_p99_ms"] = rank(frame_medians, 0.99);
+  }
   st.counters["rays_per_frame"] = rays * per_update;
   st.counters["hits_per_frame"] = hits * per_update;
   st.counters["free_updates_per_frame"] = free_updates * per_update;

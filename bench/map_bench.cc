@@ -154,7 +154,10 @@ void WindowScroll(benchmark::State& state, const Eigen::Vector3d& step_m) {
   for (const bmt::CorridorFrame& f : Frames()) {
     (void)map.InsertDepthImage(View(f), f.T_world_camera);
   }
-  const Eigen::Vector3d a = map.WindowCenter();
+  // From a cell centre, so that a step of one cell moves the window by
+  // exactly one (the window's centre lies on a cell boundary).
+  const Eigen::Vector3d a =
+      map.WindowCenter() + Eigen::Vector3d::Constant(0.5 * config.resolution_m);
   const Eigen::Vector3d b = a + step_m;
   bool forward = true;
   for (auto _ : state) {

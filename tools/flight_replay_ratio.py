@@ -40,7 +40,8 @@ def run_once(binary, min_time_s, core):
         if not m:
             continue
         counters = dict(re.findall(r"(\w+)=([0-9.]+)", line))
-        # update_frame_p99_ms: absent from builds before it existed.
+        # update_frame_p99_ms: absent from builds before it existed and
+        # from runs of fewer than 3 iterations.
         figures[m.group(1)] = (float(counters["update_ms"]),
                                float(counters["update_p99_ms"]),
                                float(counters.get("update_frame_p99_ms",

@@ -142,8 +142,7 @@ class LocalWindow {
   std::vector<int> projective_fresh_u_;
   std::vector<float> projective_row_test_;
   std::vector<double> projective_row_bounds_;
-  // Offsets (cells) of the inflation sphere, and the same as slot offsets
-  // valid where the sphere does not wrap around the ring buffer.
+  // Offsets (cells) of the inflation sphere.
   std::vector<Index3> inflation_offsets_;
   // The same sphere as rows along x: the offsets (dx, dy, dz) with
   // |dx| <= half_x, one row per (dy, dz) that has any.

@@ -79,6 +79,17 @@ inline void AssignBitRun(uint64_t* words, int64_t first, int count,
   }
 }
 
+// Clears the bits [first, first + count) of a bitmap (any count; the run
+// lies inside the bitmap; nothing for count <= 0). A run of a narrow box
+// (a slab a few cells thick: one run a row) takes one or two word stores.
+inline void ClearBitRun(uint64_t* words, int64_t first, int count) {
+  if (count <= 0) return;
+  for (; count > 64; first += 64, count -= 64) {
+    AssignBitRun(words, first, 64, ~uint64_t{0}, 0);
+  }
+  AssignBitRun(words, first, count, ~uint64_t{0}, 0);
+}
+
 // The number of set bits, inline: the baseline x86-64 build has no POPCNT
 // instruction, and __builtin_popcountll there is a call into libgcc.
 inline int CountBits(uint64_t x) {
@@ -760,16 +771,6 @@ class OccupancyMapImpl {
                         }
                       }
                     });
-  }
-
-  // Clears the bits [first, first + count) of a per-slot bit mask.
-  static void ClearBitRun(uint64_t* bits, int64_t first, int count) {
-    // A run of a narrow box (a slab a few cells thick: one run per row)
-    // takes one or two word stores.
-    for (; count > 64; first += 64, count -= 64) {
-      AssignBitRun(bits, first, 64, ~uint64_t{0}, 0);
-    }
-    AssignBitRun(bits, first, count, ~uint64_t{0}, 0);
   }
 
   // The cells of window `a` (origin a, size n) that are not in window `b`

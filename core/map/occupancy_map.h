@@ -115,7 +115,7 @@ struct OccupancyMapConfig {
   // same either way. 0 writes them during the scroll.
   int deferred_write_back_cells_per_insert = 4096;
   // How depth images are fused (point clouds are always ray cast):
-  // kProjective, each frustum cell projected once (~2.3x faster than the
+  // kProjective, each frustum cell projected once (~3x faster than the
   // ray walk on the default camera, docs/BENCHMARKS.md), or kRaycast,
   // OctoMap's ray casting as the paper uses it, kept as the reference of
   // the tests and benchmarks (docs/ALGORITHM-NOTES.md, "Projective depth

@@ -13,6 +13,7 @@
 #include <random>
 #include <string>
 #include <unordered_set>
+#include <utility>
 #include <vector>
 
 #include "tests/map/corridor_scene.h"
@@ -730,8 +731,9 @@ TEST(MapWindow, CellsPendingTwiceBeforeTheirWriteBackKeepTheSameMap) {
       deferred.MoveWindowTo(stops[k], /*force=*/true);
       EXPECT_EQ(direct.window().origin(), deferred.window().origin());
       ExpectSameCells(direct, deferred, 100 * lap + int(k));
-      if (k == 1 && lap == 0)
+      if (k == 1 && lap == 0) {
         EXPECT_GT(deferred.PendingWriteBackCells(), pending);
+      }
     }
   }
   EXPECT_GT(deferred.PendingWriteBackCells(), 100u);
@@ -953,6 +955,40 @@ TEST(MapRegion, SetRegionInsideAndOutsideWindowAndRevision) {
 // A map nothing was written to yet scrolls by moving its origin only; the
 // same frames then give the same map as the full scroll does (taken by a
 // map whose revision an empty SetRegion bumped, its cells untouched).
+// Scrolls whose slabs are wider than a 64-bit word of the per-slot bit
+// masks (an 80-cell slab: each row's run of cleared bits spans two or three
+// words) leave the cached bits equal to the cells, and the map the same
+// after the window comes back.
+TEST(MapWindow, ScrollsBySlabsWiderThanAWordKeepTheCachesAndTheMap) {
+  const OccupancyMapConfig config;  // 120 x 120 x 40 cells
+  OccupancyMap map(config);
+  const Vector3d start = mt::MakeCorridorFrame(0).T_world_camera.translation();
+  map.MoveWindowTo(start, true);
+  for (int i = 0; i < 12; ++i) {
+    const mt::CorridorFrame f = mt::MakeCorridorFrame(i);
+    ASSERT_TRUE(map.InsertDepthImage(View(f), f.T_world_camera).ok());
+  }
+  ASSERT_TRUE(map.VerifyWindowCaches().ok());
+  std::vector<std::pair<Index3, CellState>> before;
+  ForEachWindowCell(map, [&](const Index3& g) {
+    if (map.State(g) != CellState::kUnknown)
+      before.emplace_back(g, map.State(g));
+  });
+  ASSERT_GT(before.size(), 10000u);
+  const Vector3d home = map.WindowCenter();
+  for (const Vector3d& step :
+       {Vector3d(8.05, 0.0, 0.0), Vector3d(0.0, -8.05, 0.0),
+        Vector3d(40.05, 0.0, 0.0)}) {  // the last: the whole window reloads
+    ASSERT_TRUE(map.MoveWindowTo(home + step, true));
+    EXPECT_TRUE(map.VerifyWindowCaches().ok()) << step.transpose();
+    ASSERT_TRUE(map.MoveWindowTo(home, true));
+    EXPECT_TRUE(map.VerifyWindowCaches().ok()) << step.transpose();
+  }
+  for (const auto& [g, state] : before) {
+    ASSERT_EQ(map.State(g), state) << g.transpose();
+  }
+}
+
 TEST(MapWindow, ScrollOfAnUnwrittenMapOnlyMovesTheOrigin) {
   OccupancyMapConfig config;
   config.inflation_radius_m = 0.25;

@@ -35,6 +35,36 @@ TEST(AssignBitRunTest, SetsTheMaskedBitsOfARunAndKeepsTheRest) {
   }
 }
 
+TEST(ClearBitRunTest, ClearsTheRunAndKeepsTheRest) {
+  // Runs of any length, across several words: the scroll clears a row's
+  // run of a slab (a cell or a few) and whole rows of a window wider than
+  // 64 cells.
+  std::mt19937_64 rng(11);
+  constexpr int64_t kBits = 320;
+  auto check = [](int64_t first, int count, uint64_t seed) {
+    std::mt19937_64 fill(seed);
+    uint64_t words[kBits / 64], before[kBits / 64];
+    for (int w = 0; w < kBits / 64; ++w) words[w] = before[w] = fill();
+    ClearBitRun(words, first, count);
+    for (int64_t i = 0; i < kBits; ++i) {
+      const bool old_bit = (before[i >> 6] >> (i & 63)) & 1;
+      const bool new_bit = (words[i >> 6] >> (i & 63)) & 1;
+      const bool cleared = i >= first && i < first + count;
+      ASSERT_EQ(new_bit, cleared ? false : old_bit)
+          << "first " << first << " count " << count << " bit " << i;
+    }
+  };
+  for (const int count : {1, 63, 64, 65, 128, 129, 256}) {
+    for (const int64_t first : {0, 1, 63, 64}) check(first, count, rng());
+  }
+  for (int trial = 0; trial < 2000; ++trial) {
+    const int64_t first = static_cast<int64_t>(rng() % kBits);
+    const int count = 1 + static_cast<int>(rng() % (kBits - first));
+    check(first, count, rng());
+  }
+  check(100, 0, rng());  // nothing
+}
+
 TEST(CountBitsTest, CountsEveryBit) {
   EXPECT_EQ(CountBits(0), 0);
   EXPECT_EQ(CountBits(~uint64_t{0}), 64);
