@@ -736,13 +736,21 @@ class OccupancyMapImpl {
     const int wx0 = LocalWindow::Wrap(lo.x(), n.x());
     const int len1 = std::min(len, n.x() - wx0);
     int wz = LocalWindow::Wrap(lo.z(), n.z());
+    const int wy0 = LocalWindow::Wrap(lo.y(), n.y());
     for (int z = lo.z(); z < hi.z(); ++z) {
-      int wy = LocalWindow::Wrap(lo.y(), n.y());
+      // The rows' first slots stepped, not recomputed (a slab across x
+      // has a run in every row of the window).
+      const int64_t plane = int64_t{wz} * n.y() * n.x();
+      int wy = wy0;
+      int64_t row = plane + int64_t{wy} * n.x();
       for (int y = lo.y(); y < hi.y(); ++y) {
-        const int64_t row = (int64_t{wz} * n.y() + wy) * n.x();
         fn(row + wx0, len1, lo.x(), y, z);
         if (len1 < len) fn(row, len - len1, lo.x() + len1, y, z);
-        if (++wy == n.y()) wy = 0;
+        row += n.x();
+        if (++wy == n.y()) {
+          wy = 0;
+          row = plane;
+        }
       }
       if (++wz == n.z()) wz = 0;
     }
@@ -757,6 +765,37 @@ class OccupancyMapImpl {
   void ForEachMarkedInBox(const Index3& lo, const Index3& hi,
                           const uint64_t* bits_a, const uint64_t* bits_b,
                           Fn fn) {
+    const Index3& n = w_.size_;
+    const int len = hi.x() - lo.x();
+    const int wx0 = LocalWindow::Wrap(lo.x(), n.x());
+    if (len > 0 && len <= 64 && wx0 + len <= n.x()) {
+      const uint64_t* const bits_or = bits_b != nullptr ? bits_b : bits_a;
+      // A slab across x (a scroll's: a few cells in each of the window's
+      // rows): one run of at most 64 bits a row, the rows' first slots
+      // stepped instead of recomputed.
+      int wz = LocalWindow::Wrap(lo.z(), n.z());
+      const int wy0 = LocalWindow::Wrap(lo.y(), n.y());
+      for (int z = lo.z(); z < hi.z(); ++z) {
+        const int64_t plane = int64_t{wz} * n.y() * n.x() + wx0;
+        int wy = wy0;
+        int64_t first = plane + int64_t{wy} * n.x();
+        for (int y = lo.y(); y < hi.y(); ++y) {
+          uint64_t m = BitRun(bits_a, first, len) | BitRun(bits_or, first, len);
+          while (m != 0) {
+            const int i = __builtin_ctzll(m);
+            m &= m - 1;
+            fn(Index3(lo.x() + i, y, z), first + i);
+          }
+          first += n.x();
+          if (++wy == n.y()) {
+            wy = 0;
+            first = plane;
+          }
+        }
+        if (++wz == n.z()) wz = 0;
+      }
+      return;
+    }
     ForEachRunInBox(lo, hi,
                     [&](int64_t first, int count, int x0, int y, int z) {
                       for (int i0 = 0; i0 < count; i0 += 64) {
