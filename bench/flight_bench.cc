@@ -121,7 +121,7 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   double update_s = 0, step_s = 0;
   int64_t updates = 0, steps = 0;
   int64_t rays = 0, free_updates = 0, hits = 0;
-  std::vector<double> step_samples, update_samples;
+  std::vector<double> step_samples;
   // Each frame's times over the iterations (frame_samples[first_frame[r] +
   // k]: frame k of replay r).
   std::vector<size_t> first_frame;
@@ -133,6 +133,7 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   std::vector<std::vector<double>> frame_samples(num_frames);
   for (auto _ : st) {
     for (const auto& replay : replays) {
+      const size_t flight_index = static_cast<size_t>(&replay - replays.data());
       const Replay& r = *replay;
       session::SessionConfig config = r.config;
       config.map.depth_integration = integration;
@@ -151,14 +152,11 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
           const double dt =
               std::chrono::duration<double>(Clock::now() - t0).count();
           update_s += dt;
-          update_samples.push_back(dt);
-          frame_samples[first_frame[&replay - replays.data()] + k].push_back(
-              dt);
+          frame_samples[first_frame[flight_index] + k].push_back(dt);
           if (slow_update_ms > 0.0 && 1e3 * dt > slow_update_ms && u.ok()) {
-            std::cerr << "update " << 1e3 * dt << " ms: flight "
-                      << (&replay - replays.data()) << " frame " << k
-                      << " free " << u->stats.free_updates << " hits "
-                      << u->stats.occupied_updates << " frustum "
+            std::cerr << "update " << 1e3 * dt << " ms: flight " << flight_index
+                      << " frame " << k << " free " << u->stats.free_updates
+                      << " hits " << u->stats.occupied_updates << " frustum "
                       << u->stats.frustum_cells << " rays " << u->stats.rays
                       << "\n";
           }
@@ -214,6 +212,12 @@ void FlightReplay(benchmark::State& st, map::DepthIntegration integration) {
   st.counters["step_p90_ms"] = rank(step_samples, 0.9);
   st.counters["step_p99_ms"] = rank(step_samples, 0.99);
   st.counters["step_max_ms"] = rank(step_samples, 1.0);
+  // Every call's time: the frames' samples together.
+  std::vector<double> update_samples;
+  update_samples.reserve(static_cast<size_t>(updates));
+  for (const std::vector<double>& samples : frame_samples) {
+    update_samples.insert(update_samples.end(), samples.begin(), samples.end());
+  }
   st.counters["update_p50_ms"] = rank(update_samples, 0.5);
   st.counters["update_p99_ms"] = rank(update_samples, 0.99);
   st.counters["update_max_ms"] = rank(update_samples, 1.0);

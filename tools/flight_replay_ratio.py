@@ -52,6 +52,12 @@ def run_once(binary, min_time_s, core):
     return figures["BM_FlightReplay"], figures["BM_FlightReplayRaycast"]
 
 
+def ratio_and_runs(ratios):
+    """The median of sorted per-run ratios, then every run's."""
+    return (f"{statistics.median(ratios):.2f}x (runs: "
+            + " ".join(f"{x:.2f}" for x in ratios) + ")")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("binaries", nargs="+", help="blindspot-bench binaries")
@@ -80,14 +86,12 @@ def main():
               f"{proj_mean:.3f} update_p99_ms {proj_p99:.3f}; ray cast "
               f"{ray_mean:.3f} / {ray_p99:.3f}; ratio update_ms "
               f"{statistics.median(mean_ratios):.2f}x, update_p99_ms "
-              f"{statistics.median(p99_ratios):.2f}x (runs: "
-              + " ".join(f"{x:.2f}" for x in p99_ratios) + ")")
+              + ratio_and_runs(p99_ratios))
         if not any(math.isnan(x) for x in frame_ratios):
             print(f"  update_frame_p99_ms: projective "
                   f"{statistics.median(p[2] for p, _ in runs[b]):.3f}, ray "
                   f"cast {statistics.median(q[2] for _, q in runs[b]):.3f}; "
-                  f"ratio {statistics.median(frame_ratios):.2f}x (runs: "
-                  + " ".join(f"{x:.2f}" for x in frame_ratios) + ")")
+                  "ratio " + ratio_and_runs(frame_ratios))
 
 
 if __name__ == "__main__":

@@ -735,17 +735,27 @@ class OccupancyMapImpl {
     if (len <= 0) return;
     const int wx0 = LocalWindow::Wrap(lo.x(), n.x());
     const int len1 = std::min(len, n.x() - wx0);
+    ForEachRowOfBox(lo, hi, wx0, [&](int64_t first, int y, int z) {
+      fn(first, len1, lo.x(), y, z);
+      if (len1 < len) fn(first - wx0, len - len1, lo.x() + len1, y, z);
+    });
+  }
+
+  // Calls fn(slot, y, z) for the rows (y, z) of the box [lo, hi) (global
+  // indices, inside the window) in ForEachRunInBox's order, `slot` the
+  // slot of the row's x-slot `wx`. The rows' slots are stepped, not
+  // recomputed (a slab across x has a run in every row of the window).
+  template <typename Fn>
+  void ForEachRowOfBox(const Index3& lo, const Index3& hi, int wx, Fn fn) {
+    const Index3& n = w_.size_;
     int wz = LocalWindow::Wrap(lo.z(), n.z());
     const int wy0 = LocalWindow::Wrap(lo.y(), n.y());
     for (int z = lo.z(); z < hi.z(); ++z) {
-      // The rows' first slots stepped, not recomputed (a slab across x
-      // has a run in every row of the window).
-      const int64_t plane = int64_t{wz} * n.y() * n.x();
+      const int64_t plane = int64_t{wz} * n.y() * n.x() + wx;
       int wy = wy0;
       int64_t row = plane + int64_t{wy} * n.x();
       for (int y = lo.y(); y < hi.y(); ++y) {
-        fn(row + wx0, len1, lo.x(), y, z);
-        if (len1 < len) fn(row, len - len1, lo.x() + len1, y, z);
+        fn(row, y, z);
         row += n.x();
         if (++wy == n.y()) {
           wy = 0;
@@ -768,41 +778,29 @@ class OccupancyMapImpl {
     const Index3& n = w_.size_;
     const int len = hi.x() - lo.x();
     const int wx0 = LocalWindow::Wrap(lo.x(), n.x());
+    // (No bits_b: bits_a twice, so that the loops test nothing for it.)
+    const uint64_t* const bits_or = bits_b != nullptr ? bits_b : bits_a;
     if (len > 0 && len <= 64 && wx0 + len <= n.x()) {
-      const uint64_t* const bits_or = bits_b != nullptr ? bits_b : bits_a;
       // A slab across x (a scroll's: a few cells in each of the window's
-      // rows): one run of at most 64 bits a row, the rows' first slots
-      // stepped instead of recomputed.
-      int wz = LocalWindow::Wrap(lo.z(), n.z());
-      const int wy0 = LocalWindow::Wrap(lo.y(), n.y());
-      for (int z = lo.z(); z < hi.z(); ++z) {
-        const int64_t plane = int64_t{wz} * n.y() * n.x() + wx0;
-        int wy = wy0;
-        int64_t first = plane + int64_t{wy} * n.x();
-        for (int y = lo.y(); y < hi.y(); ++y) {
-          uint64_t m = BitRun(bits_a, first, len) | BitRun(bits_or, first, len);
-          while (m != 0) {
-            const int i = __builtin_ctzll(m);
-            m &= m - 1;
-            fn(Index3(lo.x() + i, y, z), first + i);
-          }
-          first += n.x();
-          if (++wy == n.y()) {
-            wy = 0;
-            first = plane;
-          }
+      // rows): one run of at most 64 bits a row, without the general
+      // path's chunk loop and split at the wrap.
+      ForEachRowOfBox(lo, hi, wx0, [&](int64_t first, int y, int z) {
+        uint64_t m = BitRun(bits_a, first, len) | BitRun(bits_or, first, len);
+        while (m != 0) {
+          const int i = __builtin_ctzll(m);
+          m &= m - 1;
+          fn(Index3(lo.x() + i, y, z), first + i);
         }
-        if (++wz == n.z()) wz = 0;
-      }
+      });
       return;
     }
     ForEachRunInBox(lo, hi,
                     [&](int64_t first, int count, int x0, int y, int z) {
                       for (int i0 = 0; i0 < count; i0 += 64) {
                         const int chunk = std::min(64, count - i0);
-                        uint64_t m = BitRun(bits_a, first + i0, chunk);
-                        if (bits_b != nullptr)
-                          m |= BitRun(bits_b, first + i0, chunk);
+                        const uint64_t m0 = BitRun(bits_a, first + i0, chunk) |
+                                            BitRun(bits_or, first + i0, chunk);
+                        uint64_t m = m0;
                         while (m != 0) {
                           const int i = i0 + __builtin_ctzll(m);
                           m &= m - 1;

@@ -952,9 +952,6 @@ TEST(MapRegion, SetRegionInsideAndOutsideWindowAndRevision) {
 // --- Inflation
 // -----------------------------------------------------------------------
 
-// A map nothing was written to yet scrolls by moving its origin only; the
-// same frames then give the same map as the full scroll does (taken by a
-// map whose revision an empty SetRegion bumped, its cells untouched).
 // Scrolls whose slabs are wider than a 64-bit word of the per-slot bit
 // masks (an 80-cell slab: each row's run of cleared bits spans two or three
 // words) leave the cached bits equal to the cells, and the map the same
@@ -989,6 +986,9 @@ TEST(MapWindow, ScrollsBySlabsWiderThanAWordKeepTheCachesAndTheMap) {
   }
 }
 
+// A map nothing was written to yet scrolls by moving its origin only; the
+// same frames then give the same map as the full scroll does (taken by a
+// map whose revision an empty SetRegion bumped, its cells untouched).
 TEST(MapWindow, ScrollOfAnUnwrittenMapOnlyMovesTheOrigin) {
   OccupancyMapConfig config;
   config.inflation_radius_m = 0.25;
